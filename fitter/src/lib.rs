@@ -1,0 +1,1 @@
+//! Fitting: extended SSDR with helper bones, LASSO controllers, evaluation.

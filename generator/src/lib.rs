@@ -1,0 +1,1 @@
+//! Example generation: sampling, TetGen, co-rotational FEM with muscles.

@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Installs what helperbones needs on a fresh Debian machine: TetGen (libtet1.5-dev), a C++
+# compiler, OpenEXR's tools; Rust through rustup when cargo is missing. Idempotent.
+set -euo pipefail
+need=()
+[ -e /usr/include/tetgen.h ] || need+=(libtet1.5-dev)
+command -v g++ >/dev/null || need+=(g++)
+command -v exrheader >/dev/null || need+=(openexr)
+if [ ${#need[@]} -gt 0 ]; then
+  SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
+  echo "setup: installing ${need[*]}" >&2
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need[@]}" >/dev/null
+fi
+if ! command -v cargo >/dev/null; then
+  echo "setup: cargo not found: install Rust with rustup (https://rustup.rs) and rerun" >&2
+  exit 1
+fi

@@ -1,0 +1,6 @@
+//! One module per subcommand: `Args` (clap derive) and `run`.
+pub mod eval;
+pub mod export;
+pub mod fit;
+pub mod generate;
+pub mod inspect;

@@ -1,0 +1,42 @@
+//! `helperbones`: build helper bone rigs from examples (Mukai 2015). A thin CLI over the `rig`,
+//! `generator` and `fitter` crates; each subcommand lives in `src/cmd/NAME.rs`.
+use clap::{Parser, Subcommand};
+
+mod cmd;
+
+/// Build helper bone rigs from examples.
+#[derive(Parser, Debug)]
+#[command(name = "helperbones", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print the summary of a dataset, a mesh sequence (OBJ + NPY) or a rig.
+    Inspect(cmd::inspect::Args),
+    /// Generate examples: sample the DOFs and solve the FEM muscle model per pose.
+    Generate(cmd::generate::Args),
+    /// Fit skinning weights and helper bones to a dataset, or decompose a mesh sequence.
+    Fit(cmd::fit::Args),
+    /// Evaluate a rig on the held-out test examples of a dataset.
+    Eval(cmd::eval::Args),
+    /// Export a rig as glTF 2.0 and/or Maya MEL.
+    Export(cmd::export::Args),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Inspect(a) => cmd::inspect::run(a),
+        Command::Generate(a) => cmd::generate::run(a),
+        Command::Fit(a) => cmd::fit::run(a),
+        Command::Eval(a) => cmd::eval::run(a),
+        Command::Export(a) => cmd::export::run(a),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(2);
+    }
+}
