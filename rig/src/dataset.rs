@@ -141,3 +141,26 @@ impl Dataset {
         Ok(())
     }
 }
+
+/// A mesh sequence without a skeleton (the input of plain skinning decomposition): a rest mesh
+/// and `F` frames of absolute positions, as read from OBJ + NPY.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MeshSequence {
+    /// Rest mesh: `u_i`, shape `(I,)`; may have no triangles.
+    pub rest: Mesh,
+    /// Absolute positions `v_ik`, shape `(F, I, 3)`, float32 (accumulate in f64).
+    pub frames: Vec<f32>,
+}
+
+impl MeshSequence {
+    /// `F` (= `K`).
+    pub fn frame_count(&self) -> usize {
+        let n = self.rest.vertex_count() * 3;
+        self.frames.len().checked_div(n).unwrap_or(0)
+    }
+    /// Frame `k`, shape `(I, 3)`.
+    pub fn frame(&self, k: usize) -> &[f32] {
+        let n = self.rest.vertex_count() * 3;
+        &self.frames[k * n..(k + 1) * n]
+    }
+}

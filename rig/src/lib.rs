@@ -28,7 +28,7 @@ pub mod mesh;
 pub mod model;
 pub mod skeleton;
 
-pub use dataset::{Dataset, ExampleStatus, Provenance, Role};
+pub use dataset::{Dataset, ExampleStatus, MeshSequence, Provenance, Role};
 pub use error::{FormatError, ModelError};
 pub use mesh::Mesh;
 pub use model::{Controller, HelperBone, PolyTerm, Rig, SparseWeights};
