@@ -1,0 +1,746 @@
+//! A small, general GLB (binary glTF 2.0) container: a builder that packs typed arrays into one
+//! binary buffer (4-byte aligned buffer views, accessors with min/max) next to a raw
+//! `serde_json` document, and a checked parser of the header, JSON chunk and BIN chunk.
+//!
+//! The builder knows nothing about meshes or skins: callers add nodes, meshes, skins,
+//! animations and `extras` as JSON through [`GlbBuilder::push`] and [`GlbBuilder::json_mut`],
+//! referring to the accessor indices that the typed pushes return.
+//!
+//! ```
+//! use rig::io::glb::{AccessorType, GlbBuilder, Target};
+//! let mut b = GlbBuilder::new();
+//! let pos = b.push_f32(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0], AccessorType::Vec3, Some(Target::ArrayBuffer), true);
+//! let idx = b.push_u16(&[0, 1, 2], AccessorType::Scalar, Some(Target::ElementArrayBuffer), false);
+//! let mesh = b.push("meshes", serde_json::json!({"primitives": [{"attributes": {"POSITION": pos}, "indices": idx}]}));
+//! let node = b.push("nodes", serde_json::json!({"mesh": mesh}));
+//! b.push("scenes", serde_json::json!({"nodes": [node]}));
+//! b.json_mut().insert("scene".into(), 0.into());
+//! let bytes = b.to_bytes(std::path::Path::new("tri.glb")).unwrap();
+//! let glb = rig::io::glb::parse_glb(std::path::Path::new("tri.glb"), &bytes).unwrap();
+//! assert_eq!(glb.accessor_f32(pos).unwrap().1.len(), 9);
+//! ```
+use crate::error::FormatError;
+use crate::io::atomic::write_atomic;
+use serde_json::{json, Map, Value};
+use std::path::{Path, PathBuf};
+
+/// `glTF` magic.
+pub const GLB_MAGIC: u32 = 0x4654_6C67;
+/// Chunk type `JSON`.
+pub const CHUNK_JSON: u32 = 0x4E4F_534A;
+/// Chunk type `BIN\0`.
+pub const CHUNK_BIN: u32 = 0x004E_4942;
+
+/// glTF accessor component types.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ComponentType {
+    I8 = 5120,
+    U8 = 5121,
+    I16 = 5122,
+    U16 = 5123,
+    U32 = 5125,
+    F32 = 5126,
+}
+
+impl ComponentType {
+    /// Size in bytes.
+    pub fn size(self) -> usize {
+        match self {
+            ComponentType::I8 | ComponentType::U8 => 1,
+            ComponentType::I16 | ComponentType::U16 => 2,
+            ComponentType::U32 | ComponentType::F32 => 4,
+        }
+    }
+    /// From the glTF code.
+    pub fn from_code(code: u64) -> Option<Self> {
+        Some(match code {
+            5120 => ComponentType::I8,
+            5121 => ComponentType::U8,
+            5122 => ComponentType::I16,
+            5123 => ComponentType::U16,
+            5125 => ComponentType::U32,
+            5126 => ComponentType::F32,
+            _ => return None,
+        })
+    }
+}
+
+/// glTF accessor element types.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AccessorType {
+    Scalar,
+    Vec2,
+    Vec3,
+    Vec4,
+    Mat4,
+}
+
+impl AccessorType {
+    /// Components per element.
+    pub fn components(self) -> usize {
+        match self {
+            AccessorType::Scalar => 1,
+            AccessorType::Vec2 => 2,
+            AccessorType::Vec3 => 3,
+            AccessorType::Vec4 => 4,
+            AccessorType::Mat4 => 16,
+        }
+    }
+    /// The glTF name (`SCALAR`, `VEC3`, ...).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AccessorType::Scalar => "SCALAR",
+            AccessorType::Vec2 => "VEC2",
+            AccessorType::Vec3 => "VEC3",
+            AccessorType::Vec4 => "VEC4",
+            AccessorType::Mat4 => "MAT4",
+        }
+    }
+    /// From the glTF name (`MAT2`/`MAT3` are not supported).
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "SCALAR" => AccessorType::Scalar,
+            "VEC2" => AccessorType::Vec2,
+            "VEC3" => AccessorType::Vec3,
+            "VEC4" => AccessorType::Vec4,
+            "MAT4" => AccessorType::Mat4,
+            _ => return None,
+        })
+    }
+}
+
+/// Buffer view targets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Target {
+    /// Vertex attributes (34962).
+    ArrayBuffer = 34962,
+    /// Triangle indices (34963).
+    ElementArrayBuffer = 34963,
+}
+
+/// Builds a GLB: a JSON document (`asset` filled in) and one binary buffer.
+#[derive(Clone, Debug)]
+pub struct GlbBuilder {
+    json: Map<String, Value>,
+    bin: Vec<u8>,
+    /// First accessor that received a non-finite float, if any (reported by `to_bytes`).
+    nonfinite: Option<usize>,
+}
+
+impl Default for GlbBuilder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl GlbBuilder {
+    /// An empty document with `asset.version = "2.0"` and `asset.generator = "helperbones X.Y.Z"`.
+    pub fn new() -> Self {
+        let mut json = Map::new();
+        json.insert(
+            "asset".into(),
+            json!({"version": "2.0", "generator": format!("helperbones {}", crate::TOOL_VERSION)}),
+        );
+        GlbBuilder { json, bin: Vec::new(), nonfinite: None }
+    }
+
+    /// The root JSON object, to add `scene`, `extras`, `extensionsUsed`, ... directly.
+    pub fn json_mut(&mut self) -> &mut Map<String, Value> {
+        &mut self.json
+    }
+
+    /// The root JSON object.
+    pub fn json(&self) -> &Map<String, Value> {
+        &self.json
+    }
+
+    /// Appends `item` to the top-level array `key` (`nodes`, `meshes`, `skins`, `animations`,
+    /// ...), creating it if needed, and returns its index.
+    pub fn push(&mut self, key: &str, item: Value) -> usize {
+        let arr = self.json.entry(key.to_string()).or_insert_with(|| Value::Array(Vec::new()));
+        if !arr.is_array() {
+            *arr = Value::Array(Vec::new());
+        }
+        let arr = arr.as_array_mut().expect("just made an array");
+        arr.push(item);
+        arr.len() - 1
+    }
+
+    /// Mutable access to element `index` of the top-level array `key`, if present.
+    pub fn item_mut(&mut self, key: &str, index: usize) -> Option<&mut Value> {
+        self.json.get_mut(key)?.as_array_mut()?.get_mut(index)
+    }
+
+    /// Appends raw bytes as a buffer view starting at a 4-byte aligned offset; returns the
+    /// buffer view index.
+    pub fn push_view(&mut self, bytes: &[u8], target: Option<Target>) -> usize {
+        while self.bin.len() % 4 != 0 {
+            self.bin.push(0);
+        }
+        let offset = self.bin.len();
+        self.bin.extend_from_slice(bytes);
+        let mut view = json!({"buffer": 0, "byteOffset": offset, "byteLength": bytes.len()});
+        if let Some(t) = target {
+            view["target"] = (t as u32).into();
+        }
+        self.push("bufferViews", view)
+    }
+
+    fn push_accessor(
+        &mut self,
+        bytes: &[u8],
+        component: ComponentType,
+        ty: AccessorType,
+        count: usize,
+        target: Option<Target>,
+        normalized: bool,
+        min_max: Option<(Vec<Value>, Vec<Value>)>,
+    ) -> usize {
+        let view = self.push_view(bytes, target);
+        let mut acc = json!({"bufferView": view, "componentType": component as u32, "count": count, "type": ty.as_str()});
+        if normalized {
+            acc["normalized"] = true.into();
+        }
+        if let Some((lo, hi)) = min_max {
+            acc["min"] = Value::Array(lo);
+            acc["max"] = Value::Array(hi);
+        }
+        self.push("accessors", acc)
+    }
+
+    /// Pushes float data (`data.len()` a multiple of the type's components) as an accessor in
+    /// its own buffer view; `min_max` adds per-component `min`/`max` (required for `POSITION`
+    /// and animation inputs). Returns the accessor index. A non-finite value makes
+    /// [`GlbBuilder::to_bytes`] fail.
+    pub fn push_f32(
+        &mut self,
+        data: &[f32],
+        ty: AccessorType,
+        target: Option<Target>,
+        min_max: bool,
+    ) -> usize {
+        let n = ty.components();
+        assert_eq!(
+            data.len() % n,
+            0,
+            "push_f32: {} values do not make whole {} elements",
+            data.len(),
+            ty.as_str()
+        );
+        let next_index =
+            self.json.get("accessors").and_then(|a| a.as_array()).map_or(0, |a| a.len());
+        if self.nonfinite.is_none() && data.iter().any(|x| !x.is_finite()) {
+            self.nonfinite = Some(next_index);
+        }
+        let mm = min_max.then(|| {
+            let mut lo = vec![f32::INFINITY; n];
+            let mut hi = vec![f32::NEG_INFINITY; n];
+            for e in data.chunks_exact(n) {
+                for c in 0..n {
+                    lo[c] = lo[c].min(e[c]);
+                    hi[c] = hi[c].max(e[c]);
+                }
+            }
+            let v = |x: Vec<f32>| {
+                x.into_iter().map(|f| json!(if f.is_finite() { f as f64 } else { 0.0 })).collect()
+            };
+            (v(lo), v(hi))
+        });
+        self.push_accessor(
+            bytemuck::cast_slice(data),
+            ComponentType::F32,
+            ty,
+            data.len() / n,
+            target,
+            false,
+            mm,
+        )
+    }
+
+    /// Pushes column-major 4x4 matrices (e.g. `inverseBindMatrices`); returns the accessor index.
+    pub fn push_mat4(&mut self, mats: &[[f32; 16]]) -> usize {
+        let flat: Vec<f32> = mats.iter().flatten().copied().collect();
+        self.push_f32(&flat, AccessorType::Mat4, None, false)
+    }
+
+    /// Pushes u16 data (indices, `JOINTS_0`, normalized weights); returns the accessor index.
+    pub fn push_u16(
+        &mut self,
+        data: &[u16],
+        ty: AccessorType,
+        target: Option<Target>,
+        normalized: bool,
+    ) -> usize {
+        self.push_int(
+            bytemuck::cast_slice(data),
+            data.iter().map(|&x| x as u64),
+            ComponentType::U16,
+            ty,
+            target,
+            normalized,
+        )
+    }
+
+    /// Pushes u8 data; returns the accessor index.
+    pub fn push_u8(
+        &mut self,
+        data: &[u8],
+        ty: AccessorType,
+        target: Option<Target>,
+        normalized: bool,
+    ) -> usize {
+        self.push_int(
+            data,
+            data.iter().map(|&x| x as u64),
+            ComponentType::U8,
+            ty,
+            target,
+            normalized,
+        )
+    }
+
+    /// Pushes u32 data (indices of large meshes); returns the accessor index.
+    pub fn push_u32(&mut self, data: &[u32], ty: AccessorType, target: Option<Target>) -> usize {
+        self.push_int(
+            bytemuck::cast_slice(data),
+            data.iter().map(|&x| x as u64),
+            ComponentType::U32,
+            ty,
+            target,
+            false,
+        )
+    }
+
+    fn push_int(
+        &mut self,
+        bytes: &[u8],
+        values: impl Iterator<Item = u64>,
+        component: ComponentType,
+        ty: AccessorType,
+        target: Option<Target>,
+        normalized: bool,
+    ) -> usize {
+        let n = ty.components();
+        let len = bytes.len() / component.size();
+        assert_eq!(len % n, 0, "push: {len} values do not make whole {} elements", ty.as_str());
+        // min/max on integer accessors are optional except for indices, where viewers like them.
+        let mm = (target == Some(Target::ElementArrayBuffer) && len > 0).then(|| {
+            let (mut lo, mut hi) = (u64::MAX, 0u64);
+            for v in values {
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+            (vec![json!(lo)], vec![json!(hi)])
+        });
+        self.push_accessor(bytes, component, ty, len / n, target, normalized, mm)
+    }
+
+    /// The binary buffer so far.
+    pub fn bin(&self) -> &[u8] {
+        &self.bin
+    }
+
+    /// Serialises the GLB (header, JSON chunk padded with spaces, BIN chunk padded with zeros).
+    /// `path` only names the file in errors.
+    pub fn to_bytes(&self, path: &Path) -> Result<Vec<u8>, FormatError> {
+        if let Some(a) = self.nonfinite {
+            return Err(FormatError::field(path, format!("accessors[{a}]"), "value is not finite"));
+        }
+        let mut json = self.json.clone();
+        let mut bin = self.bin.clone();
+        while bin.len() % 4 != 0 {
+            bin.push(0);
+        }
+        if !bin.is_empty() {
+            json.insert("buffers".into(), json!([{"byteLength": bin.len()}]));
+        }
+        let mut text = serde_json::to_vec(&Value::Object(json))
+            .map_err(|e| FormatError::field(path, "json", e.to_string()))?;
+        while text.len() % 4 != 0 {
+            text.push(b' ');
+        }
+        let total = 12 + 8 + text.len() + if bin.is_empty() { 0 } else { 8 + bin.len() };
+        let total32 = u32::try_from(total).map_err(|_| {
+            FormatError::field(
+                path,
+                "length",
+                format!("{total} bytes exceed the GLB limit of 4 GiB"),
+            )
+        })?;
+        let mut out = Vec::with_capacity(total);
+        out.extend_from_slice(&GLB_MAGIC.to_le_bytes());
+        out.extend_from_slice(&2u32.to_le_bytes());
+        out.extend_from_slice(&total32.to_le_bytes());
+        out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+        out.extend_from_slice(&CHUNK_JSON.to_le_bytes());
+        out.extend_from_slice(&text);
+        if !bin.is_empty() {
+            out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+            out.extend_from_slice(&CHUNK_BIN.to_le_bytes());
+            out.extend_from_slice(&bin);
+        }
+        Ok(out)
+    }
+
+    /// Writes the GLB to `path` atomically.
+    pub fn write(&self, path: &Path) -> Result<(), FormatError> {
+        let bytes = self.to_bytes(path)?;
+        write_atomic(path, &bytes)
+    }
+}
+
+/// A parsed GLB: the JSON document and the BIN chunk (empty when absent).
+#[derive(Clone, Debug)]
+pub struct Glb {
+    /// The file, for error messages.
+    pub path: PathBuf,
+    pub json: Value,
+    pub bin: Vec<u8>,
+}
+
+fn u32_at(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+/// Parses and checks a GLB: magic, version 2, total length, JSON chunk first, optional BIN
+/// chunk, every chunk inside the file, `buffers[0].byteLength` within the BIN chunk.
+pub fn parse_glb(path: &Path, bytes: &[u8]) -> Result<Glb, FormatError> {
+    let err = |field: &str, msg: String| FormatError::field(path, field, msg);
+    if bytes.len() < 20 {
+        return Err(err("header", format!("{} bytes is too short for a GLB", bytes.len())));
+    }
+    if u32_at(bytes, 0) != GLB_MAGIC {
+        return Err(err("header.magic", "not a GLB file (magic is not \"glTF\")".into()));
+    }
+    let version = u32_at(bytes, 4);
+    if version != 2 {
+        return Err(err("header.version", format!("version {version}, expected 2")));
+    }
+    let length = u32_at(bytes, 8) as usize;
+    if length != bytes.len() {
+        return Err(err(
+            "header.length",
+            format!("header says {length} bytes, file has {} (truncated?)", bytes.len()),
+        ));
+    }
+    let mut at = 12;
+    let mut json = None;
+    let mut bin = Vec::new();
+    let mut chunk = 0;
+    while at < length {
+        if at + 8 > length {
+            return Err(err(
+                &format!("chunk {chunk}"),
+                "chunk header runs past the end of the file".into(),
+            ));
+        }
+        let len = u32_at(bytes, at) as usize;
+        let ty = u32_at(bytes, at + 4);
+        let start = at + 8;
+        let end = start.checked_add(len).filter(|&e| e <= length).ok_or_else(|| {
+            err(
+                &format!("chunk {chunk}"),
+                format!("chunk of {len} bytes runs past the end of the file"),
+            )
+        })?;
+        let data = &bytes[start..end];
+        match (chunk, ty) {
+            (0, CHUNK_JSON) => {
+                let v: Value =
+                    serde_json::from_slice(data).map_err(|e| err("json", e.to_string()))?;
+                if !v.is_object() {
+                    return Err(err("json", "the JSON chunk is not an object".into()));
+                }
+                json = Some(v);
+            }
+            (0, _) => return Err(err("chunk 0", "the first chunk must be JSON".into())),
+            (1, CHUNK_BIN) => bin = data.to_vec(),
+            _ => {} // unknown chunks are ignored, as the spec says
+        }
+        at = end;
+        chunk += 1;
+    }
+    let json = json.ok_or_else(|| err("chunk 0", "no JSON chunk".into()))?;
+    if let Some(buf) = json.get("buffers").and_then(|b| b.get(0)) {
+        if buf.get("uri").is_none() {
+            let n = buf
+                .get("byteLength")
+                .and_then(Value::as_u64)
+                .ok_or_else(|| err("buffers[0].byteLength", "missing".into()))?
+                as usize;
+            if n > bin.len() {
+                return Err(err(
+                    "buffers[0].byteLength",
+                    format!("{n} bytes, but the BIN chunk has {}", bin.len()),
+                ));
+            }
+        }
+    }
+    Ok(Glb { path: path.to_path_buf(), json, bin })
+}
+
+/// Reads and parses the GLB at `path`.
+pub fn read_glb(path: &Path) -> Result<Glb, FormatError> {
+    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    parse_glb(path, &bytes)
+}
+
+impl Glb {
+    fn err(&self, field: String, msg: impl Into<String>) -> FormatError {
+        FormatError::field(&self.path, field, msg)
+    }
+
+    /// Element `index` of the top-level array `key`.
+    pub fn item(&self, key: &str, index: usize) -> Result<&Value, FormatError> {
+        self.json
+            .get(key)
+            .and_then(|a| a.get(index))
+            .ok_or_else(|| self.err(format!("{key}[{index}]"), "missing"))
+    }
+
+    /// Raw component bytes of accessor `index`: its type, component type, normalized flag, count
+    /// and the `count * components` values' bytes, packed (byteStride removed). Sparse
+    /// accessors and buffers outside the BIN chunk are errors.
+    pub fn accessor_bytes(
+        &self,
+        index: usize,
+    ) -> Result<(AccessorType, ComponentType, bool, usize, Vec<u8>), FormatError> {
+        let f = |s: &str| format!("accessors[{index}].{s}");
+        let acc = self.item("accessors", index)?;
+        let ty_s = acc
+            .get("type")
+            .and_then(Value::as_str)
+            .ok_or_else(|| self.err(f("type"), "missing"))?;
+        let ty = AccessorType::parse(ty_s)
+            .ok_or_else(|| self.err(f("type"), format!("unsupported type {ty_s}")))?;
+        let code = acc
+            .get("componentType")
+            .and_then(Value::as_u64)
+            .ok_or_else(|| self.err(f("componentType"), "missing"))?;
+        let ct = ComponentType::from_code(code)
+            .ok_or_else(|| self.err(f("componentType"), format!("unknown code {code}")))?;
+        let count = acc
+            .get("count")
+            .and_then(Value::as_u64)
+            .ok_or_else(|| self.err(f("count"), "missing"))? as usize;
+        let normalized = acc.get("normalized").and_then(Value::as_bool).unwrap_or(false);
+        if acc.get("sparse").is_some() {
+            return Err(self.err(f("sparse"), "sparse accessors are not supported"));
+        }
+        let elem = ty.components() * ct.size();
+        let total = count.checked_mul(elem).ok_or_else(|| self.err(f("count"), "too large"))?;
+        let Some(view_i) = acc.get("bufferView").and_then(Value::as_u64) else {
+            return Ok((ty, ct, normalized, count, vec![0; total]));
+        };
+        let view = self.item("bufferViews", view_i as usize)?;
+        let vf = |s: &str| format!("bufferViews[{view_i}].{s}");
+        let buffer = view.get("buffer").and_then(Value::as_u64).unwrap_or(0);
+        let has_uri = self
+            .json
+            .get("buffers")
+            .and_then(|b| b.get(buffer as usize))
+            .and_then(|b| b.get("uri"))
+            .is_some();
+        if buffer != 0 || has_uri {
+            return Err(
+                self.err(vf("buffer"), "only the GLB's own BIN chunk (buffer 0) is supported")
+            );
+        }
+        let v_off = view.get("byteOffset").and_then(Value::as_u64).unwrap_or(0) as usize;
+        let v_len = view
+            .get("byteLength")
+            .and_then(Value::as_u64)
+            .ok_or_else(|| self.err(vf("byteLength"), "missing"))? as usize;
+        if v_off.checked_add(v_len).is_none_or(|e| e > self.bin.len()) {
+            return Err(self.err(
+                vf("byteLength"),
+                format!(
+                    "view [{v_off}, +{v_len}) runs past the BIN chunk ({} bytes)",
+                    self.bin.len()
+                ),
+            ));
+        }
+        let a_off = acc.get("byteOffset").and_then(Value::as_u64).unwrap_or(0) as usize;
+        let stride = view.get("byteStride").and_then(Value::as_u64).map_or(elem, |s| s as usize);
+        if stride < elem {
+            return Err(self.err(
+                vf("byteStride"),
+                format!("stride {stride} is smaller than the element ({elem} bytes)"),
+            ));
+        }
+        if count > 0 {
+            let need = a_off + stride * (count - 1) + elem;
+            if need > v_len {
+                return Err(self.err(
+                    f("count"),
+                    format!("{count} elements need {need} bytes, the buffer view has {v_len}"),
+                ));
+            }
+        }
+        let base = &self.bin[v_off..v_off + v_len];
+        let mut out = Vec::with_capacity(total);
+        for e in 0..count {
+            let s = a_off + e * stride;
+            out.extend_from_slice(&base[s..s + elem]);
+        }
+        Ok((ty, ct, normalized, count, out))
+    }
+
+    /// Accessor `index` as floats: FLOAT as is, normalized integers mapped to [0, 1] / [-1, 1],
+    /// other integers converted. Returns the type and `count * components` values; a non-finite
+    /// value is an error.
+    pub fn accessor_f32(&self, index: usize) -> Result<(AccessorType, Vec<f32>), FormatError> {
+        let (ty, ct, normalized, _count, bytes) = self.accessor_bytes(index)?;
+        let out: Vec<f32> =
+            match ct {
+                ComponentType::F32 => bytes
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+                ComponentType::U8 => bytes
+                    .iter()
+                    .map(|&x| if normalized { x as f32 / 255.0 } else { x as f32 })
+                    .collect(),
+                ComponentType::I8 => bytes
+                    .iter()
+                    .map(|&x| {
+                        if normalized {
+                            (x as i8 as f32 / 127.0).max(-1.0)
+                        } else {
+                            x as i8 as f32
+                        }
+                    })
+                    .collect(),
+                ComponentType::U16 => bytes
+                    .chunks_exact(2)
+                    .map(|c| {
+                        let x = u16::from_le_bytes([c[0], c[1]]);
+                        if normalized {
+                            x as f32 / 65535.0
+                        } else {
+                            x as f32
+                        }
+                    })
+                    .collect(),
+                ComponentType::I16 => bytes
+                    .chunks_exact(2)
+                    .map(|c| {
+                        let x = i16::from_le_bytes([c[0], c[1]]);
+                        if normalized {
+                            (x as f32 / 32767.0).max(-1.0)
+                        } else {
+                            x as f32
+                        }
+                    })
+                    .collect(),
+                ComponentType::U32 => bytes
+                    .chunks_exact(4)
+                    .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f32)
+                    .collect(),
+            };
+        if let Some(p) = out.iter().position(|x| !x.is_finite()) {
+            return Err(self.err(format!("accessors[{index}]"), format!("value {p} is not finite")));
+        }
+        Ok((ty, out))
+    }
+
+    /// Accessor `index` of unsigned integers (U8, U16, U32) as u32. Returns the type and values.
+    pub fn accessor_u32(&self, index: usize) -> Result<(AccessorType, Vec<u32>), FormatError> {
+        let (ty, ct, _n, _count, bytes) = self.accessor_bytes(index)?;
+        let out = match ct {
+            ComponentType::U8 => bytes.iter().map(|&x| x as u32).collect(),
+            ComponentType::U16 => {
+                bytes.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]]) as u32).collect()
+            }
+            ComponentType::U32 => bytes
+                .chunks_exact(4)
+                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            other => {
+                return Err(self.err(
+                    format!("accessors[{index}].componentType"),
+                    format!("{other:?} is not an unsigned integer type"),
+                ))
+            }
+        };
+        Ok((ty, out))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn triangle() -> (GlbBuilder, usize, usize, usize) {
+        let mut b = GlbBuilder::new();
+        let pos = b.push_f32(
+            &[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.5],
+            AccessorType::Vec3,
+            Some(Target::ArrayBuffer),
+            true,
+        );
+        let j = b.push_u8(
+            &[0, 1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0],
+            AccessorType::Vec4,
+            Some(Target::ArrayBuffer),
+            false,
+        );
+        let idx =
+            b.push_u16(&[0, 1, 2], AccessorType::Scalar, Some(Target::ElementArrayBuffer), false);
+        let m = b.push_mat4(&[[
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, -1.0, 0.0, 1.0,
+        ]]);
+        let mesh = b.push("meshes", json!({"primitives": [{"attributes": {"POSITION": pos, "JOINTS_0": j}, "indices": idx}]}));
+        let node = b.push("nodes", json!({"mesh": mesh}));
+        b.push("scenes", json!({"nodes": [node]}));
+        b.json_mut().insert("scene".into(), 0.into());
+        b.json_mut().insert("extras".into(), json!({"x": 0.1}));
+        (b, pos, idx, m)
+    }
+
+    #[test]
+    fn builds_and_parses_back() {
+        let (b, pos, idx, m) = triangle();
+        let p = Path::new("t.glb");
+        let bytes = b.to_bytes(p).unwrap();
+        assert_eq!(bytes.len() % 4, 0);
+        let g = parse_glb(p, &bytes).unwrap();
+        for v in g.json["bufferViews"].as_array().unwrap() {
+            assert_eq!(v["byteOffset"].as_u64().unwrap() % 4, 0);
+        }
+        assert_eq!(g.json["accessors"][pos]["max"], json!([1.0, 1.0, 0.5]));
+        assert_eq!(
+            g.accessor_f32(pos).unwrap().1,
+            vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.5]
+        );
+        assert_eq!(g.accessor_u32(idx).unwrap().1, vec![0, 1, 2]);
+        assert_eq!(g.accessor_f32(m).unwrap().1[13], -1.0);
+        assert_eq!(g.json["extras"]["x"], json!(0.1));
+        // The gltf crate accepts it too.
+        let doc = gltf::Gltf::from_slice(&bytes).unwrap();
+        assert_eq!(doc.meshes().count(), 1);
+    }
+
+    #[test]
+    fn broken_files_are_errors() {
+        let (b, ..) = triangle();
+        let p = Path::new("t.glb");
+        let bytes = b.to_bytes(p).unwrap();
+        let msg = |r: Result<Glb, FormatError>| r.unwrap_err().to_string();
+        assert!(msg(parse_glb(p, &bytes[..bytes.len() - 4])).contains("header.length"));
+        let mut bad = bytes.clone();
+        bad[0] = b'x';
+        assert!(msg(parse_glb(p, &bad)).contains("magic"));
+        let mut bad = bytes.clone();
+        bad[12] = 0xff; // JSON chunk length runs past the end
+        bad[13] = 0xff;
+        assert!(msg(parse_glb(p, &bad)).contains("chunk 0"));
+        let mut nb = triangle().0;
+        nb.push_f32(&[f32::NAN], AccessorType::Scalar, None, true);
+        assert!(nb.to_bytes(p).unwrap_err().to_string().contains("accessors[4]"));
+        // An accessor that claims more elements than its view holds.
+        let mut g = parse_glb(p, &bytes).unwrap();
+        g.json["accessors"][0]["count"] = 100.into();
+        assert!(g.accessor_f32(0).unwrap_err().to_string().contains("accessors[0].count"));
+    }
+}
