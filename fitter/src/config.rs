@@ -1,0 +1,114 @@
+//! Fit configurations: plain structs with `Default`, every field documented with its default.
+use crate::FitError;
+use serde::{Deserialize, Serialize};
+
+/// The per-vertex weight solve.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WeightConfig {
+    /// `K`: at most this many non-zero weights per vertex (engines take 4). Default 4.
+    pub influences: usize,
+    /// Laplacian smoothness: adds `smoothness * tr(G_i) / B * |w_i - mean of the 1-ring's
+    /// previous weights|^2` to vertex `i`'s least squares (`G_i` its Gram matrix over `B` bones),
+    /// a Jacobi form of Dem Bones' `weightsSmooth` (whose default is 1e-4). 0 turns it off, which
+    /// minimises the reconstruction error exactly. Default 0.
+    pub smoothness: f64,
+}
+
+impl Default for WeightConfig {
+    fn default() -> Self {
+        WeightConfig { influences: 4, smoothness: 0.0 }
+    }
+}
+
+impl WeightConfig {
+    pub fn validate(&self) -> Result<(), FitError> {
+        if self.influences == 0 {
+            return Err(FitError::ZeroInfluences(0));
+        }
+        if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
+            return Err(FitError::Config(format!("weights.smoothness must be finite and >= 0, found {}", self.smoothness)));
+        }
+        Ok(())
+    }
+}
+
+/// Extended SSDR with helper bones ([`crate::fit_helpers`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FitConfig {
+    /// `H`: helper bones to insert. Default 4.
+    pub helpers: usize,
+    /// Cap on the alternations (transforms, then weights) after each insertion and in the
+    /// final stage. Default 20.
+    pub iterations: usize,
+    /// A stage stops when the relative RMSE improvement of an iteration falls below this.
+    /// Default 1e-3.
+    pub tolerance: f64,
+    /// Gauss-Seidel sweeps over the helpers per transform update. Default 5.
+    pub transform_sweeps: usize,
+    /// Seed-region size for meshes without triangles: the worst vertex and its nearest
+    /// neighbours (with triangles the 1-ring is used). Default 6.
+    pub seed_neighbours: usize,
+    /// The weight solve (its `influences` is the CLI's `--influences`).
+    pub weights: WeightConfig,
+}
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        FitConfig { helpers: 4, iterations: 20, tolerance: 1e-3, transform_sweeps: 5, seed_neighbours: 6, weights: WeightConfig::default() }
+    }
+}
+
+impl FitConfig {
+    pub fn validate(&self) -> Result<(), FitError> {
+        self.weights.validate()?;
+        if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
+            return Err(FitError::Config(format!("tolerance must be finite and >= 0, found {}", self.tolerance)));
+        }
+        if self.transform_sweeps == 0 {
+            return Err(FitError::Config("transform_sweeps must be at least 1".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Plain skinning decomposition ([`crate::decompose`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DecomposeConfig {
+    /// `B`: bones, all free. Default 10.
+    pub bones: usize,
+    /// Cap on the alternations (transforms, then weights). Default 30 (as Dem Bones' nIters).
+    pub iterations: usize,
+    /// Stop when the relative RMSE improvement of an iteration falls below this. Default 1e-5.
+    pub tolerance: f64,
+    /// Gauss-Seidel sweeps over the bones per transform update. Default 5.
+    pub transform_sweeps: usize,
+    /// Iterations of the rigid k-means initialisation per split. Default 8.
+    pub init_iterations: usize,
+    /// The weight solve.
+    pub weights: WeightConfig,
+}
+
+impl Default for DecomposeConfig {
+    fn default() -> Self {
+        DecomposeConfig { bones: 10, iterations: 30, tolerance: 1e-5, transform_sweeps: 5, init_iterations: 8, weights: WeightConfig::default() }
+    }
+}
+
+impl DecomposeConfig {
+    pub fn validate(&self) -> Result<(), FitError> {
+        self.weights.validate()?;
+        if self.bones == 0 {
+            return Err(FitError::ZeroBones);
+        }
+        if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
+            return Err(FitError::Config(format!("tolerance must be finite and >= 0, found {}", self.tolerance)));
+        }
+        if self.transform_sweeps == 0 {
+            return Err(FitError::Config("transform_sweeps must be at least 1".into()));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,130 @@
+//! Helper insertion (Mukai 2015): the vertex of largest error and its 1-ring form a seed
+//! region; a rigid transform per example is fitted to the region (Kabsch); the helper is bound
+//! there with its joint at the region's centroid, oriented as its parent joint, the parent being
+//! the primary joint that carries most of the region's weight.
+use crate::data::{FitData, Sample};
+use crate::kabsch::rigid_from_moments;
+use crate::transforms::T34;
+use nalgebra::{Isometry3, Translation3, Vector3};
+use rayon::prelude::*;
+use rig::SparseWeights;
+
+/// A helper about to be inserted.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Insertion {
+    /// The worst vertex.
+    pub vertex: usize,
+    /// The seed region (the vertex first), shape `(R,)`.
+    pub region: Vec<usize>,
+    /// Parent primary joint `p(h)`.
+    pub parent: usize,
+    /// Bind (rest) world transform `B_h`.
+    pub rest: Isometry3<f64>,
+    /// Initial rest-to-pose transform per fit example, shape `(K,)`.
+    pub transforms: Vec<T34>,
+}
+
+/// The seed region of vertex `v`: itself and its 1-ring, or (no triangles) its `neighbours`
+/// nearest vertices at rest.
+pub fn seed_region(u: &[Vector3<f64>], ring: &[Vec<u32>], v: usize, neighbours: usize) -> Vec<usize> {
+    let mut region = vec![v];
+    if !ring[v].is_empty() {
+        region.extend(ring[v].iter().map(|&x| x as usize));
+        return region;
+    }
+    let mut d: Vec<(f64, usize)> = (0..u.len()).filter(|&i| i != v).map(|i| ((u[i] - u[v]).norm_squared(), i)).collect();
+    d.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap_or(std::cmp::Ordering::Equal).then(a.1.cmp(&b.1)));
+    region.extend(d.iter().take(neighbours).map(|x| x.1));
+    region
+}
+
+/// Plans the insertion of one helper. `vertex_errors`: `(I,)` summed squared errors;
+/// `taken`: vertices of earlier seed regions, skipped when another vertex is left.
+pub fn plan_insertion<S: Sample>(
+    data: &FitData<'_, S>,
+    weights: &SparseWeights,
+    vertex_errors: &[f64],
+    ring: &[Vec<u32>],
+    neighbours: usize,
+    taken: &[bool],
+) -> Insertion {
+    let u = &data.bind.positions;
+    let iv = data.vertex_count();
+    let mut vertex = 0;
+    let mut worst = f64::NEG_INFINITY;
+    for pass in 0..2 {
+        for i in 0..iv {
+            if pass == 0 && taken[i] {
+                continue;
+            }
+            if vertex_errors[i] > worst {
+                worst = vertex_errors[i];
+                vertex = i;
+            }
+        }
+        if worst > f64::NEG_INFINITY {
+            break;
+        }
+    }
+    let region = seed_region(u, ring, vertex, neighbours);
+    // Parent: the primary joint with the largest weight over the region.
+    let skeleton = data.skeleton.expect("helper insertion needs a skeleton");
+    let jn = skeleton.joint_count();
+    let mut carry = vec![0.0; jn];
+    for &i in &region {
+        for (b, w) in weights.vertex(i) {
+            if (b as usize) < jn {
+                carry[b as usize] += w;
+            }
+        }
+    }
+    let centroid = region.iter().map(|&i| u[i]).sum::<Vector3<f64>>() / region.len() as f64;
+    let rest_world = skeleton.rest_world_transforms();
+    let mut parent = 0;
+    let mut best = 0.0;
+    for (j, &c) in carry.iter().enumerate() {
+        if c > best {
+            best = c;
+            parent = j;
+        }
+    }
+    if best == 0.0 {
+        // No primary weight in the region: the nearest joint.
+        let mut dmin = f64::INFINITY;
+        for (j, w) in rest_world.iter().enumerate() {
+            let d = (w.translation.vector - centroid).norm();
+            if d < dmin {
+                dmin = d;
+                parent = j;
+            }
+        }
+    }
+    let rest = Isometry3::from_parts(Translation3::from(centroid), rest_world[parent].rotation);
+    // One Kabsch fit per example.
+    let mut m = [0.0; 16];
+    for &i in &region {
+        let ut = [u[i].x, u[i].y, u[i].z, 1.0];
+        for p in 0..4 {
+            for q in 0..4 {
+                m[p * 4 + q] += ut[p] * ut[q];
+            }
+        }
+    }
+    let transforms: Vec<T34> = (0..data.example_count())
+        .into_par_iter()
+        .map(|k| {
+            let mut a = [0.0; 12];
+            for &i in &region {
+                let v = data.position(k, i);
+                let ut = [u[i].x, u[i].y, u[i].z, 1.0];
+                for r in 0..3 {
+                    for q in 0..4 {
+                        a[r * 4 + q] += v[r] * ut[q];
+                    }
+                }
+            }
+            rigid_from_moments(&a, &m).unwrap_or([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+        })
+        .collect();
+    Insertion { vertex, region, parent, rest, transforms }
+}

@@ -1,0 +1,123 @@
+//! Weighted Procrustes (Kabsch) with a determinant guard: proper rotations only.
+//!
+//! For pairs `(u_i, q_i)` with weights `a_i`, `min sum_i |a_i (R u_i + t) - q_i|^2` over rigid
+//! `(R, t)` is solved by `p = sum a^2 u / sum a^2`, `q = sum a q / sum a^2`,
+//! `Sigma = sum a q u^T - (sum a q) p^T`, `R = U diag(1, 1, det(U V^T)) V^T` for
+//! `Sigma = U S V^T`, `t = q - R p`. With `a_i = 1` it is the classic Kabsch fit. Everything
+//! needed is in two moment sums: `A = sum a q u~^T` (3x4) and `M = sum a^2 u~ u~^T` (4x4),
+//! `u~ = [u; 1]`, which is how the transform update uses it.
+use crate::transforms::T34;
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+/// The rotation `R` maximising `tr(R^T sigma)` with `det R = +1`.
+pub fn proper_rotation(sigma: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = sigma.svd(true, true);
+    let (u, vt) = match (svd.u, svd.v_t) {
+        (Some(u), Some(vt)) => (u, vt),
+        _ => return Matrix3::identity(),
+    };
+    let d = (u * vt).determinant();
+    let mut u2 = u;
+    if d < 0.0 {
+        // flip the direction of the smallest singular value (nalgebra sorts them descending)
+        let (mut imin, mut smin) = (0, f64::INFINITY);
+        for c in 0..3 {
+            if svd.singular_values[c] < smin {
+                smin = svd.singular_values[c];
+                imin = c;
+            }
+        }
+        for r in 0..3 {
+            u2[(r, imin)] = -u2[(r, imin)];
+        }
+    }
+    u2 * vt
+}
+
+/// The rigid fit from the moment sums `a` = `sum w q u~^T` (3x4, row-major) and
+/// `m` = `sum w^2 u~ u~^T` (4x4, row-major). `None` when `sum w^2` is (near) zero.
+pub fn rigid_from_moments(a: &[f64; 12], m: &[f64; 16]) -> Option<T34> {
+    let mass = m[15];
+    if !(mass > 1e-300) {
+        return None;
+    }
+    let p = Vector3::new(m[3], m[7], m[11]) / mass;
+    let a1 = Vector3::new(a[3], a[7], a[11]);
+    let q = a1 / mass;
+    let mut sigma = Matrix3::zeros();
+    for r in 0..3 {
+        for c in 0..3 {
+            sigma[(r, c)] = a[r * 4 + c] - a1[r] * p[c];
+        }
+    }
+    let rot = proper_rotation(&sigma);
+    let t = q - rot * p;
+    let mut out = [0.0; 12];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[r * 4 + c] = rot[(r, c)];
+        }
+        out[r * 4 + 3] = t[r];
+    }
+    if out.iter().all(|x| x.is_finite()) {
+        Some(out)
+    } else {
+        None
+    }
+}
+
+/// Weighted Kabsch fit of `targets ~ T * points` (weights `a_i` as in the module doc, `None`
+/// for all 1). Returns the identity for an empty set.
+pub fn fit_rigid(points: &[Vector3<f64>], targets: &[Vector3<f64>], weights: Option<&[f64]>) -> Isometry3<f64> {
+    let mut a = [0.0; 12];
+    let mut m = [0.0; 16];
+    for (i, (u, q)) in points.iter().zip(targets).enumerate() {
+        let w = weights.map(|w| w[i]).unwrap_or(1.0);
+        let ut = [u.x, u.y, u.z, 1.0];
+        for r in 0..3 {
+            for c in 0..4 {
+                a[r * 4 + c] += w * q[r] * ut[c];
+            }
+        }
+        for r in 0..4 {
+            for c in 0..4 {
+                m[r * 4 + c] += w * w * ut[r] * ut[c];
+            }
+        }
+    }
+    rigid_from_moments(&a, &m).map(|t| crate::transforms::from34(&t)).unwrap_or_else(Isometry3::identity)
+}
+
+/// Builds an isometry from a proper rotation matrix and a translation.
+pub fn isometry(rot: &Matrix3<f64>, t: &Vector3<f64>) -> Isometry3<f64> {
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*rot));
+    Isometry3::from_parts(Translation3::from(*t), q)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recovers_a_known_rigid_transform() {
+        let truth = Isometry3::new(Vector3::new(0.3, -1.0, 2.0), Vector3::new(0.4, -0.9, 1.3));
+        let pts: Vec<_> = (0..7).map(|i| Vector3::new((i as f64).sin(), (i as f64 * 1.7).cos(), i as f64 * 0.1)).collect();
+        let tg: Vec<_> = pts.iter().map(|p| truth.transform_vector(p) + truth.translation.vector).collect();
+        let fit = fit_rigid(&pts, &tg, None);
+        assert!((fit.to_homogeneous() - truth.to_homogeneous()).norm() < 1e-12);
+        let w: Vec<f64> = (0..7).map(|i| 0.2 + i as f64 * 0.1).collect();
+        let wt: Vec<_> = tg.iter().zip(&w).map(|(q, w)| q * *w).collect();
+        let fit = fit_rigid(&pts, &wt, Some(&w));
+        assert!((fit.to_homogeneous() - truth.to_homogeneous()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn reflection_is_never_returned() {
+        // targets are a mirror image: the best proper rotation still has det +1
+        let pts = [Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 1.0, 0.0), Vector3::new(0.0, 0.0, 1.0), Vector3::new(0.0, 0.0, 0.0)];
+        let tg: Vec<_> = pts.iter().map(|p| Vector3::new(-p.x, p.y, p.z)).collect();
+        let fit = fit_rigid(&pts, &tg, None);
+        let r = fit.rotation.to_rotation_matrix();
+        assert!((r.matrix().determinant() - 1.0).abs() < 1e-12);
+    }
+}

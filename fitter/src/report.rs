@@ -1,0 +1,108 @@
+//! Fit reports (the CLI's `report.json`) and the exact reconstruction error.
+use crate::data::{FitData, Sample};
+use crate::transforms::{to34, T34};
+use crate::weights::VERTEX_CHUNK;
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+use rig::SparseWeights;
+use serde::{Deserialize, Serialize};
+
+/// One iteration of a fit, as passed to the progress callback.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IterationReport {
+    /// 1-based count over the whole fit.
+    pub iteration: usize,
+    /// Helpers present during this iteration (plain decomposition: 0).
+    pub helpers: usize,
+    /// What the iteration did: `weights` (initial solve), `insert` (a helper was inserted and
+    /// the weights re-solved), `update` (transforms, then weights).
+    pub stage: String,
+    /// Training RMSE after the iteration (Gram form; see [`crate::weights`]).
+    pub rmse: f64,
+    /// Seconds since the start of the fit.
+    pub seconds: f64,
+}
+
+/// The summary of a fit, written as `report.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    /// Root of the mean over fit examples and vertices of the squared Euclidean vertex error
+    /// (Dem Bones' definition), computed exactly from the final rig.
+    pub rmse: f64,
+    /// Largest Euclidean vertex error over fit examples and vertices.
+    pub max_error: f64,
+    /// Iterations run (entries of `history`).
+    pub iterations: usize,
+    /// Wall seconds of the fit.
+    pub seconds: f64,
+    /// Skinning bones (`J + H`, or `B` in plain decomposition).
+    pub bones: usize,
+    /// Helper bones `H`.
+    pub helpers: usize,
+    /// `K`, influences per vertex.
+    pub influences: usize,
+    /// Fit examples.
+    pub examples: usize,
+    /// Vertices.
+    pub vertices: usize,
+    /// Mesh height (Y extent); `rmse / height` is the relative error.
+    pub height: f64,
+    /// Per-iteration history.
+    pub history: Vec<IterationReport>,
+}
+
+/// Exact reconstruction error of LBS with `weights` and transforms.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ErrorStats {
+    /// Root of the mean over examples and vertices of the squared error.
+    pub rmse: f64,
+    /// Largest vertex error.
+    pub max_error: f64,
+    /// `sum_k |v_ik - sum_j w_ij S_jk u_i|^2`, shape `(I,)`.
+    pub vertex_sq: Vec<f64>,
+}
+
+/// Exact error of `weights` with `transforms` `(K, B)` on the fit examples of `data`.
+pub fn measure<S: Sample>(data: &FitData<'_, S>, transforms: &[Isometry3<f64>], bones: usize, weights: &SparseWeights) -> ErrorStats {
+    let t: Vec<T34> = transforms.iter().map(to34).collect();
+    measure34(data, &t, bones, weights)
+}
+
+pub(crate) fn measure34<S: Sample>(data: &FitData<'_, S>, t: &[T34], bones: usize, weights: &SparseWeights) -> ErrorStats {
+    let iv = data.vertex_count();
+    let kn = data.example_count();
+    let kk = weights.influences;
+    let u = &data.bind.positions;
+    let mut sq = vec![0.0; iv];
+    let mut mx = vec![0.0f64; iv.div_ceil(VERTEX_CHUNK)];
+    sq.par_chunks_mut(VERTEX_CHUNK).zip(mx.par_iter_mut()).enumerate().for_each(|(c, (sq, mx))| {
+        let i0 = c * VERTEX_CHUNK;
+        for k in 0..kn {
+            let vals = data.example_values(k);
+            let tk = &t[k * bones..(k + 1) * bones];
+            for (li, e) in sq.iter_mut().enumerate() {
+                let i = i0 + li;
+                let v = crate::data::target(&vals[i * 3..i * 3 + 3], &u[i], data.absolute);
+                let mut p = [0.0; 3];
+                for s in 0..kk {
+                    let w = weights.weights[i * kk + s];
+                    if w == 0.0 {
+                        continue;
+                    }
+                    let m = &tk[weights.bones[i * kk + s] as usize];
+                    for r in 0..3 {
+                        p[r] += w * (m[r * 4] * u[i].x + m[r * 4 + 1] * u[i].y + m[r * 4 + 2] * u[i].z + m[r * 4 + 3]);
+                    }
+                }
+                let d2 = (v.x - p[0]).powi(2) + (v.y - p[1]).powi(2) + (v.z - p[2]).powi(2);
+                *e += d2;
+                if d2 > *mx {
+                    *mx = d2;
+                }
+            }
+        }
+    });
+    let total: f64 = sq.iter().sum();
+    let max_error = mx.iter().fold(0.0f64, |a, &b| a.max(b)).sqrt();
+    ErrorStats { rmse: (total / (iv as f64 * kn.max(1) as f64)).sqrt(), max_error, vertex_sq: sq }
+}

@@ -1,0 +1,207 @@
+//! The helper-bone fit driver (extended SSDR, Mukai 2015).
+//!
+//! 1. Weights over the primaries alone (their transforms are locked, so this is exact).
+//! 2. For each helper `h = 1..H`: insert it at the worst vertex ([`crate::insertion`]),
+//!    re-solve the weights, then alternate helper transforms ([`crate::transforms`]) and weights
+//!    ([`crate::weights`]) until the relative RMSE improvement of an iteration is below
+//!    `tolerance` or `iterations` is reached.
+//!
+//! Every step is a block minimisation (exact Procrustes per helper; per-vertex weights never
+//! worse than the previous ones), so the training RMSE does not rise; an iteration that would
+//! raise it through rounding is undone and ends the stage.
+use crate::config::FitConfig;
+use crate::data::{FitData, Sample};
+use crate::insertion::plan_insertion;
+use crate::report::{measure34, FitReport, IterationReport};
+use crate::transforms::{from34, to34, update_transforms, T34};
+use crate::weights::{WeightSolution, WeightSystem};
+use crate::FitError;
+use nalgebra::Isometry3;
+use rig::{HelperBone, Rig, SparseWeights};
+use std::time::Instant;
+
+/// The result of [`fit_helpers`].
+#[derive(Clone, Debug)]
+pub struct HelperFit {
+    /// Skeleton, bind mesh, helpers (parent joint and rest transform `B_h`) and weights over
+    /// `J + H` bones; `controllers` empty.
+    pub rig: Rig,
+    /// Fitted rest-to-pose transforms `S'_hk` of the helpers, shape `(K, H)`, row `k` for fit
+    /// example `examples[k]`.
+    pub helper_transforms: Vec<Isometry3<f64>>,
+    /// The fit examples (indices into the dataset), shape `(K,)`.
+    pub examples: Vec<usize>,
+    /// Summary and history.
+    pub report: FitReport,
+}
+
+impl HelperFit {
+    /// All bone transforms `(K, J + H)`: primaries from `data`, then the helpers.
+    pub fn bone_transforms<S: Sample>(&self, data: &FitData<'_, S>) -> Vec<Isometry3<f64>> {
+        let (jn, hn) = (data.joint_count(), self.rig.helpers.len());
+        let mut out = Vec::with_capacity(data.example_count() * (jn + hn));
+        for k in 0..data.example_count() {
+            out.extend_from_slice(data.primary_of(k));
+            out.extend_from_slice(&self.helper_transforms[k * hn..(k + 1) * hn]);
+        }
+        out
+    }
+}
+
+/// Checks the inputs shared by both fits.
+pub(crate) fn check_common<S: Sample>(data: &FitData<'_, S>, influences: usize) -> Result<(), FitError> {
+    if influences == 0 {
+        return Err(FitError::ZeroInfluences(influences));
+    }
+    if data.example_count() < 2 {
+        return Err(FitError::TooFewExamples { what: "fit", needed: 2, found: data.example_count() });
+    }
+    if data.vertex_count() == 0 {
+        return Err(FitError::NoVertex);
+    }
+    Ok(())
+}
+
+/// Fits `cfg.helpers` helper bones and the weights of every bone to the fit examples of `data`.
+/// `progress` is called after every iteration.
+pub fn fit_helpers<S: Sample>(data: &FitData<'_, S>, cfg: &FitConfig, progress: &mut dyn FnMut(&IterationReport)) -> Result<HelperFit, FitError> {
+    let start = Instant::now();
+    cfg.validate()?;
+    check_common(data, cfg.weights.influences)?;
+    let skeleton = data.skeleton.ok_or(FitError::NoJoint)?;
+    if skeleton.joint_count() == 0 {
+        return Err(FitError::NoJoint);
+    }
+    if skeleton.dof_count() == 0 {
+        return Err(FitError::NoDof);
+    }
+    let iv = data.vertex_count();
+    if cfg.helpers > iv {
+        return Err(FitError::TooManyHelpers { helpers: cfg.helpers, vertices: iv });
+    }
+    let kn = data.example_count();
+    let jn = skeleton.joint_count();
+    if data.primary.len() != kn * jn {
+        return Err(FitError::Shape { what: "primary transforms (examples x joints)".into(), expected: kn * jn, found: data.primary.len() });
+    }
+    let ring = data.bind.one_ring();
+    let smooth_ring = if cfg.weights.smoothness > 0.0 { Some(ring.as_slice()) } else { None };
+
+    let mut bones = jn;
+    let mut t: Vec<T34> = data.primary.iter().map(to34).collect();
+    let mut sys = WeightSystem::new(iv, bones);
+    let cols: Vec<usize> = (0..bones).collect();
+    sys.update_rhs(data, &t, &cols, true);
+    sys.update_moments(&t, kn);
+    let mut sol = sys.solve(data, &cfg.weights, None, smooth_ring);
+    check_finite(&sol)?;
+    let mut history = Vec::new();
+    let mut push = |history: &mut Vec<IterationReport>, helpers: usize, stage: &str, rmse: f64| {
+        let r = IterationReport { iteration: history.len() + 1, helpers, stage: stage.into(), rmse, seconds: start.elapsed().as_secs_f64() };
+        progress(&r);
+        history.push(r);
+    };
+    push(&mut history, 0, "weights", sol.rmse);
+
+    let mut helpers: Vec<HelperBone> = Vec::new();
+    let mut taken = vec![false; iv];
+    for h in 0..cfg.helpers {
+        let ins = plan_insertion(data, &sol.weights, &sol.vertex_errors, &ring, cfg.seed_neighbours, &taken);
+        for &i in &ins.region {
+            taken[i] = true;
+        }
+        helpers.push(HelperBone { name: format!("helper{}", h + 1), parent: ins.parent, rest: ins.rest });
+        // Widen the transform table by one column.
+        let nb = bones + 1;
+        let mut t2 = Vec::with_capacity(kn * nb);
+        for k in 0..kn {
+            t2.extend_from_slice(&t[k * bones..(k + 1) * bones]);
+            t2.push(ins.transforms[k]);
+        }
+        t = t2;
+        bones = nb;
+        sys.grow(bones);
+        sys.update_rhs(data, &t, &[bones - 1], false);
+        sys.update_moments(&t, kn);
+        let prev = sol.weights.clone();
+        let new = sys.solve(data, &cfg.weights, Some(&prev), smooth_ring);
+        check_finite(&new)?;
+        let before = sol.rmse;
+        sol = if new.rmse <= before { new } else { keep(sol) };
+        push(&mut history, h + 1, "insert", sol.rmse);
+
+        let free: Vec<bool> = (0..bones).map(|j| j >= jn).collect();
+        let helper_cols: Vec<usize> = (jn..bones).collect();
+        for _ in 0..cfg.iterations {
+            let t_old = t.clone();
+            update_transforms(data, &sol.weights, &mut t, bones, &free, cfg.transform_sweeps);
+            sys.update_rhs(data, &t, &helper_cols, false);
+            sys.update_moments(&t, kn);
+            let new = sys.solve(data, &cfg.weights, Some(&sol.weights), smooth_ring);
+            check_finite(&new)?;
+            let before = sol.rmse;
+            if new.rmse > before {
+                // Rounding only: undo and end the stage.
+                t = t_old;
+                sys.update_rhs(data, &t, &helper_cols, false);
+                sys.update_moments(&t, kn);
+                break;
+            }
+            sol = new;
+            push(&mut history, h + 1, "update", sol.rmse);
+            if before <= 0.0 || (before - sol.rmse) / before < cfg.tolerance {
+                break;
+            }
+        }
+    }
+
+    let exact = measure34(data, &t, bones, &sol.weights);
+    let hn = helpers.len();
+    let mut helper_transforms = Vec::with_capacity(kn * hn);
+    for k in 0..kn {
+        for h in 0..hn {
+            helper_transforms.push(from34(&t[k * bones + jn + h]));
+        }
+    }
+    let rig = Rig { skeleton: skeleton.clone(), bind: data.bind.clone(), helpers, weights: sol.weights, controllers: Vec::new() };
+    let report = FitReport {
+        rmse: exact.rmse,
+        max_error: exact.max_error,
+        iterations: history.len(),
+        seconds: start.elapsed().as_secs_f64(),
+        bones,
+        helpers: hn,
+        influences: cfg.weights.influences,
+        examples: kn,
+        vertices: iv,
+        height: data.height(),
+        history,
+    };
+    Ok(HelperFit { rig, helper_transforms, examples: data.examples.clone(), report })
+}
+
+fn keep(sol: WeightSolution) -> WeightSolution {
+    sol
+}
+
+pub(crate) fn check_finite(sol: &WeightSolution) -> Result<(), FitError> {
+    if let Some(i) = sol.weights.weights.iter().position(|w| !w.is_finite()) {
+        return Err(FitError::Diverged(format!("weights of vertex {}", i / sol.weights.influences)));
+    }
+    if !sol.rmse.is_finite() {
+        return Err(FitError::Diverged("rmse".into()));
+    }
+    Ok(())
+}
+
+/// Converts weights over `B` bones to a dense `(I, B)` table (tests, diagnostics).
+pub fn dense_weights(w: &SparseWeights, bones: usize) -> Vec<f64> {
+    let iv = w.vertex_count();
+    let mut out = vec![0.0; iv * bones];
+    for i in 0..iv {
+        for (b, x) in w.vertex(i) {
+            out[i * bones + b as usize] += x;
+        }
+    }
+    out
+}

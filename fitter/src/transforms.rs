@@ -1,0 +1,184 @@
+//! Bone transform updates: weighted Procrustes per free bone and example on the residual left
+//! by the other bones, Gauss-Seidel over the free bones, all from moment sums (Dem Bones).
+//!
+//! For free bone `h` in example `k` with the other bones fixed, the target of vertex `i` is
+//! `q_i = v_ik - sum_{l != h} w_il S_lk u~_i`, and the Procrustes moments are
+//! `A_hk = sum_i w_ih q_i u~_i^T = C_hk - sum_{l != h} S_lk W_lh` with the data term
+//! `C_hk = sum_i w_ih v_ik u~_i^T` (3x4, one pass over the vertices per example) and the weight
+//! moments `W_lh = sum_i w_il w_ih u~_i u~_i^T` (4x4, once per iteration). A Gauss-Seidel sweep
+//! then costs `O(B^2)` per example, independent of the vertex count; examples are independent
+//! and run in parallel.
+use crate::data::{FitData, Sample};
+use crate::kabsch::rigid_from_moments;
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use rig::SparseWeights;
+
+/// A rigid (or affine) transform as a row-major 3x4 matrix `[R | t]`.
+pub type T34 = [f64; 12];
+
+/// `[R | t]` of an isometry.
+pub fn to34(t: &Isometry3<f64>) -> T34 {
+    let r = t.rotation.to_rotation_matrix();
+    let m = r.matrix();
+    let v = t.translation.vector;
+    [m[(0, 0)], m[(0, 1)], m[(0, 2)], v.x, m[(1, 0)], m[(1, 1)], m[(1, 2)], v.y, m[(2, 0)], m[(2, 1)], m[(2, 2)], v.z]
+}
+
+/// The isometry of a `[R | t]` whose `R` is a rotation.
+pub fn from34(t: &T34) -> Isometry3<f64> {
+    let m = Matrix3::new(t[0], t[1], t[2], t[4], t[5], t[6], t[8], t[9], t[10]);
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
+    Isometry3::from_parts(Translation3::new(t[3], t[7], t[11]), q)
+}
+
+/// `T * u` for a 3x4 transform.
+#[inline(always)]
+pub fn apply(t: &T34, u: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(
+        t[0] * u.x + t[1] * u.y + t[2] * u.z + t[3],
+        t[4] * u.x + t[5] * u.y + t[6] * u.z + t[7],
+        t[8] * u.x + t[9] * u.y + t[10] * u.z + t[11],
+    )
+}
+
+/// Weight moments `W_ab = sum_i w_ia w_ib u~_i u~_i^T`, shape `(B, B)` of 4x4 (row-major).
+pub fn weight_moments(u: &[Vector3<f64>], weights: &SparseWeights, bones: usize) -> Vec<[f64; 16]> {
+    const CHUNK: usize = 2048;
+    let iv = weights.vertex_count();
+    let kk = weights.influences;
+    let chunks = iv.div_ceil(CHUNK);
+    let partial: Vec<Vec<[f64; 16]>> = (0..chunks)
+        .into_par_iter()
+        .map(|c| {
+            let mut m = vec![[0.0; 16]; bones * bones];
+            for i in c * CHUNK..((c + 1) * CHUNK).min(iv) {
+                let ut = [u[i].x, u[i].y, u[i].z, 1.0];
+                let mut uu = [0.0; 16];
+                for p in 0..4 {
+                    for q in 0..4 {
+                        uu[p * 4 + q] = ut[p] * ut[q];
+                    }
+                }
+                for s in 0..kk {
+                    let (a, wa) = (weights.bones[i * kk + s] as usize, weights.weights[i * kk + s]);
+                    if wa == 0.0 {
+                        continue;
+                    }
+                    for r in 0..kk {
+                        let (b, wb) = (weights.bones[i * kk + r] as usize, weights.weights[i * kk + r]);
+                        if wb == 0.0 {
+                            continue;
+                        }
+                        let w = wa * wb;
+                        let o = &mut m[a * bones + b];
+                        for e in 0..16 {
+                            o[e] += w * uu[e];
+                        }
+                    }
+                }
+            }
+            m
+        })
+        .collect();
+    let mut m = vec![[0.0; 16]; bones * bones];
+    for p in &partial {
+        for (o, x) in m.iter_mut().zip(p) {
+            for e in 0..16 {
+                o[e] += x[e];
+            }
+        }
+    }
+    m
+}
+
+/// Updates the transforms of the bones with `free[j]` in every example, in place.
+/// `t`: `(K, B)`. `sweeps` Gauss-Seidel sweeps over the free bones (in index order).
+pub fn update_transforms<S: Sample>(data: &FitData<'_, S>, weights: &SparseWeights, t: &mut [T34], bones: usize, free: &[bool], sweeps: usize) {
+    let u = &data.bind.positions;
+    let wm = weight_moments(u, weights, bones);
+    let free_list: Vec<usize> = (0..bones).filter(|&j| free[j]).collect();
+    if free_list.is_empty() {
+        return;
+    }
+    let kk = weights.influences;
+    let iv = data.vertex_count();
+    let absolute = data.absolute;
+    t.par_chunks_mut(bones).enumerate().for_each_init(
+        || vec![[0.0f64; 12]; bones],
+        |c, (k, tk)| {
+            // Data term C_jk for the free bones.
+            for x in c.iter_mut() {
+                *x = [0.0; 12];
+            }
+            let vals = data.example_values(k);
+            for i in 0..iv {
+                let base = i * kk;
+                let mut any = false;
+                for s in 0..kk {
+                    let j = weights.bones[base + s] as usize;
+                    if weights.weights[base + s] != 0.0 && free[j] {
+                        any = true;
+                    }
+                }
+                if !any {
+                    continue;
+                }
+                let sv = &vals[i * 3..i * 3 + 3];
+                let mut v = [sv[0].to_f64(), sv[1].to_f64(), sv[2].to_f64()];
+                if !absolute {
+                    v[0] += u[i].x;
+                    v[1] += u[i].y;
+                    v[2] += u[i].z;
+                }
+                let ut = [u[i].x, u[i].y, u[i].z, 1.0];
+                for s in 0..kk {
+                    let j = weights.bones[base + s] as usize;
+                    let w = weights.weights[base + s];
+                    if w == 0.0 || !free[j] {
+                        continue;
+                    }
+                    let o = &mut c[j];
+                    for r in 0..3 {
+                        let wv = w * v[r];
+                        for q in 0..4 {
+                            o[r * 4 + q] += wv * ut[q];
+                        }
+                    }
+                }
+            }
+            // Subtract the fixed bones once: P_h = C_h - sum_{l fixed} S_l W_lh.
+            for &h in &free_list {
+                for l in 0..bones {
+                    if free[l] {
+                        continue;
+                    }
+                    sub_mul(&mut c[h], &tk[l], &wm[l * bones + h]);
+                }
+            }
+            for _ in 0..sweeps {
+                for &h in &free_list {
+                    let mut a = c[h];
+                    for &l in &free_list {
+                        if l != h {
+                            sub_mul(&mut a, &tk[l], &wm[l * bones + h]);
+                        }
+                    }
+                    if let Some(s) = rigid_from_moments(&a, &wm[h * bones + h]) {
+                        tk[h] = s;
+                    }
+                }
+            }
+        },
+    );
+}
+
+/// `a -= s * w` for a 3x4 `s` and a 4x4 `w` (row-major).
+#[inline(always)]
+fn sub_mul(a: &mut [f64; 12], s: &T34, w: &[f64; 16]) {
+    for r in 0..3 {
+        for q in 0..4 {
+            a[r * 4 + q] -= s[r * 4] * w[q] + s[r * 4 + 1] * w[4 + q] + s[r * 4 + 2] * w[8 + q] + s[r * 4 + 3] * w[12 + q];
+        }
+    }
+}

@@ -1,0 +1,712 @@
+//! Skinning weights: per vertex, the exact least-squares solution on the probability simplex
+//! with at most `K` non-zeros.
+//!
+//! # API (used by the controller stage)
+//! ```ignore
+//! pub fn solve_weights<S: Sample>(
+//!     data: &FitData<'_, S>,            // the examples to fit (data.examples, K of them)
+//!     transforms: &[Isometry3<f64>],    // (K, B): S_jk of every bone, row k for data.examples[k];
+//!                                       // j in 0..J the primaries, J..J+H the helpers
+//!     bones: usize,                     // B = J + H
+//!     cfg: &WeightConfig,               // influences K (default 4), smoothness (default 0)
+//!     previous: Option<&SparseWeights>, // if given, never returns a worse fit than these
+//! ) -> Result<WeightSolution, FitError>
+//! pub struct WeightSolution { pub weights: SparseWeights, pub vertex_errors: Vec<f64>, pub rmse: f64 }
+//! ```
+//! `vertex_errors[i] = sum_k |v_ik - sum_j w_ij S_jk u_i|^2` and `rmse` come from the Gram
+//! form (cheap; relative rounding ~1e-12 of `sum |v|^2`): use [`crate::report::measure`] for
+//! an exact figure.
+//!
+//! # Method
+//! Vertex `i` minimises `f(w) = w^T G w - 2 b^T w` (plus the constant `c = sum_k |v_ik|^2`) with
+//! `G_ab = u~^T M_ab u~`, `M_ab = sum_k S_ak^T S_bk` (4x4 moment sums per bone pair, computed
+//! once per solve: `O(B^2 K)`), `b_a = u~ . sum_k S_ak^T v_ik` (the only part that streams the
+//! examples). The simplex-constrained problem (`w >= 0`, `sum w = 1`) is solved exactly by a
+//! primal active-set method (Lawson-Hanson on the simplex: each step solves the
+//! equality-constrained problem on the passive set by Cholesky). If the exact solution has more
+//! than `K` non-zeros, the support is reduced by backward elimination: repeatedly drop the bone
+//! whose removal (with an exact re-solve on the rest) costs least. The result is compared with
+//! the exact solution on the `K` largest weights (Mukai's rule) and on the previous support,
+//! and the best is kept, so a weight update never raises a vertex's error.
+use crate::config::WeightConfig;
+use crate::data::{FitData, Sample};
+use crate::transforms::{to34, T34};
+use crate::FitError;
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+use rig::SparseWeights;
+
+/// Vertices per parallel chunk (fixed, so results never depend on the thread count).
+pub(crate) const VERTEX_CHUNK: usize = 64;
+
+/// Output of a weight solve.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WeightSolution {
+    /// The weights, `K` slots per vertex over `B` bones.
+    pub weights: SparseWeights,
+    /// `sum_k |v_ik - sum_j w_ij S_jk u_i|^2` per vertex, shape `(I,)` (Gram form, >= 0).
+    pub vertex_errors: Vec<f64>,
+    /// Root of the mean over examples and vertices of the squared error (Gram form).
+    pub rmse: f64,
+}
+
+/// Refits all weights against fixed transforms of every bone. See the module doc.
+pub fn solve_weights<S: Sample>(
+    data: &FitData<'_, S>,
+    transforms: &[Isometry3<f64>],
+    bones: usize,
+    cfg: &WeightConfig,
+    previous: Option<&SparseWeights>,
+) -> Result<WeightSolution, FitError> {
+    cfg.validate()?;
+    let k = data.example_count();
+    if k == 0 {
+        return Err(FitError::TooFewExamples { what: "weight solve", needed: 1, found: 0 });
+    }
+    if bones == 0 {
+        return Err(FitError::ZeroBones);
+    }
+    if transforms.len() != k * bones {
+        return Err(FitError::Shape { what: "transforms (examples x bones)".into(), expected: k * bones, found: transforms.len() });
+    }
+    if let Some(p) = previous {
+        p.validate(data.vertex_count(), bones, 1e-6).map_err(|e| FitError::Config(format!("previous weights: {e}")))?;
+    }
+    let t: Vec<T34> = transforms.iter().map(to34).collect();
+    let mut sys = WeightSystem::new(data.vertex_count(), bones);
+    let cols: Vec<usize> = (0..bones).collect();
+    sys.update_rhs(data, &t, &cols, true);
+    sys.update_moments(&t, k);
+    let ring = if cfg.smoothness > 0.0 { Some(data.bind.one_ring()) } else { None };
+    Ok(sys.solve(data, cfg, previous, ring.as_deref()))
+}
+
+/// The per-vertex normal equations over `B` bones, kept between iterations so that columns of
+/// bones whose transforms did not change (the locked primaries) are not recomputed.
+#[derive(Clone, Debug)]
+pub(crate) struct WeightSystem {
+    pub vertices: usize,
+    pub bones: usize,
+    /// `M_ab = sum_k S_ak^T S_bk`, shape `(B, B)` of row-major 4x4.
+    pub moments: Vec<[f64; 16]>,
+    /// `N_ia = sum_k S_ak^T v_ik`, shape `(I, B)` of 4-vectors.
+    pub rhs: Vec<[f64; 4]>,
+    /// `c_i = sum_k |v_ik|^2`, shape `(I,)`.
+    pub norms: Vec<f64>,
+    /// Number of examples the sums run over.
+    pub examples: usize,
+}
+
+impl WeightSystem {
+    pub fn new(vertices: usize, bones: usize) -> Self {
+        WeightSystem { vertices, bones, moments: vec![[0.0; 16]; bones * bones], rhs: vec![[0.0; 4]; vertices * bones], norms: vec![0.0; vertices], examples: 0 }
+    }
+
+    /// Grows to `bones` bones, keeping the existing columns (a helper was inserted).
+    pub fn grow(&mut self, bones: usize) {
+        if bones == self.bones {
+            return;
+        }
+        let old = self.bones;
+        let mut rhs = vec![[0.0; 4]; self.vertices * bones];
+        for i in 0..self.vertices {
+            rhs[i * bones..i * bones + old].copy_from_slice(&self.rhs[i * old..(i + 1) * old]);
+        }
+        self.rhs = rhs;
+        self.bones = bones;
+        self.moments = vec![[0.0; 16]; bones * bones];
+    }
+
+    /// Recomputes `N_ia` for the bones `cols` (and `c_i` if `norms`), streaming the examples
+    /// once. `t`: `(K, B)`.
+    pub fn update_rhs<S: Sample>(&mut self, data: &FitData<'_, S>, t: &[T34], cols: &[usize], norms: bool) {
+        let b = self.bones;
+        let k_count = data.example_count();
+        self.examples = k_count;
+        let u = &data.bind.positions;
+        let absolute = data.absolute;
+        self.rhs.par_chunks_mut(VERTEX_CHUNK * b).zip(self.norms.par_chunks_mut(VERTEX_CHUNK)).enumerate().for_each(|(c, (rhs, nrm))| {
+            let i0 = c * VERTEX_CHUNK;
+            let n = nrm.len();
+            for i in 0..n {
+                for &a in cols {
+                    rhs[i * b + a] = [0.0; 4];
+                }
+                if norms {
+                    nrm[i] = 0.0;
+                }
+            }
+            for kk in 0..k_count {
+                let vals = data.example_values(kk);
+                let tk = &t[kk * b..(kk + 1) * b];
+                for i in 0..n {
+                    let gi = i0 + i;
+                    let s = &vals[gi * 3..gi * 3 + 3];
+                    let (mut x, mut y, mut z) = (s[0].to_f64(), s[1].to_f64(), s[2].to_f64());
+                    if !absolute {
+                        x += u[gi].x;
+                        y += u[gi].y;
+                        z += u[gi].z;
+                    }
+                    if norms {
+                        nrm[i] += x * x + y * y + z * z;
+                    }
+                    let row = &mut rhs[i * b..(i + 1) * b];
+                    for &a in cols {
+                        let m = &tk[a];
+                        let r = &mut row[a];
+                        r[0] += m[0] * x + m[4] * y + m[8] * z;
+                        r[1] += m[1] * x + m[5] * y + m[9] * z;
+                        r[2] += m[2] * x + m[6] * y + m[10] * z;
+                        r[3] += m[3] * x + m[7] * y + m[11] * z;
+                    }
+                }
+            }
+        });
+    }
+
+    /// Recomputes every `M_ab` from `t` `(K, B)`; examples summed in fixed chunks, in order.
+    pub fn update_moments(&mut self, t: &[T34], k_count: usize) {
+        let b = self.bones;
+        const EX_CHUNK: usize = 256;
+        let chunks = k_count.div_ceil(EX_CHUNK);
+        let partial: Vec<Vec<[f64; 16]>> = (0..chunks)
+            .into_par_iter()
+            .map(|c| {
+                let mut m = vec![[0.0; 16]; b * b];
+                for kk in c * EX_CHUNK..((c + 1) * EX_CHUNK).min(k_count) {
+                    let tk = &t[kk * b..(kk + 1) * b];
+                    for a in 0..b {
+                        for bb in a..b {
+                            let (sa, sb) = (&tk[a], &tk[bb]);
+                            let out = &mut m[a * b + bb];
+                            for p in 0..4 {
+                                for q in 0..4 {
+                                    out[p * 4 + q] += sa[p] * sb[q] + sa[4 + p] * sb[4 + q] + sa[8 + p] * sb[8 + q];
+                                }
+                            }
+                        }
+                    }
+                }
+                m
+            })
+            .collect();
+        let mut m = vec![[0.0; 16]; b * b];
+        for p in &partial {
+            for (o, x) in m.iter_mut().zip(p) {
+                for (a, y) in o.iter_mut().zip(x) {
+                    *a += y;
+                }
+            }
+        }
+        for a in 0..b {
+            for bb in 0..a {
+                let src = m[bb * b + a];
+                let dst = &mut m[a * b + bb];
+                for p in 0..4 {
+                    for q in 0..4 {
+                        dst[p * 4 + q] = src[q * 4 + p];
+                    }
+                }
+            }
+        }
+        self.moments = m;
+    }
+
+    /// Solves every vertex. `previous`: weights to never do worse than (and the smoothness
+    /// prior); `ring`: 1-rings, needed when `cfg.smoothness > 0`.
+    pub fn solve<S: Sample>(&self, data: &FitData<'_, S>, cfg: &WeightConfig, previous: Option<&SparseWeights>, ring: Option<&[Vec<u32>]>) -> WeightSolution {
+        let kk = cfg.influences;
+        let b = self.bones;
+        let iv = self.vertices;
+        let mut bones_out = vec![0u32; iv * kk];
+        let mut w_out = vec![0.0f64; iv * kk];
+        let mut err = vec![0.0f64; iv];
+        let u = &data.bind.positions;
+        bones_out
+            .par_chunks_mut(VERTEX_CHUNK * kk)
+            .zip(w_out.par_chunks_mut(VERTEX_CHUNK * kk))
+            .zip(err.par_chunks_mut(VERTEX_CHUNK))
+            .enumerate()
+            .for_each(|(c, ((bo, wo), eo))| {
+                let mut ws = Workspace::new(b);
+                for (li, e) in eo.iter_mut().enumerate() {
+                    let i = c * VERTEX_CHUNK + li;
+                    let ut = [u[i].x, u[i].y, u[i].z, 1.0];
+                    // Gram and right-hand side.
+                    for a in 0..b {
+                        let n = &self.rhs[i * b + a];
+                        ws.b[a] = ut[0] * n[0] + ut[1] * n[1] + ut[2] * n[2] + ut[3] * n[3];
+                        for bb in a..b {
+                            let m = &self.moments[a * b + bb];
+                            let mut s = 0.0;
+                            for p in 0..4 {
+                                s += ut[p] * (m[p * 4] * ut[0] + m[p * 4 + 1] * ut[1] + m[p * 4 + 2] * ut[2] + m[p * 4 + 3] * ut[3]);
+                            }
+                            ws.g[a * b + bb] = s;
+                            ws.g[bb * b + a] = s;
+                        }
+                    }
+                    let prev: Option<&[u32]> = previous.map(|p| &p.bones[i * p.influences..(i + 1) * p.influences]);
+                    let prevw: Option<&[f64]> = previous.map(|p| &p.weights[i * p.influences..(i + 1) * p.influences]);
+                    // Smoothness prior.
+                    if cfg.smoothness > 0.0 {
+                        if let (Some(p), Some(r)) = (previous, ring) {
+                            if !r[i].is_empty() {
+                                let tr: f64 = (0..b).map(|a| ws.g[a * b + a]).sum::<f64>() / b as f64;
+                                let s = cfg.smoothness * tr;
+                                let inv = 1.0 / r[i].len() as f64;
+                                ws.gs.copy_from_slice(&ws.g);
+                                ws.bs.copy_from_slice(&ws.b);
+                                for &nb in &r[i] {
+                                    for (bone, w) in p.vertex(nb as usize) {
+                                        if w > 0.0 {
+                                            ws.bs[bone as usize] += s * w * inv;
+                                        }
+                                    }
+                                }
+                                for a in 0..b {
+                                    ws.gs[a * b + a] += s;
+                                }
+                                ws.smooth = true;
+                            }
+                        }
+                    }
+                    solve_vertex(&mut ws, kk, prev.zip(prevw));
+                    // Output: sorted by weight, largest first.
+                    ws.order.clear();
+                    ws.order.extend((0..b).filter(|&a| ws.best[a] > 0.0));
+                    let best = &ws.best;
+                    ws.order.sort_by(|&x, &y| best[y].partial_cmp(&best[x]).unwrap_or(std::cmp::Ordering::Equal).then(x.cmp(&y)));
+                    let sum: f64 = ws.order.iter().map(|&a| best[a]).sum();
+                    let slots = &mut bo[li * kk..(li + 1) * kk];
+                    let wslots = &mut wo[li * kk..(li + 1) * kk];
+                    slots.fill(0);
+                    wslots.fill(0.0);
+                    for (s, &a) in ws.order.iter().enumerate().take(kk) {
+                        slots[s] = a as u32;
+                        wslots[s] = best[a] / sum;
+                    }
+                    // Error of the normalised weights (Gram form, unsmoothed).
+                    ws.w.fill(0.0);
+                    for s in 0..kk {
+                        ws.w[slots[s] as usize] += wslots[s];
+                    }
+                    let f = objective(&ws.g, &ws.b, b, &ws.w);
+                    *e = (f + self.norms[i]).max(0.0);
+                }
+            });
+        let total: f64 = err.iter().sum();
+        let rmse = (total / (iv as f64 * self.examples.max(1) as f64)).sqrt();
+        WeightSolution { weights: SparseWeights { influences: kk, bones: bones_out, weights: w_out }, vertex_errors: err, rmse }
+    }
+}
+
+/// Per-thread scratch for one vertex's solve, sized for `B` bones.
+pub(crate) struct Workspace {
+    n: usize,
+    pub g: Vec<f64>,
+    pub b: Vec<f64>,
+    gs: Vec<f64>,
+    bs: Vec<f64>,
+    smooth: bool,
+    w: Vec<f64>,
+    z: Vec<f64>,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    chol: Vec<f64>,
+    passive: Vec<usize>,
+    set: Vec<usize>,
+    trial: Vec<usize>,
+    cand: Vec<f64>,
+    pub best: Vec<f64>,
+    order: Vec<usize>,
+}
+
+impl Workspace {
+    pub fn new(n: usize) -> Self {
+        Workspace {
+            n,
+            g: vec![0.0; n * n],
+            b: vec![0.0; n],
+            gs: vec![0.0; n * n],
+            bs: vec![0.0; n],
+            smooth: false,
+            w: vec![0.0; n],
+            z: vec![0.0; n],
+            x: vec![0.0; n],
+            y: vec![0.0; n],
+            chol: vec![0.0; n * n],
+            passive: Vec::with_capacity(n),
+            set: Vec::with_capacity(n),
+            trial: Vec::with_capacity(n),
+            cand: vec![0.0; n],
+            best: vec![0.0; n],
+            order: Vec::with_capacity(n),
+        }
+    }
+}
+
+/// `w^T G w - 2 b^T w` for dense `w`.
+#[inline]
+fn objective(g: &[f64], b: &[f64], n: usize, w: &[f64]) -> f64 {
+    let mut f = 0.0;
+    for a in 0..n {
+        if w[a] == 0.0 {
+            continue;
+        }
+        let mut s = 0.0;
+        for c in 0..n {
+            if w[c] != 0.0 {
+                s += g[a * n + c] * w[c];
+            }
+        }
+        f += w[a] * (s - 2.0 * b[a]);
+    }
+    f
+}
+
+/// Chooses the best `<= k`-sparse simplex weights of one vertex into `ws.best`, using the
+/// Gram `ws.g`/`ws.b` (or the smoothed `ws.gs`/`ws.bs` when `ws.smooth`).
+pub(crate) fn solve_vertex(ws: &mut Workspace, k: usize, prev: Option<(&[u32], &[f64])>) {
+    let n = ws.n;
+    let smooth = std::mem::replace(&mut ws.smooth, false);
+    let (g, b) = if smooth { (std::mem::take(&mut ws.gs), std::mem::take(&mut ws.bs)) } else { (std::mem::take(&mut ws.g), std::mem::take(&mut ws.b)) };
+    let mut best_f = f64::INFINITY;
+    ws.best.fill(0.0);
+    // 1. exact solution over all bones.
+    ws.set.clear();
+    ws.set.extend(0..n);
+    let f_all = simplex_qp(&g, &b, n, ws);
+    let nnz = ws.w.iter().filter(|&&x| x > 0.0).count();
+    if nnz <= k {
+        ws.best.copy_from_slice(&ws.w);
+        best_f = f_all;
+    } else {
+        ws.cand.copy_from_slice(&ws.w);
+        // 2a. Mukai: the k largest, re-solved.
+        ws.order.clear();
+        ws.order.extend((0..n).filter(|&a| ws.cand[a] > 0.0));
+        let cand = &ws.cand;
+        ws.order.sort_by(|&x, &y| cand[y].partial_cmp(&cand[x]).unwrap_or(std::cmp::Ordering::Equal).then(x.cmp(&y)));
+        ws.set.clear();
+        for s in 0..k {
+            ws.set.push(ws.order[s]);
+        }
+        let f = simplex_qp(&g, &b, n, ws);
+        if f < best_f {
+            best_f = f;
+            ws.best.copy_from_slice(&ws.w);
+        }
+        // 2b. backward elimination from the exact support (at most 3k + 2 largest).
+        let keep = ws.order.len().min(3 * k + 2);
+        ws.passive.clear();
+        ws.passive.extend_from_slice(&ws.order[..keep]);
+        while ws.passive.len() > k {
+            let mut drop_at = 0;
+            let mut drop_f = f64::INFINITY;
+            for r in 0..ws.passive.len() {
+                ws.set.clear();
+                for (s, &a) in ws.passive.iter().enumerate() {
+                    if s != r {
+                        ws.set.push(a);
+                    }
+                }
+                let f = simplex_qp(&g, &b, n, ws);
+                if f < drop_f {
+                    drop_f = f;
+                    drop_at = r;
+                }
+            }
+            ws.passive.remove(drop_at);
+        }
+        ws.set.clear();
+        ws.set.extend_from_slice(&ws.passive);
+        let f = simplex_qp(&g, &b, n, ws);
+        if f < best_f {
+            best_f = f;
+            ws.best.copy_from_slice(&ws.w);
+        }
+    }
+    // 3. the previous support, re-solved exactly: never worse than the previous weights.
+    if let Some((pb, pw)) = prev {
+        ws.set.clear();
+        for (&bone, &w) in pb.iter().zip(pw) {
+            if w > 0.0 && (bone as usize) < n && !ws.set.contains(&(bone as usize)) {
+                ws.set.push(bone as usize);
+            }
+        }
+        if !ws.set.is_empty() {
+            let f = simplex_qp(&g, &b, n, ws);
+            if f < best_f {
+                ws.best.copy_from_slice(&ws.w);
+            }
+        }
+    }
+    if smooth {
+        ws.gs = g;
+        ws.bs = b;
+    } else {
+        ws.g = g;
+        ws.b = b;
+    }
+}
+
+/// Exact `min w^T G w - 2 b^T w` over the simplex restricted to the bones in `ws.set`; writes
+/// the dense solution into `ws.w` and returns the objective. Primal active set.
+fn simplex_qp(g: &[f64], b: &[f64], n: usize, ws: &mut Workspace) -> f64 {
+    ws.w.fill(0.0);
+    let set_len = ws.set.len();
+    if set_len == 0 {
+        return f64::INFINITY;
+    }
+    // Start at the best vertex of the simplex.
+    let mut j0 = ws.set[0];
+    let mut f0 = f64::INFINITY;
+    let mut scale: f64 = 0.0;
+    for &j in &ws.set {
+        let f = g[j * n + j] - 2.0 * b[j];
+        scale = scale.max(g[j * n + j].abs());
+        if f < f0 {
+            f0 = f;
+            j0 = j;
+        }
+    }
+    ws.w[j0] = 1.0;
+    if set_len == 1 {
+        return f0;
+    }
+    let scale = if scale > 0.0 { scale } else { 1.0 };
+    let tol = 1e-13 * scale;
+    // (`passive` belongs to the elimination loop; the active set lives in `trial`.)
+    ws.trial.clear();
+    ws.trial.push(j0);
+    let cap = 4 * set_len + 8;
+    for _ in 0..cap {
+        // Gradient (halved) r = G w - b on the set; multiplier from the passive set.
+        let mut lambda = 0.0;
+        for &p in &ws.trial {
+            lambda += grad(g, b, n, &ws.w, p);
+        }
+        lambda /= ws.trial.len() as f64;
+        let mut add = usize::MAX;
+        let mut most = -tol;
+        for &j in &ws.set {
+            if ws.trial.contains(&j) {
+                continue;
+            }
+            let r = grad(g, b, n, &ws.w, j) - lambda;
+            if r < most {
+                most = r;
+                add = j;
+            }
+        }
+        if add == usize::MAX {
+            break;
+        }
+        ws.trial.push(add);
+        // Inner loop: equality-constrained solve on the passive set, step back if infeasible.
+        for _ in 0..cap {
+            eq_solve(g, b, n, ws);
+            let mut alpha = 1.0f64;
+            let mut hit = usize::MAX;
+            for (s, &p) in ws.trial.iter().enumerate() {
+                let z = ws.z[s];
+                if z <= 0.0 {
+                    let wp = ws.w[p];
+                    let a = if wp - z > 0.0 { wp / (wp - z) } else { 0.0 };
+                    if a < alpha {
+                        alpha = a;
+                        hit = s;
+                    }
+                }
+            }
+            if hit == usize::MAX {
+                for (s, &p) in ws.trial.iter().enumerate() {
+                    ws.w[p] = ws.z[s];
+                }
+                break;
+            }
+            for (s, &p) in ws.trial.iter().enumerate() {
+                ws.w[p] += alpha * (ws.z[s] - ws.w[p]);
+            }
+            let hp = ws.trial[hit];
+            ws.w[hp] = 0.0;
+            let w = &mut ws.w;
+            ws.trial.retain(|&p| {
+                if p == hp || w[p] <= 0.0 {
+                    w[p] = 0.0;
+                    false
+                } else {
+                    true
+                }
+            });
+            if ws.trial.is_empty() {
+                // Cannot happen for a feasible start; recover at the best vertex.
+                ws.w.fill(0.0);
+                ws.w[j0] = 1.0;
+                ws.trial.push(j0);
+                break;
+            }
+        }
+    }
+    // Renormalise (rounding) and evaluate.
+    let s: f64 = ws.trial.iter().map(|&p| ws.w[p]).sum();
+    if s > 0.0 {
+        for &p in &ws.trial {
+            ws.w[p] /= s;
+        }
+    }
+    objective(g, b, n, &ws.w)
+}
+
+#[inline]
+fn grad(g: &[f64], b: &[f64], n: usize, w: &[f64], j: usize) -> f64 {
+    let row = &g[j * n..(j + 1) * n];
+    let mut s = -b[j];
+    for (c, &x) in w.iter().enumerate() {
+        if x != 0.0 {
+            s += row[c] * x;
+        }
+    }
+    s
+}
+
+/// Solves `min w^T G w - 2 b^T w` s.t. `sum w = 1` on `ws.trial` into `ws.z` (by position).
+fn eq_solve(g: &[f64], b: &[f64], n: usize, ws: &mut Workspace) {
+    let m = ws.trial.len();
+    let mut scale: f64 = 0.0;
+    for &p in &ws.trial {
+        scale = scale.max(g[p * n + p].abs());
+    }
+    let scale = if scale > 0.0 { scale } else { 1.0 };
+    let mut ridge = 0.0;
+    for attempt in 0..6 {
+        for (r, &p) in ws.trial.iter().enumerate() {
+            for (c, &q) in ws.trial.iter().enumerate() {
+                ws.chol[r * m + c] = g[p * n + q];
+            }
+            ws.chol[r * m + r] += ridge;
+        }
+        if cholesky(&mut ws.chol[..m * m], m, 1e-14 * scale) {
+            break;
+        }
+        ridge = scale * 1e-12 * 100f64.powi(attempt);
+    }
+    for (r, &p) in ws.trial.iter().enumerate() {
+        ws.x[r] = b[p];
+        ws.y[r] = 1.0;
+    }
+    chol_solve(&ws.chol[..m * m], m, &mut ws.x[..m]);
+    chol_solve(&ws.chol[..m * m], m, &mut ws.y[..m]);
+    let sx: f64 = ws.x[..m].iter().sum();
+    let sy: f64 = ws.y[..m].iter().sum();
+    let mu = if sy != 0.0 { (sx - 1.0) / sy } else { 0.0 };
+    for r in 0..m {
+        ws.z[r] = ws.x[r] - mu * ws.y[r];
+    }
+}
+
+/// In-place lower Cholesky of the `m x m` row-major `a`; false if a pivot is below `eps`.
+fn cholesky(a: &mut [f64], m: usize, eps: f64) -> bool {
+    for j in 0..m {
+        let mut d = a[j * m + j];
+        for k in 0..j {
+            d -= a[j * m + k] * a[j * m + k];
+        }
+        if !(d > eps) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * m + j] = d;
+        for i in j + 1..m {
+            let mut s = a[i * m + j];
+            for k in 0..j {
+                s -= a[i * m + k] * a[j * m + k];
+            }
+            a[i * m + j] = s / d;
+        }
+    }
+    true
+}
+
+/// Solves `L L^T x = rhs` in place.
+fn chol_solve(l: &[f64], m: usize, x: &mut [f64]) {
+    for i in 0..m {
+        let mut s = x[i];
+        for k in 0..i {
+            s -= l[i * m + k] * x[k];
+        }
+        x[i] = s / l[i * m + i];
+    }
+    for i in (0..m).rev() {
+        let mut s = x[i];
+        for k in i + 1..m {
+            s -= l[k * m + i] * x[k];
+        }
+        x[i] = s / l[i * m + i];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ws_with(g: &[f64], b: &[f64]) -> Workspace {
+        let n = b.len();
+        let mut ws = Workspace::new(n);
+        ws.g.copy_from_slice(g);
+        ws.b.copy_from_slice(b);
+        ws
+    }
+
+    /// Brute force over a fine grid of the 2-simplex (3 bones) agrees with the active set.
+    #[test]
+    fn active_set_matches_brute_force() {
+        // G = A^T A for a random-ish A, b = A^T y.
+        let a = [[1.0, 0.2, -0.3], [0.1, 0.9, 0.4], [-0.2, 0.3, 1.1], [0.5, -0.4, 0.2]];
+        for y in [[1.0, -2.0, 0.5, 0.3], [0.2, 0.1, 3.0, -1.0], [-1.0, -1.0, -1.0, 2.0]] {
+            let mut g = [0.0; 9];
+            let mut b = [0.0; 3];
+            for r in 0..4 {
+                for p in 0..3 {
+                    b[p] += a[r][p] * y[r];
+                    for q in 0..3 {
+                        g[p * 3 + q] += a[r][p] * a[r][q];
+                    }
+                }
+            }
+            let mut ws = ws_with(&g, &b);
+            solve_vertex(&mut ws, 3, None);
+            let f = objective(&g, &b, 3, &ws.best);
+            let steps = 400;
+            let mut fmin = f64::INFINITY;
+            for s in 0..=steps {
+                for t in 0..=steps - s {
+                    let w = [s as f64 / steps as f64, t as f64 / steps as f64, (steps - s - t) as f64 / steps as f64];
+                    fmin = fmin.min(objective(&g, &b, 3, &w));
+                }
+            }
+            assert!(f <= fmin + 1e-12, "active set {f} worse than grid {fmin}");
+            assert!(ws.best.iter().all(|&x| x >= 0.0));
+            assert!((ws.best.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        }
+    }
+
+    /// With K = 1 the best single bone is chosen even when the unconstrained optimum mixes.
+    #[test]
+    fn sparsity_picks_best_support() {
+        let g = [2.0, 0.5, 0.1, 0.5, 2.0, 0.2, 0.1, 0.2, 2.0];
+        let b = [1.0, 1.2, 0.9];
+        let mut ws = ws_with(&g, &b);
+        solve_vertex(&mut ws, 1, None);
+        let nnz = ws.best.iter().filter(|&&x| x > 0.0).count();
+        assert_eq!(nnz, 1);
+        let f = objective(&g, &b, 3, &ws.best);
+        for j in 0..3 {
+            let mut w = [0.0; 3];
+            w[j] = 1.0;
+            assert!(f <= objective(&g, &b, 3, &w) + 1e-15);
+        }
+    }
+}
