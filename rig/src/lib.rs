@@ -26,6 +26,8 @@ pub mod error;
 pub mod io;
 pub mod mesh;
 pub mod model;
+pub mod render;
+pub mod runtime;
 pub mod skeleton;
 
 pub use dataset::{Dataset, ExampleStatus, MeshSequence, Provenance, Role};

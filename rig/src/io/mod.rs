@@ -2,3 +2,4 @@
 //! the file and field in its error; every writer writes to a temporary name and renames.
 pub mod atomic;
 pub mod glb;
+pub mod png;

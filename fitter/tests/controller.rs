@@ -1,0 +1,274 @@
+//! The controller stage on data made from a known rig whose helper transforms are a known sparse
+//! quadratic function of the DOFs: skeleton, helpers, weights, controllers -> deform -> dataset.
+use fitter::controller::{build_controllers, ControllerConfig};
+use fitter::eval::{evaluate, lbs_baseline};
+use fitter::features::{feature_terms, Design};
+use fitter::lasso::{lambda_max, lasso_path, least_squares_on, LassoConfig};
+use fitter::{FitReport, HelperFit, WeightConfig};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rig::runtime::RigWorkspace;
+use rig::{
+    Channel, Controller, Dataset, Dof, ExampleStatus, HelperBone, Joint, Mesh, PolyTerm,
+    Provenance, Rig, Role, Skeleton, SparseWeights,
+};
+
+/// A 3-DOF leg (hip X, hip Z, knee X), a 240-vertex tube and two helpers with sparse
+/// controllers.
+fn known_rig() -> Rig {
+    let joint = |name: &str, parent, y| Joint {
+        name: name.into(),
+        parent,
+        translation: Vector3::new(0.0, y, 0.0),
+        orient: UnitQuaternion::identity(),
+    };
+    let skeleton = Skeleton {
+        joints: vec![
+            joint("hip", None, 1.0),
+            joint("knee", Some(0), -0.5),
+            joint("ankle", Some(1), -0.45),
+        ],
+        dofs: vec![
+            Dof { joint: 0, channel: Channel::RotateX, lower: -1.0, upper: 1.0 },
+            Dof { joint: 0, channel: Channel::RotateZ, lower: -0.6, upper: 0.6 },
+            Dof { joint: 1, channel: Channel::RotateX, lower: -1.2, upper: 1.2 },
+        ],
+    };
+    let (rings, per) = (24usize, 10usize);
+    let mut positions = Vec::new();
+    for r in 0..rings {
+        let y = 1.0 - 0.95 * r as f64 / (rings - 1) as f64;
+        for s in 0..per {
+            let a = s as f64 / per as f64 * std::f64::consts::TAU;
+            positions.push(Vector3::new(0.08 * a.cos(), y, 0.08 * a.sin()));
+        }
+    }
+    let mut triangles = Vec::new();
+    for r in 0..rings - 1 {
+        for s in 0..per {
+            let a = (r * per + s) as u32;
+            let b = (r * per + (s + 1) % per) as u32;
+            triangles.push([a, b, a + per as u32]);
+            triangles.push([b, b + per as u32, a + per as u32]);
+        }
+    }
+    let helpers = vec![
+        HelperBone {
+            name: "helper1".into(),
+            parent: 0,
+            rest: Isometry3::new(Vector3::new(0.0, 0.75, 0.08), Vector3::new(0.0, 0.2, 0.0)),
+        },
+        HelperBone {
+            name: "helper2".into(),
+            parent: 1,
+            rest: Isometry3::new(Vector3::new(0.0, 0.5, -0.08), Vector3::new(0.1, 0.0, 0.0)),
+        },
+    ];
+    // Weights: hip/knee/ankle blend by height, plus a helper near each helper's rest position.
+    let (mut bones, mut weights) = (Vec::new(), Vec::new());
+    for p in &positions {
+        let t = ((1.0 - p.y) / 0.95).clamp(0.0, 1.0);
+        let (b0, b1, f) = if t < 0.5 { (0u32, 1u32, t * 2.0) } else { (1, 2, (t - 0.5) * 2.0) };
+        let near = |h: &HelperBone| {
+            let d = (h.rest.translation.vector - p).norm();
+            0.45 * (-(d * d) / (0.12f64 * 0.12)).exp()
+        };
+        let (w3, w4) = (near(&helpers[0]), near(&helpers[1]));
+        let rest = 1.0 - w3 - w4;
+        let mut slots = vec![(b0, rest * (1.0 - f)), (b1, rest * f), (3, w3), (4, w4)];
+        slots.sort_by(|a, b| b.1.total_cmp(&a.1));
+        for (b, w) in slots {
+            bones.push(b);
+            weights.push(w);
+        }
+    }
+    let t = |c: PolyTerm, v: [f64; 6]| (c, v);
+    let ctrl = |rows: Vec<(PolyTerm, [f64; 6])>| Controller {
+        terms: rows.iter().map(|r| r.0).collect(),
+        coefficients: rows.iter().map(|r| r.1).collect(),
+    };
+    let controllers = vec![
+        // helper1: dtx = 0.02 th0, dtz = -0.015 th0^2, wx = 0.3 th2 + 0.05, wy = 0.1 th1^2
+        ctrl(vec![
+            t(PolyTerm::Constant, [0.0, 0.0, 0.0, 0.05, 0.0, 0.0]),
+            t(PolyTerm::Linear { d: 0 }, [0.02, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            t(PolyTerm::Square { d: 0 }, [0.0, 0.0, -0.015, 0.0, 0.0, 0.0]),
+            t(PolyTerm::Linear { d: 2 }, [0.0, 0.0, 0.0, 0.3, 0.0, 0.0]),
+            t(PolyTerm::Square { d: 1 }, [0.0, 0.0, 0.0, 0.0, 0.1, 0.0]),
+        ]),
+        // helper2: dty = 0.01 + 0.03 th2^2, dtz = 0.01 th1, wz = -0.2 th1 + 0.1 th0^2, wy = 0.05 th2
+        ctrl(vec![
+            t(PolyTerm::Constant, [0.0, 0.01, 0.0, 0.0, 0.0, 0.0]),
+            t(PolyTerm::Square { d: 2 }, [0.0, 0.03, 0.0, 0.0, 0.0, 0.0]),
+            t(PolyTerm::Linear { d: 1 }, [0.0, 0.0, 0.01, 0.0, 0.0, -0.2]),
+            t(PolyTerm::Square { d: 0 }, [0.0, 0.0, 0.0, 0.0, 0.0, 0.1]),
+            t(PolyTerm::Linear { d: 2 }, [0.0, 0.0, 0.0, 0.0, 0.05, 0.0]),
+        ]),
+    ];
+    let rig = Rig {
+        skeleton,
+        bind: Mesh { positions, triangles },
+        helpers,
+        weights: SparseWeights { influences: 4, bones, weights },
+        controllers,
+    };
+    rig.validate().unwrap();
+    rig
+}
+
+/// Deforms the known rig at random poses (uniform in the limits): 200 train, 60 validation,
+/// 60 test examples. Returns the dataset and the exact helper transforms of every example.
+fn dataset_of(rig: &Rig, seed: u64) -> (Dataset, Vec<Isometry3<f64>>) {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let (d, iv, hn) = (rig.skeleton.dof_count(), rig.bind.vertex_count(), rig.helpers.len());
+    let k_all = 320;
+    let mut ws = RigWorkspace::new(rig);
+    let mut pos = vec![Vector3::zeros(); iv];
+    let (mut poses, mut offsets, mut roles, mut helper_t) = (vec![], vec![], vec![], vec![]);
+    let mut hs = vec![Isometry3::identity(); hn];
+    for k in 0..k_all {
+        let pose: Vec<f64> =
+            rig.skeleton.dofs.iter().map(|x| rng.random_range(x.lower..x.upper)).collect();
+        rig.deform(&pose, &mut ws, &mut pos).unwrap();
+        rig.evaluate(&pose, &mut ws, &mut hs).unwrap();
+        for (p, u) in pos.iter().zip(&rig.bind.positions) {
+            offsets.extend((p - u).iter().map(|&x| x as f32));
+        }
+        helper_t.extend_from_slice(&hs);
+        poses.extend(pose);
+        roles.push(match k % 16 {
+            0..=9 => Role::Train,
+            10..=12 => Role::Validation,
+            _ => Role::Test,
+        });
+    }
+    let ds = Dataset {
+        bind: rig.bind.clone(),
+        skeleton: rig.skeleton.clone(),
+        poses,
+        offsets,
+        roles,
+        status: vec![ExampleStatus::default(); k_all],
+        provenance: Provenance::default(),
+    };
+    ds.validate().unwrap();
+    assert_eq!(d, 3);
+    (ds, helper_t)
+}
+
+/// What the SSDR stage would hand over if it recovered the helpers exactly.
+fn exact_fit(rig: &Rig, ds: &Dataset, helper_t: &[Isometry3<f64>]) -> HelperFit {
+    let hn = rig.helpers.len();
+    let examples = ds.with_role(Role::Train);
+    let helper_transforms =
+        examples.iter().flat_map(|&k| helper_t[k * hn..(k + 1) * hn].iter().copied()).collect();
+    let mut r = rig.clone();
+    r.controllers.clear();
+    HelperFit {
+        rig: r,
+        helper_transforms,
+        report: FitReport {
+            rmse: 0.0,
+            max_error: 0.0,
+            iterations: 0,
+            seconds: 0.0,
+            bones: rig.bone_count(),
+            helpers: hn,
+            influences: 4,
+            examples: examples.len(),
+            vertices: rig.bind.vertex_count(),
+            height: rig.bind.height(),
+            history: vec![],
+        },
+        examples,
+    }
+}
+
+fn coefficient(c: &Controller, term: PolyTerm, channel: usize) -> f64 {
+    c.terms.iter().position(|&t| t == term).map(|p| c.coefficients[p][channel]).unwrap_or(0.0)
+}
+
+#[test]
+fn known_sparse_quadratic_is_recovered() {
+    let truth = known_rig();
+    let (ds, helper_t) = dataset_of(&truth, 7);
+    let fit = exact_fit(&truth, &ds, &helper_t);
+    let (rig, report) = build_controllers(&ds, &fit, &ControllerConfig::default()).unwrap();
+    eprintln!("{}", serde_json::to_string_pretty(&report).unwrap());
+    assert_eq!(report.selection_role, "validation");
+    let terms = feature_terms(3, false);
+    for h in 0..truth.helpers.len() {
+        let (want, got) = (&truth.controllers[h], &rig.controllers[h]);
+        for a in 0..6 {
+            let mut nonzeros = 0;
+            for &t in &terms {
+                let (w, g) = (coefficient(want, t, a), coefficient(got, t, a));
+                if t == PolyTerm::Constant {
+                    assert!((w - g).abs() < 1e-6, "helper {h} channel {a}: constant {g} vs {w}");
+                    continue;
+                }
+                assert_eq!(w != 0.0, g != 0.0, "helper {h} channel {a} term {t:?}: {g} vs {w}");
+                if w != 0.0 {
+                    nonzeros += 1;
+                    assert!((g - w).abs() <= 1e-3 * w.abs(), "helper {h} ch {a} {t:?}: {g} vs {w}");
+                }
+            }
+            assert_eq!(report.helpers[h].nonzeros[a], nonzeros, "helper {h} channel {a}");
+        }
+    }
+    // Held-out error of the rig that runs (controllers + refitted weights).
+    let lbs = lbs_baseline(&rig, &ds, &WeightConfig::default()).unwrap();
+    let ev = evaluate(&rig, &ds, Some(&lbs)).unwrap();
+    let height = ds.bind.height();
+    assert_eq!(ev.examples, ds.with_role(Role::Test));
+    assert!(ev.rig.rmse < 1e-4 * height, "held-out rmse {} (height {height})", ev.rig.rmse);
+    assert!(ev.rig.max_error >= ev.rig.p95_error && ev.rig.p95_error >= 0.0);
+    eprintln!("rig {:?}\nlbs {:?}", ev.rig, ev.lbs);
+    assert!(ev.lbs.unwrap().rmse > 10.0 * ev.rig.rmse, "{:?} vs {:?}", ev.lbs, ev.rig);
+}
+
+#[test]
+fn lambda_max_leaves_only_the_constant_and_zero_is_least_squares() {
+    // The path from lambda_max to 0: the constant alone at the top, least squares at the bottom.
+    let truth = known_rig();
+    let (ds, helper_t) = dataset_of(&truth, 11);
+    let d = Design::new(feature_terms(3, true), &ds.poses, 3);
+    // Target: channel wz of helper 2 (-0.2 th1 + 0.1 th0^2), centred.
+    let y: Vec<f64> =
+        (0..ds.example_count()).map(|k| truth.controllers[1].channels(ds.pose(k))[5]).collect();
+    let mean = y.iter().sum::<f64>() / y.len() as f64;
+    let yc: Vec<f64> = y.iter().map(|v| v - mean).collect();
+    let lm = lambda_max(&d, &yc);
+    let path = lasso_path(&d, &yc, &[2.0 * lm, lm, 0.0], &LassoConfig::default());
+    for p in &path[..2] {
+        let orig = d.to_original(&p.beta, mean);
+        assert!(orig[1..].iter().all(|&x| x == 0.0), "lambda {}: {orig:?}", p.lambda);
+        assert!((orig[0] - mean).abs() < 1e-15);
+    }
+    let all: Vec<usize> = (0..d.width()).collect();
+    let ols = least_squares_on(&d, &yc, &all);
+    for c in 0..d.width() {
+        assert!((path[2].beta[c] - ols[c]).abs() < 1e-8, "{c}: {} vs {}", path[2].beta[c], ols[c]);
+    }
+    // And least squares reproduces the exact (noise-free) polynomial.
+    let orig = d.to_original(&ols, mean);
+    let expect = [0.0, 0.0, -0.2, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0];
+    for (t, e) in expect.iter().enumerate() {
+        assert!((orig[t] - e).abs() < 1e-9, "term {t}: {} vs {e}", orig[t]);
+    }
+    assert_eq!(helper_t.len(), ds.example_count() * 2);
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let truth = known_rig();
+    let (ds, helper_t) = dataset_of(&truth, 3);
+    let mut fit = exact_fit(&truth, &ds, &helper_t);
+    fit.helper_transforms.pop();
+    assert!(build_controllers(&ds, &fit, &ControllerConfig::default()).is_err());
+    let fit = exact_fit(&truth, &ds, &helper_t);
+    let cfg = ControllerConfig { lambda_min_ratio: 0.0, ..Default::default() };
+    assert!(build_controllers(&ds, &fit, &cfg).is_err());
+    let cfg: Result<ControllerConfig, _> = serde_json::from_str(r#"{"path_lenght": 3}"#);
+    assert!(cfg.is_err());
+}

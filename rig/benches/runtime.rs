@@ -1,0 +1,116 @@
+//! Runtime benchmarks: controller evaluation per helper bone (target <= 0.1 us) and the full
+//! deformation of a 663-vertex leg per pose.
+//!
+//! `cargo bench -p rig --bench runtime`
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use rig::runtime::RigWorkspace;
+use rig::{
+    Channel, Controller, Dof, HelperBone, Joint, Mesh, PolyTerm, Rig, Skeleton, SparseWeights,
+};
+
+/// A 5-DOF leg (hip xyz, knee x, ankle x) with a 663-vertex tube, 4 helpers with dense
+/// 2nd-degree controllers (11 terms: constant + theta + theta^2 over 5 DOFs) and 4 influences.
+fn leg() -> Rig {
+    let joint = |name: &str, parent, y| Joint {
+        name: name.into(),
+        parent,
+        translation: Vector3::new(0.0, y, 0.0),
+        orient: UnitQuaternion::identity(),
+    };
+    let skeleton = Skeleton {
+        joints: vec![
+            joint("hip", None, 1.0),
+            joint("knee", Some(0), -0.45),
+            joint("ankle", Some(1), -0.45),
+        ],
+        dofs: vec![
+            Dof { joint: 0, channel: Channel::RotateX, lower: -1.5, upper: 0.5 },
+            Dof { joint: 0, channel: Channel::RotateY, lower: -0.5, upper: 0.5 },
+            Dof { joint: 0, channel: Channel::RotateZ, lower: -0.5, upper: 0.5 },
+            Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.3 },
+            Dof { joint: 2, channel: Channel::RotateX, lower: -0.6, upper: 0.6 },
+        ],
+    };
+    let (rings, per_ring) = (51usize, 13usize); // 663 vertices
+    let mut positions = Vec::new();
+    for r in 0..rings {
+        let y = 1.0 - 0.95 * r as f64 / (rings - 1) as f64;
+        for s in 0..per_ring {
+            let a = s as f64 / per_ring as f64 * std::f64::consts::TAU;
+            positions.push(Vector3::new(0.08 * a.cos(), y, 0.08 * a.sin()));
+        }
+    }
+    let mut triangles = Vec::new();
+    for r in 0..rings - 1 {
+        for s in 0..per_ring {
+            let a = (r * per_ring + s) as u32;
+            let b = (r * per_ring + (s + 1) % per_ring) as u32;
+            triangles.push([a, b, a + per_ring as u32]);
+            triangles.push([b, b + per_ring as u32, a + per_ring as u32]);
+        }
+    }
+    let n = positions.len();
+    let (mut bones, mut weights) = (Vec::new(), Vec::new());
+    for (i, p) in positions.iter().enumerate() {
+        let t = (1.0 - p.y) / 0.95;
+        let h = 3 + (i % 4) as u32;
+        let (b0, b1, f) = if t < 0.5 { (0, 1, t * 2.0) } else { (1, 2, (t - 0.5) * 2.0) };
+        bones.extend([b0, b1, h, (h - 3 + 1) % 4 + 3]);
+        weights.extend([0.7 * (1.0 - f), 0.7 * f, 0.2, 0.1]);
+    }
+    let terms: Vec<PolyTerm> = std::iter::once(PolyTerm::Constant)
+        .chain((0..5).map(|d| PolyTerm::Linear { d }))
+        .chain((0..5).map(|d| PolyTerm::Square { d }))
+        .collect();
+    let controllers = (0..4)
+        .map(|h| Controller {
+            terms: terms.clone(),
+            coefficients: (0..terms.len())
+                .map(|t| {
+                    let v = 0.01 * (1 + t + h) as f64;
+                    [v, -v, 0.5 * v, 0.1 * v, 0.2 * v, -0.1 * v]
+                })
+                .collect(),
+        })
+        .collect();
+    let helpers = (0..4)
+        .map(|h| HelperBone {
+            name: format!("helper{}", h + 1),
+            parent: 1 + h % 2,
+            rest: Isometry3::translation(0.08, 0.8 - 0.2 * h as f64, 0.0),
+        })
+        .collect();
+    let rig = Rig {
+        skeleton,
+        bind: Mesh { positions, triangles },
+        helpers,
+        weights: SparseWeights { influences: 4, bones, weights },
+        controllers,
+    };
+    rig.validate().expect("bench rig is valid");
+    assert_eq!(n, 663);
+    rig
+}
+
+fn bench(c: &mut Criterion) {
+    let rig = leg();
+    let mut ws = RigWorkspace::new(&rig);
+    let pose = [0.3, -0.1, 0.2, 1.1, 0.25];
+    let mut helpers = vec![Isometry3::identity(); rig.helpers.len()];
+    let mut out = vec![Vector3::zeros(); rig.bind.vertex_count()];
+    let per = rig.helpers.len() as f64;
+    c.bench_function("controller channels, 1 helper (11 terms)", |b| {
+        b.iter(|| black_box(rig.controllers[0].channels(black_box(&pose))))
+    });
+    c.bench_function(
+        &format!("evaluate: FK + {} helpers (divide by {per})", rig.helpers.len()),
+        |b| b.iter(|| rig.evaluate(black_box(&pose), &mut ws, &mut helpers).unwrap()),
+    );
+    c.bench_function("deform: 663-vertex leg, 4 helpers, 4 influences", |b| {
+        b.iter(|| rig.deform(black_box(&pose), &mut ws, &mut out).unwrap())
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
