@@ -1,9 +1,168 @@
-//! `helperbones eval`.
+//! `helperbones eval RIG DATASET [--out DIR]`: held-out error of a rig on the dataset's test
+//! examples, side by side with plain LBS on the primaries alone (H = 0, weights fitted on the
+//! training examples). Prints the table and writes into `DIR` (default: the rig's folder):
+//! - `eval.json`: `rmse`, `max_error`, `p95_error`, `rmse_lbs`, `max_error_lbs`,
+//!   `p95_error_lbs`, `height`, `examples`, `helpers` (metres);
+//! - `errors.exr`: the per-vertex error (metres) of every test example, one `R` channel in the
+//!   VAT layout of the shapes (`rig::io::vat`; frame `k` is the `k`-th test example);
+//! - `errors.png`: the bind mesh from the front and from the side, coloured by each vertex's
+//!   largest test error (colour bar: 0 on the left to the maximum on the right).
+use anyhow::Context;
+use fitter::eval::{evaluate, lbs_baseline, EvalSummary, Evaluation};
+use fitter::WeightConfig;
+use nalgebra::Vector3;
+use rig::io::vat::{write_vat_channels, VatAttr, VatChannels};
+use rig::render::{heat_colours, render, Camera, Image, RenderConfig};
+use rig::{Dataset, Rig};
+use std::path::{Path, PathBuf};
 
 /// Arguments of `helperbones eval`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// The rig (`rig.json`).
+    pub rig: PathBuf,
+    /// The dataset folder; its `test` examples are scored.
+    pub dataset: PathBuf,
+    /// Output folder (created if missing). Default: the rig's folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Influences per vertex of the LBS baseline's weights.
+    #[arg(long, default_value_t = 4)]
+    pub influences: usize,
+    /// Skip the LBS baseline.
+    #[arg(long)]
+    pub no_lbs: bool,
+    /// Skip the error maps (EXR and PNG).
+    #[arg(long)]
+    pub no_maps: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`helperbones eval` is not built yet")
+/// What [`eval_to_dir`] does besides scoring the rig.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalOptions {
+    /// Score plain LBS on the primaries alone too. Default true.
+    pub lbs_baseline: bool,
+    /// Write `errors.exr` and `errors.png`. Default true.
+    pub maps: bool,
+    /// The baseline's weight solve. Default: [`WeightConfig::default`] (4 influences).
+    pub weights: WeightConfig,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions { lbs_baseline: true, maps: true, weights: WeightConfig::default() }
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let rig = rig::io::rig_file::read_rig(&args.rig)?;
+    let dataset = crate::pipeline::stages::read_dataset(&args.dataset)?;
+    let out = match &args.out {
+        Some(o) => o.clone(),
+        None => args.rig.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(".")),
+    };
+    let opts = EvalOptions {
+        lbs_baseline: !args.no_lbs,
+        maps: !args.no_maps,
+        weights: WeightConfig { influences: args.influences, ..Default::default() },
+    };
+    let (ev, _) = eval_to_dir(&rig, &dataset, &out, &opts)?;
+    print!("{}", table(&ev));
+    println!("wrote {}", out.join("eval.json").display());
+    Ok(())
+}
+
+/// Scores `rig` on the test examples of `dataset` and writes `eval.json` (and the maps) into
+/// `out` (created if missing).
+pub fn eval_to_dir(
+    rig: &Rig,
+    dataset: &Dataset,
+    out: &Path,
+    opts: &EvalOptions,
+) -> anyhow::Result<(Evaluation, EvalSummary)> {
+    let lbs = if opts.lbs_baseline {
+        Some(lbs_baseline(rig, dataset, &opts.weights).context("fitting the LBS baseline")?)
+    } else {
+        None
+    };
+    let ev = evaluate(rig, dataset, lbs.as_ref()).context("evaluating the rig")?;
+    let summary = ev.summary();
+    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let json = serde_json::to_vec_pretty(&summary)?;
+    rig::io::atomic::write_atomic(&out.join("eval.json"), &json)?;
+    if opts.maps {
+        let iv = dataset.vertex_count();
+        let values: Vec<f32> = ev.vertex_errors.iter().map(|&e| e as f32).collect();
+        write_vat_channels(
+            &out.join("errors.exr"),
+            iv,
+            ev.examples.len(),
+            &values,
+            VatChannels::R,
+            &[("eval.quantity", VatAttr::Text("euclidean vertex error (metres)".into()))],
+        )?;
+        let image =
+            heatmap_image(&rig.bind.positions, &rig.bind.triangles, &ev.worst_per_vertex())?;
+        rig::io::png::write_rgb8(&out.join("errors.png"), image.width, image.height, &image.rgb)?;
+    }
+    Ok((ev, summary))
+}
+
+/// The bind mesh from the front (+Z) and the side (+X), coloured by `errors` (shape `(I,)`)
+/// over their maximum, with a colour bar.
+pub fn heatmap_image(
+    positions: &[Vector3<f64>],
+    triangles: &[[u32; 3]],
+    errors: &[f64],
+) -> anyhow::Result<Image> {
+    let max = errors.iter().copied().fold(0.0, f64::max);
+    let colours = heat_colours(errors, max);
+    let cfg = RenderConfig { width: 400, height: 400, ..Default::default() };
+    let views = [Vector3::z(), Vector3::x()]
+        .iter()
+        .map(|d| {
+            render(positions, triangles, &colours, &Camera::framing(positions, *d, false), &cfg)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Image::hconcat(&views, cfg.background).with_colour_bar(12))
+}
+
+/// The side-by-side table (metres and % of height).
+pub fn table(ev: &Evaluation) -> String {
+    let h = ev.height;
+    let pct = |x: f64| if h > 0.0 { format!("{:.3}", 100.0 * x / h) } else { "-".into() };
+    let mut s = format!(
+        "held-out: {} test examples, height {:.4} m\n{:<16} {:>12} {:>8} {:>12} {:>8} {:>12} {:>8}\n",
+        ev.examples.len(),
+        h,
+        "",
+        "RMSE (m)",
+        "% h",
+        "p95 (m)",
+        "% h",
+        "max (m)",
+        "% h"
+    );
+    let mut row = |name: String, st: &fitter::eval::ErrorStats| {
+        s += &format!(
+            "{:<16} {:>12.4e} {:>8} {:>12.4e} {:>8} {:>12.4e} {:>8}\n",
+            name,
+            st.rmse,
+            pct(st.rmse),
+            st.p95_error,
+            pct(st.p95_error),
+            st.max_error,
+            pct(st.max_error)
+        );
+    };
+    row(format!("rig (H = {})", ev.helpers), &ev.rig);
+    if let Some(l) = &ev.lbs {
+        row("LBS (H = 0)".into(), l);
+    }
+    if let Some(l) = &ev.lbs {
+        if l.rmse > 0.0 {
+            s += &format!("RMSE ratio rig / LBS: {:.3}\n", ev.rig.rmse / l.rmse);
+        }
+    }
+    s
 }
