@@ -1,0 +1,358 @@
+//! Vertex animation textures (VAT) in OpenEXR, Houdini's "soft body" layout.
+//!
+//! Layout: one pixel per vertex and frame; width `W = min(I, 8192)` (vertex count wrapped at
+//! [`MAX_WIDTH`] columns), `R = ceil(I / W)` rows per frame, the `F` frames one after another
+//! down the image (height `F * R`, frame 0 at the top). Vertex `i` of frame `k` is the pixel
+//! `(x, y) = (i % W, k * R + i / W)`; pixels after the last vertex of a frame are 0. Channels
+//! are float32 `R`, `G`, `B` (offset xyz from the bind position, object space) or `R` alone
+//! (a scalar per vertex, e.g. an error map); scanline blocks, ZIP compression (16 lines), no
+//! layer name, so any OpenEXR reader (`exrheader`, Python's `OpenEXR`, three.js) opens it.
+//!
+//! Header attributes: `vat.vertexCount`, `vat.frameCount`, `vat.rowsPerFrame` (int),
+//! `vat.boundsMin`, `vat.boundsMax` (v3f, per-channel bounds of all values; for a scalar
+//! texture the same value thrice) and `vat.layout = "houdini-softbody"`, plus any
+//! caller-supplied attributes.
+use crate::error::FormatError;
+use crate::io::atomic::write_atomic_with;
+use exr::meta::attribute::{AttributeValue, Text};
+use exr::prelude::{
+    read, AnyChannel, AnyChannels, Blocks, Compression, Encoding, FlatSamples, Image, Layer,
+    LayerAttributes, LineOrder, ReadChannels, ReadLayers, SmallVec, WritableImage,
+};
+use std::path::Path;
+
+/// Column count at which vertices wrap to the next row.
+pub const MAX_WIDTH: usize = 8192;
+
+/// Channels of a VAT.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VatChannels {
+    /// `R`, `G`, `B`: a 3-vector per vertex.
+    Rgb,
+    /// `R` only: a scalar per vertex.
+    R,
+    /// A scalar per vertex replicated to `R`, `G`, `B` (viewable as grey in any tool).
+    Grey,
+}
+
+/// An extra header attribute.
+#[derive(Clone, Debug, PartialEq)]
+pub enum VatAttr {
+    I32(i32),
+    F32(f32),
+    F64(f64),
+    Text(String),
+    Vec3([f32; 3]),
+}
+
+/// `(width, rows_per_frame)` of a texture for `vertex_count` vertices.
+pub fn layout(vertex_count: usize) -> (usize, usize) {
+    let w = vertex_count.clamp(1, MAX_WIDTH);
+    (w, vertex_count.div_ceil(w).max(1))
+}
+
+fn to_exr_attr(a: &VatAttr) -> AttributeValue {
+    match a {
+        VatAttr::I32(x) => AttributeValue::I32(*x),
+        VatAttr::F32(x) => AttributeValue::F32(*x),
+        VatAttr::F64(x) => AttributeValue::F64(*x),
+        VatAttr::Text(s) => AttributeValue::Text(Text::from(s.as_str())),
+        VatAttr::Vec3(v) => AttributeValue::FloatVec3((v[0], v[1], v[2])),
+    }
+}
+
+/// Writes a 3-vector VAT (`Rgb`): `offsets` has shape `(F, I, 3)`.
+pub fn write_vat(
+    path: &Path,
+    vertex_count: usize,
+    frames: usize,
+    offsets: &[f32],
+    extra_attrs: &[(&str, VatAttr)],
+) -> Result<(), FormatError> {
+    write_vat_channels(path, vertex_count, frames, offsets, VatChannels::Rgb, extra_attrs)
+}
+
+/// Writes a VAT. `values` has shape `(F, I, 3)` for [`VatChannels::Rgb`] and `(F, I)` for the
+/// scalar kinds. Non-finite values, empty textures and counts over `i32::MAX` are errors.
+pub fn write_vat_channels(
+    path: &Path,
+    vertex_count: usize,
+    frames: usize,
+    values: &[f32],
+    channels: VatChannels,
+    extra_attrs: &[(&str, VatAttr)],
+) -> Result<(), FormatError> {
+    let err = |field: &str, msg: String| FormatError::field(path, field, msg);
+    let comps = if channels == VatChannels::Rgb { 3 } else { 1 };
+    if vertex_count == 0 || frames == 0 {
+        return Err(err(
+            "size",
+            format!("{vertex_count} vertices x {frames} frames: nothing to write"),
+        ));
+    }
+    if values.len() != frames * vertex_count * comps {
+        return Err(err(
+            "data",
+            format!(
+                "{} values, expected frames x vertices x {comps} = {}",
+                values.len(),
+                frames * vertex_count * comps
+            ),
+        ));
+    }
+    if let Some(p) = values.iter().position(|x| !x.is_finite()) {
+        let (k, i) = (p / (vertex_count * comps), (p / comps) % vertex_count);
+        return Err(err(&format!("frame {k} vertex {i}"), "value is not finite".into()));
+    }
+    let (w, rows) = layout(vertex_count);
+    let h = frames * rows;
+    let (Ok(vc), Ok(fc), Ok(_), Ok(_)) =
+        (i32::try_from(vertex_count), i32::try_from(frames), i32::try_from(h), i32::try_from(w))
+    else {
+        return Err(err("size", "counts exceed the EXR limits".into()));
+    };
+    let mut planes = vec![vec![0.0f32; w * h]; comps];
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for k in 0..frames {
+        for i in 0..vertex_count {
+            let px = (k * rows + i / w) * w + i % w;
+            for c in 0..comps {
+                let v = values[(k * vertex_count + i) * comps + c];
+                planes[c][px] = v;
+                lo[c] = lo[c].min(v);
+                hi[c] = hi[c].max(v);
+            }
+        }
+    }
+    if comps == 1 {
+        (lo[1], lo[2], hi[1], hi[2]) = (lo[0], lo[0], hi[0], hi[0]);
+    }
+    let names: &[&str] = match channels {
+        VatChannels::Rgb | VatChannels::Grey => &["R", "G", "B"],
+        VatChannels::R => &["R"],
+    };
+    let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = names
+        .iter()
+        .enumerate()
+        .map(|(c, n)| {
+            AnyChannel::new(*n, FlatSamples::F32(planes[if comps == 3 { c } else { 0 }].clone()))
+        })
+        .collect();
+    let mut attrs = LayerAttributes::default();
+    let mut put = |name: &str, v: AttributeValue| {
+        attrs.other.insert(Text::from(name), v);
+    };
+    put("vat.layout", AttributeValue::Text(Text::from("houdini-softbody")));
+    put("vat.vertexCount", AttributeValue::I32(vc));
+    put("vat.frameCount", AttributeValue::I32(fc));
+    put("vat.rowsPerFrame", AttributeValue::I32(rows as i32));
+    put("vat.boundsMin", AttributeValue::FloatVec3((lo[0], lo[1], lo[2])));
+    put("vat.boundsMax", AttributeValue::FloatVec3((hi[0], hi[1], hi[2])));
+    for (name, a) in extra_attrs {
+        put(name, to_exr_attr(a));
+    }
+    attrs.software_name = Some(Text::from(format!("helperbones {}", crate::TOOL_VERSION).as_str()));
+    let encoding = Encoding {
+        compression: Compression::ZIP16,
+        blocks: Blocks::ScanLines,
+        line_order: LineOrder::Increasing,
+    };
+    let layer = Layer::new((w, h), attrs, encoding, AnyChannels::sort(list));
+    let image = Image::from_layer(layer);
+    write_atomic_with(path, |out| {
+        image.write().to_buffered(out).map_err(|e| std::io::Error::other(e.to_string()))
+    })
+}
+
+/// A VAT read back: counts, channels, values and the header's extra attributes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Vat {
+    /// `I`.
+    pub vertex_count: usize,
+    /// `F`.
+    pub frames: usize,
+    /// 3 for `R`, `G`, `B`; 1 for `R` alone.
+    pub components: usize,
+    /// Shape `(F, I, components)`.
+    pub values: Vec<f32>,
+    /// Every non-standard header attribute (`vat.*` and the caller's), by name, as text.
+    pub attributes: Vec<(String, String)>,
+}
+
+fn attr_i32(path: &Path, attrs: &LayerAttributes, name: &str) -> Result<usize, FormatError> {
+    match attrs.other.get(&Text::from(name)) {
+        Some(AttributeValue::I32(v)) if *v >= 0 => Ok(*v as usize),
+        Some(other) => Err(FormatError::field(
+            path,
+            name,
+            format!("expected a non-negative int, found {other:?}"),
+        )),
+        None => Err(FormatError::field(path, name, "missing header attribute")),
+    }
+}
+
+fn attr_text(v: &AttributeValue) -> String {
+    match v {
+        AttributeValue::I32(x) => x.to_string(),
+        AttributeValue::F32(x) => x.to_string(),
+        AttributeValue::F64(x) => x.to_string(),
+        AttributeValue::Text(t) => t.to_string(),
+        AttributeValue::FloatVec3((a, b, c)) => format!("{a} {b} {c}"),
+        other => format!("{other:?}"),
+    }
+}
+
+/// Reads a VAT written by [`write_vat_channels`] (or any EXR in the same layout with the
+/// `vat.vertexCount` / `vat.frameCount` attributes) and checks its size against them, the
+/// channel set, the sample type (float32) and that every value is finite.
+pub fn read_vat_full(path: &Path) -> Result<Vat, FormatError> {
+    let err = |field: &str, msg: String| FormatError::field(path, field, msg);
+    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    // The decoder is third-party code fed untrusted bytes: a panic in it becomes an error.
+    let decoded = std::panic::catch_unwind(|| {
+        read()
+            .no_deep_data()
+            .largest_resolution_level()
+            .all_channels()
+            .first_valid_layer()
+            .all_attributes()
+            .from_buffered(std::io::Cursor::new(&bytes))
+    });
+    let image = match decoded {
+        Ok(Ok(img)) => img,
+        Ok(Err(e)) => return Err(err("exr", format!("not a readable OpenEXR file: {e}"))),
+        Err(_) => {
+            return Err(err("exr", "the OpenEXR decoder failed on this file (corrupt?)".into()))
+        }
+    };
+    let layer = image.layer_data;
+    let attrs = &layer.attributes;
+    let vertex_count = attr_i32(path, attrs, "vat.vertexCount")?;
+    let frames = attr_i32(path, attrs, "vat.frameCount")?;
+    let (w, rows) = layout(vertex_count);
+    let (iw, ih) = (layer.size.width(), layer.size.height());
+    if vertex_count == 0 || frames == 0 {
+        return Err(err(
+            "vat.vertexCount",
+            format!("{vertex_count} vertices x {frames} frames is empty"),
+        ));
+    }
+    if iw != w || ih != frames * rows {
+        return Err(err(
+            "dataWindow",
+            format!(
+                "{iw} x {ih} pixels, but {vertex_count} vertices x {frames} frames need {w} x {}",
+                frames * rows
+            ),
+        ));
+    }
+    if let Ok(r) = attr_i32(path, attrs, "vat.rowsPerFrame") {
+        if r != rows {
+            return Err(err(
+                "vat.rowsPerFrame",
+                format!("{r}, expected {rows} for {vertex_count} vertices"),
+            ));
+        }
+    }
+    let names: Vec<String> = layer.channel_data.list.iter().map(|c| c.name.to_string()).collect();
+    let pick = |n: &str| layer.channel_data.list.iter().find(|c| c.name.to_string() == n);
+    let chans: Vec<_> = if names.iter().any(|n| n == "G") {
+        ["R", "G", "B"]
+            .iter()
+            .map(|n| pick(n))
+            .collect::<Option<Vec<_>>>()
+            .ok_or_else(|| err("channels", format!("{names:?}: expected R, G, B or R")))?
+    } else {
+        vec![pick("R")
+            .ok_or_else(|| err("channels", format!("{names:?}: expected R, G, B or R")))?]
+    };
+    let comps = chans.len();
+    let mut planes = Vec::with_capacity(comps);
+    for c in &chans {
+        match &c.sample_data {
+            FlatSamples::F32(v) if v.len() == iw * ih => planes.push(v),
+            FlatSamples::F32(_) => {
+                return Err(err(&format!("channel {}", c.name), "wrong sample count".into()))
+            }
+            _ => return Err(err(&format!("channel {}", c.name), "samples are not float32".into())),
+        }
+    }
+    let mut values = vec![0.0f32; frames * vertex_count * comps];
+    for k in 0..frames {
+        for i in 0..vertex_count {
+            let px = (k * rows + i / w) * w + i % w;
+            for c in 0..comps {
+                let v = planes[c][px];
+                if !v.is_finite() {
+                    return Err(err(
+                        &format!("frame {k} vertex {i}"),
+                        format!("channel {} is not finite", ["R", "G", "B"][c]),
+                    ));
+                }
+                values[(k * vertex_count + i) * comps + c] = v;
+            }
+        }
+    }
+    let mut attributes: Vec<(String, String)> =
+        attrs.other.iter().map(|(k, v)| (k.to_string(), attr_text(v))).collect();
+    attributes.sort();
+    Ok(Vat { vertex_count, frames, components: comps, values, attributes })
+}
+
+/// Reads a 3-vector VAT: `(vertex_count, frames, values (F, I, 3))`.
+pub fn read_vat(path: &Path) -> Result<(usize, usize, Vec<f32>), FormatError> {
+    let v = read_vat_full(path)?;
+    if v.components != 3 {
+        return Err(FormatError::field(
+            path,
+            "channels",
+            "expected R, G, B (a 3-vector per vertex), found R only",
+        ));
+    }
+    Ok((v.vertex_count, v.frames, v.values))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wraps_and_round_trips() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.exr");
+        let (i, f) = (MAX_WIDTH + 5, 2);
+        let data: Vec<f32> = (0..i * f * 3).map(|x| (x as f32 * 0.37).sin()).collect();
+        write_vat(&p, i, f, &data, &[("hb.note", VatAttr::Text("hi".into()))]).unwrap();
+        let v = read_vat_full(&p).unwrap();
+        assert_eq!((v.vertex_count, v.frames, v.components), (i, f, 3));
+        assert!(v.values.iter().zip(&data).all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert!(v.attributes.contains(&("hb.note".into(), "hi".into())));
+        assert!(v.attributes.contains(&("vat.rowsPerFrame".into(), "2".into())));
+        assert_eq!(layout(MAX_WIDTH + 5), (MAX_WIDTH, 2));
+        assert_eq!(layout(754), (754, 1));
+    }
+
+    #[test]
+    fn scalar_variants() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("e.exr");
+        let data: Vec<f32> = (0..12).map(|x| x as f32).collect();
+        write_vat_channels(&p, 4, 3, &data, VatChannels::R, &[]).unwrap();
+        let v = read_vat_full(&p).unwrap();
+        assert_eq!((v.components, v.values.clone()), (1, data.clone()));
+        assert!(read_vat(&p).is_err());
+        write_vat_channels(&p, 4, 3, &data, VatChannels::Grey, &[]).unwrap();
+        let (_, _, rgb) = read_vat(&p).unwrap();
+        assert_eq!(rgb[3 * 5..3 * 6], [5.0, 5.0, 5.0]);
+        let mut bad = data.clone();
+        bad[7] = f32::INFINITY;
+        let e = write_vat_channels(&p, 4, 3, &bad, VatChannels::R, &[]).unwrap_err().to_string();
+        assert!(e.contains("frame 1 vertex 3"), "{e}");
+        // A truncated file is an error, not a panic.
+        write_vat_channels(&p, 4, 3, &data, VatChannels::R, &[]).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+        assert!(read_vat_full(&p).is_err());
+    }
+}
