@@ -1,0 +1,498 @@
+//! The controller sidecar: a versioned, self-describing JSON file (and the same object in the
+//! exported glTF's `skin.extras.helperbones`) that carries the helper controllers.
+//!
+//! # Schema `helperbones.controllers`, version 1
+//!
+//! ```json
+//! {
+//!   "schema": "helperbones.controllers",
+//!   "version": 1,
+//!   "tool_version": "0.1.0",
+//!   "units": { "length": "metre", "angle": "radian" },
+//!   "axes": { "up": "+Y", "handedness": "right", "matrices": "column vectors, p' = M p" },
+//!   "joint_transform": "L_j(theta) = T(t_j) * O_j * Rz(theta_z) * Ry(theta_y) * Rx(theta_x)",
+//!   "helper_transform": "L_h(theta) = T(t_h + dt) * R_h * exp([w]_x)",
+//!   "rotation": "rotation vector w = axis * angle (radians), applied after the rest rotation R_h",
+//!   "channels": ["dtx", "dty", "dtz", "wx", "wy", "wz"],
+//!   "dofs": [ { "index": 0, "name": "hip.rotateX", "joint": "hip", "channel": "rotateX",
+//!               "unit": "radian", "lower": -1.0, "upper": 1.0 } ],
+//!   "helpers": [ {
+//!       "index": 0, "bone": 3, "name": "helper1", "parent": "hip",
+//!       "rest_local": { "translation": [0.1, -0.5, 0.0], "rotation_xyzw": [0, 0, 0, 1] },
+//!       "terms": [ { "monomial": "hip.rotateX", "kind": "linear", "dofs": [0],
+//!                    "coefficients": [0.0123, 0, 0, 0, 0, 0.5] } ]
+//!   } ]
+//! }
+//! ```
+//!
+//! - `dofs`: the primary DOFs `d` in the order of pose vectors; values are radians; `lower` and
+//!   `upper` are the limits (radians).
+//! - `helpers[h]`: helper `h` is skinning bone `bone = J + h`; `parent` is the primary joint whose
+//!   space the helper lives in; `rest_local` is `L_h(0) = T(t_h) R_h` in that space (metres, a
+//!   unit quaternion `[x, y, z, w]`).
+//! - `terms`: the sparse polynomial. A term's `kind` is `constant` (`dofs` = `[]`, value 1),
+//!   `linear` (`[d]`, `theta_d`), `square` (`[d]`, `theta_d^2`) or `cross` (`[a, b]` with `a < b`,
+//!   `theta_a * theta_b`); `monomial` is the same term written with DOF names (`hip.rotateX *
+//!   knee.rotateX`, `knee.rotateX^2`, `1`) and must agree with `dofs`. `coefficients` are the six
+//!   channels `[dtx, dty, dtz, wx, wy, wz]` (metres and radians per radian^n): channel
+//!   `c(theta) = sum_terms coefficient * monomial(theta)`.
+//!
+//! Readers reject unknown keys, other schema names, versions above [`SCHEMA_VERSION`], DOF or
+//! helper tables that do not match the rig, and non-finite numbers, naming the element.
+use crate::error::FormatError;
+use crate::model::{Controller, PolyTerm, Rig};
+use crate::skeleton::Skeleton;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The schema name in `"schema"`.
+pub const SCHEMA_NAME: &str = "helperbones.controllers";
+/// The version this build writes and the highest it reads.
+pub const SCHEMA_VERSION: u32 = 1;
+/// Channel names, in coefficient order.
+pub const CHANNELS: [&str; 6] = ["dtx", "dty", "dtz", "wx", "wy", "wz"];
+
+/// The whole sidecar document (see the module doc).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerDoc {
+    pub schema: String,
+    pub version: u32,
+    pub tool_version: String,
+    pub units: Units,
+    pub axes: Axes,
+    pub joint_transform: String,
+    pub helper_transform: String,
+    pub rotation: String,
+    pub channels: Vec<String>,
+    pub dofs: Vec<DofDoc>,
+    pub helpers: Vec<HelperDoc>,
+}
+
+/// `"units"`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Units {
+    pub length: String,
+    pub angle: String,
+}
+
+/// `"axes"`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Axes {
+    pub up: String,
+    pub handedness: String,
+    pub matrices: String,
+}
+
+/// One entry of `"dofs"`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DofDoc {
+    pub index: usize,
+    pub name: String,
+    pub joint: String,
+    pub channel: String,
+    pub unit: String,
+    pub lower: f64,
+    pub upper: f64,
+}
+
+/// `"rest_local"` of a helper.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RestLocal {
+    pub translation: [f64; 3],
+    pub rotation_xyzw: [f64; 4],
+}
+
+/// One entry of `"helpers"`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HelperDoc {
+    pub index: usize,
+    pub bone: usize,
+    pub name: String,
+    pub parent: String,
+    pub rest_local: RestLocal,
+    pub terms: Vec<TermDoc>,
+}
+
+/// One term of a helper's polynomial.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TermDoc {
+    pub monomial: String,
+    pub kind: String,
+    pub dofs: Vec<u16>,
+    pub coefficients: [f64; 6],
+}
+
+/// `(kind, dofs)` of a term.
+pub fn term_parts(t: PolyTerm) -> (&'static str, Vec<u16>) {
+    match t {
+        PolyTerm::Constant => ("constant", vec![]),
+        PolyTerm::Linear { d } => ("linear", vec![d]),
+        PolyTerm::Square { d } => ("square", vec![d]),
+        PolyTerm::Cross { a, b } => ("cross", vec![a, b]),
+    }
+}
+
+/// The term written with DOF names: `1`, `hip.rotateX`, `hip.rotateX^2`, `hip.rotateX * knee.rotateX`.
+pub fn monomial_name(t: PolyTerm, dof_names: &[String]) -> String {
+    let n = |d: u16| dof_names.get(d as usize).cloned().unwrap_or_else(|| format!("dof{d}"));
+    match t {
+        PolyTerm::Constant => "1".into(),
+        PolyTerm::Linear { d } => n(d),
+        PolyTerm::Square { d } => format!("{}^2", n(d)),
+        PolyTerm::Cross { a, b } => format!("{} * {}", n(a), n(b)),
+    }
+}
+
+/// Builds the document of `rig` (its controllers; helpers without a controller get no terms).
+pub fn controller_doc(rig: &Rig) -> ControllerDoc {
+    let sk = &rig.skeleton;
+    let names = sk.dof_names();
+    let rest = sk.rest_world_transforms();
+    let j_count = sk.joint_count();
+    let dofs = sk
+        .dofs
+        .iter()
+        .enumerate()
+        .map(|(d, dof)| DofDoc {
+            index: d,
+            name: names[d].clone(),
+            joint: sk.joints[dof.joint].name.clone(),
+            channel: dof.channel.maya_name().into(),
+            unit: "radian".into(),
+            lower: dof.lower,
+            upper: dof.upper,
+        })
+        .collect();
+    let helpers = rig
+        .helpers
+        .iter()
+        .enumerate()
+        .map(|(h, hb)| {
+            let local = rest[hb.parent].inverse() * hb.rest;
+            let q = local.rotation;
+            let terms = rig
+                .controllers
+                .get(h)
+                .map(|c| {
+                    c.terms
+                        .iter()
+                        .zip(&c.coefficients)
+                        .map(|(&t, &coefficients)| {
+                            let (kind, dofs) = term_parts(t);
+                            TermDoc {
+                                monomial: monomial_name(t, &names),
+                                kind: kind.into(),
+                                dofs,
+                                coefficients,
+                            }
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            HelperDoc {
+                index: h,
+                bone: j_count + h,
+                name: hb.name.clone(),
+                parent: sk.joints[hb.parent].name.clone(),
+                rest_local: RestLocal {
+                    translation: local.translation.vector.into(),
+                    rotation_xyzw: [q.i, q.j, q.k, q.w],
+                },
+                terms,
+            }
+        })
+        .collect();
+    ControllerDoc {
+        schema: SCHEMA_NAME.into(),
+        version: SCHEMA_VERSION,
+        tool_version: crate::TOOL_VERSION.into(),
+        units: Units { length: "metre".into(), angle: "radian".into() },
+        axes: Axes {
+            up: "+Y".into(),
+            handedness: "right".into(),
+            matrices: "column vectors, p' = M p".into(),
+        },
+        joint_transform: "L_j(theta) = T(t_j) * O_j * Rz(theta_z) * Ry(theta_y) * Rx(theta_x)"
+            .into(),
+        helper_transform: "L_h(theta) = T(t_h + dt) * R_h * exp([w]_x)".into(),
+        rotation: "rotation vector w = axis * angle (radians), applied after the rest rotation R_h"
+            .into(),
+        channels: CHANNELS.iter().map(|s| s.to_string()).collect(),
+        dofs,
+        helpers,
+    }
+}
+
+/// What the controllers of a document are, checked against nothing but themselves.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParsedControllers {
+    /// DOF names in pose order, shape `(D,)`.
+    pub dof_names: Vec<String>,
+    /// Helper names, shape `(H,)`.
+    pub helper_names: Vec<String>,
+    /// Parent joint name per helper, shape `(H,)`.
+    pub helper_parents: Vec<String>,
+    /// One controller per helper, shape `(H,)`.
+    pub controllers: Vec<Controller>,
+}
+
+/// Checks a document and returns its controllers. `path` only names the source in errors.
+pub fn parse_doc(doc: &ControllerDoc, path: &Path) -> Result<ParsedControllers, FormatError> {
+    let bad = |field: String, msg: String| FormatError::field(path, field, msg);
+    if doc.schema != SCHEMA_NAME {
+        return Err(bad(
+            "schema".into(),
+            format!("expected {SCHEMA_NAME:?}, found {:?}", doc.schema),
+        ));
+    }
+    if doc.version == 0 || doc.version > SCHEMA_VERSION {
+        return Err(bad(
+            "version".into(),
+            format!(
+                "version {} is not supported (this build reads 1..={SCHEMA_VERSION})",
+                doc.version
+            ),
+        ));
+    }
+    if doc.channels != CHANNELS {
+        return Err(bad(
+            "channels".into(),
+            format!("expected {CHANNELS:?}, found {:?}", doc.channels),
+        ));
+    }
+    if doc.units.length != "metre" || doc.units.angle != "radian" {
+        return Err(bad("units".into(), "only metre and radian are defined in version 1".into()));
+    }
+    let mut dof_names = Vec::with_capacity(doc.dofs.len());
+    for (d, dof) in doc.dofs.iter().enumerate() {
+        if dof.index != d {
+            return Err(bad(
+                format!("dofs[{d}].index"),
+                format!("expected {d}, found {}", dof.index),
+            ));
+        }
+        if dof.name != format!("{}.{}", dof.joint, dof.channel) {
+            return Err(bad(
+                format!("dofs[{d}].name"),
+                format!("{:?} is not joint.channel ({}.{})", dof.name, dof.joint, dof.channel),
+            ));
+        }
+        if !(dof.lower.is_finite() && dof.upper.is_finite() && dof.lower <= dof.upper) {
+            return Err(bad(
+                format!("dofs[{d}]"),
+                format!("bad limits [{}, {}]", dof.lower, dof.upper),
+            ));
+        }
+        dof_names.push(dof.name.clone());
+    }
+    let dcount = dof_names.len();
+    let mut controllers = Vec::with_capacity(doc.helpers.len());
+    let mut helper_names = Vec::with_capacity(doc.helpers.len());
+    let mut helper_parents = Vec::with_capacity(doc.helpers.len());
+    for (h, hd) in doc.helpers.iter().enumerate() {
+        if hd.index != h {
+            return Err(bad(
+                format!("helpers[{h}].index"),
+                format!("expected {h}, found {}", hd.index),
+            ));
+        }
+        let rl = &hd.rest_local;
+        if rl.translation.iter().chain(&rl.rotation_xyzw).any(|x| !x.is_finite()) {
+            return Err(bad(format!("helpers[{h}].rest_local"), "not finite".into()));
+        }
+        let mut c = Controller::default();
+        for (t, td) in hd.terms.iter().enumerate() {
+            let field = format!("helpers[{h}].terms[{t}]");
+            let in_range = td.dofs.iter().all(|&d| (d as usize) < dcount);
+            if !in_range {
+                return Err(bad(
+                    format!("{field}.dofs"),
+                    format!("{:?} names a DOF out of range ({dcount} DOFs)", td.dofs),
+                ));
+            }
+            let term = match (td.kind.as_str(), td.dofs.as_slice()) {
+                ("constant", []) => PolyTerm::Constant,
+                ("linear", &[d]) => PolyTerm::Linear { d },
+                ("square", &[d]) => PolyTerm::Square { d },
+                ("cross", &[a, b]) if a < b => PolyTerm::Cross { a, b },
+                _ => {
+                    return Err(bad(
+                        format!("{field}.kind"),
+                        format!("kind {:?} with dofs {:?} is not a term (constant [], linear [d], square [d], cross [a<b])", td.kind, td.dofs),
+                    ))
+                }
+            };
+            let m = monomial_name(term, &dof_names);
+            if td.monomial != m {
+                return Err(bad(
+                    format!("{field}.monomial"),
+                    format!("{:?} does not match dofs {:?} ({m:?})", td.monomial, td.dofs),
+                ));
+            }
+            if let Some(a) = td.coefficients.iter().position(|x| !x.is_finite()) {
+                return Err(bad(format!("{field}.coefficients[{a}]"), "not finite".into()));
+            }
+            if c.terms.contains(&term) {
+                return Err(bad(field, format!("term {m:?} appears twice")));
+            }
+            c.terms.push(term);
+            c.coefficients.push(td.coefficients);
+        }
+        controllers.push(c);
+        helper_names.push(hd.name.clone());
+        helper_parents.push(hd.parent.clone());
+    }
+    Ok(ParsedControllers { dof_names, helper_names, helper_parents, controllers })
+}
+
+/// Checks that a parsed document belongs to `skeleton` (same DOF names in the same order).
+pub fn check_against(
+    parsed: &ParsedControllers,
+    skeleton: &Skeleton,
+    path: &Path,
+) -> Result<(), FormatError> {
+    let names = skeleton.dof_names();
+    if parsed.dof_names != names {
+        return Err(FormatError::field(
+            path,
+            "dofs",
+            format!("DOFs {:?} do not match the skeleton's {:?}", parsed.dof_names, names),
+        ));
+    }
+    for (h, p) in parsed.helper_parents.iter().enumerate() {
+        if skeleton.joint_index(p).is_none() {
+            return Err(FormatError::field(
+                path,
+                format!("helpers[{h}].parent"),
+                format!("no joint called {p:?}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The document as pretty JSON text.
+pub fn to_json_string(doc: &ControllerDoc) -> String {
+    serde_json::to_string_pretty(doc).expect("a ControllerDoc always serialises") + "\n"
+}
+
+/// Writes the sidecar of `rig` to `path` (atomically).
+pub fn write_sidecar(path: &Path, rig: &Rig) -> Result<(), FormatError> {
+    crate::io::atomic::write_atomic(path, to_json_string(&controller_doc(rig)).as_bytes())
+}
+
+/// Parses a sidecar from JSON text.
+pub fn parse_sidecar_str(
+    text: &str,
+    path: &Path,
+) -> Result<(ControllerDoc, ParsedControllers), FormatError> {
+    let doc: ControllerDoc = serde_json::from_str(text).map_err(|e| {
+        FormatError::field(path, format!("line {} column {}", e.line(), e.column()), e.to_string())
+    })?;
+    let parsed = parse_doc(&doc, path)?;
+    Ok((doc, parsed))
+}
+
+/// Reads a sidecar file.
+pub fn read_sidecar(path: &Path) -> Result<(ControllerDoc, ParsedControllers), FormatError> {
+    let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
+    parse_sidecar_str(&text, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{HelperBone, SparseWeights};
+    use crate::skeleton::{Channel, Dof, Joint};
+    use crate::Mesh;
+    use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+
+    fn rig() -> Rig {
+        let skeleton = Skeleton {
+            joints: vec![
+                Joint {
+                    name: "hip".into(),
+                    parent: None,
+                    translation: Vector3::new(0.0, 1.0, 0.0),
+                    orient: UnitQuaternion::identity(),
+                },
+                Joint {
+                    name: "knee".into(),
+                    parent: Some(0),
+                    translation: Vector3::new(0.0, -0.5, 0.0),
+                    orient: UnitQuaternion::identity(),
+                },
+            ],
+            dofs: vec![
+                Dof { joint: 0, channel: Channel::RotateX, lower: -1.0, upper: 1.0 },
+                Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.0 },
+            ],
+        };
+        Rig {
+            skeleton,
+            bind: Mesh { positions: vec![Vector3::zeros()], triangles: vec![] },
+            helpers: vec![HelperBone {
+                name: "helper1".into(),
+                parent: 1,
+                rest: Isometry3::translation(0.1, 0.5, 0.0),
+            }],
+            weights: SparseWeights { influences: 1, bones: vec![0], weights: vec![1.0] },
+            controllers: vec![Controller {
+                terms: vec![
+                    PolyTerm::Constant,
+                    PolyTerm::Linear { d: 1 },
+                    PolyTerm::Cross { a: 0, b: 1 },
+                ],
+                coefficients: vec![
+                    [0.01, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    [0.0123, 0.0, -0.5, 0.25, 0.0, 0.0],
+                    [0.0, 1e-7, 0.0, 0.0, 0.0, 3.0],
+                ],
+            }],
+        }
+    }
+
+    #[test]
+    fn round_trip_is_exact() {
+        let r = rig();
+        let text = to_json_string(&controller_doc(&r));
+        let (_, p) = parse_sidecar_str(&text, Path::new("x.json")).unwrap();
+        assert_eq!(p.controllers, r.controllers);
+        assert_eq!(p.dof_names, vec!["hip.rotateX", "knee.rotateX"]);
+        check_against(&p, &r.skeleton, Path::new("x.json")).unwrap();
+        assert!(text.contains("\"monomial\": \"hip.rotateX * knee.rotateX\""));
+    }
+
+    #[test]
+    fn bad_documents_name_the_field() {
+        let r = rig();
+        let mut doc = controller_doc(&r);
+        doc.helpers[0].terms[1].monomial = "hip.rotateX".into();
+        let e = parse_doc(&doc, Path::new("x.json")).unwrap_err().to_string();
+        assert!(e.contains("helpers[0].terms[1].monomial"), "{e}");
+        let mut doc = controller_doc(&r);
+        doc.version = 2;
+        assert!(parse_doc(&doc, Path::new("x.json")).unwrap_err().to_string().contains("version"));
+        let mut doc = controller_doc(&r);
+        doc.helpers[0].terms[2].dofs = vec![1, 0];
+        assert!(parse_doc(&doc, Path::new("x.json"))
+            .unwrap_err()
+            .to_string()
+            .contains("terms[2].kind"));
+        let text = to_json_string(&controller_doc(&r))
+            .replace("\"version\": 1,", "\"version\": 1, \"extra\": 3,");
+        assert!(parse_sidecar_str(&text, Path::new("x.json")).is_err());
+        let mut sk = r.skeleton.clone();
+        sk.dofs.pop();
+        let (_, p) =
+            parse_sidecar_str(&to_json_string(&controller_doc(&r)), Path::new("x.json")).unwrap();
+        assert!(check_against(&p, &sk, Path::new("x.json")).is_err());
+    }
+}

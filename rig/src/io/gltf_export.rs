@@ -1,0 +1,683 @@
+//! glTF 2.0 (GLB) export of a rig: the skinned bind mesh, the primary joints and the helper
+//! joints, sparse weights as `JOINTS_0`/`WEIGHTS_0`, a baked range-of-motion clip, and the
+//! controllers in `extras`; and the reader of such a file ([`parse_exported_glb`]).
+//!
+//! # Layout
+//! - Nodes `0..J`: the primary joints, in skeleton order, each with its rest TRS
+//!   (`translation = t_j`, `rotation = O_j`); children as in the skeleton; `extras.helperbones =
+//!   {"role": "primary", "index": j}`.
+//! - Nodes `J..J+H`: the helpers, each a child of its parent primary joint, with its rest
+//!   transform `L_h = T(t_h) R_h` as TRS; `extras.helperbones = {"role": "helper", "index": h,
+//!   "bone": J + h, "parent": name}`.
+//! - Node `J+H`: the skinned mesh, a root of the scene with no transform of its own.
+//! - If the skeleton has several roots, one more node `helperbones_root` (identity) parents them
+//!   and is appended to `skin.joints` after the helpers, so that the joints share a common root.
+//! - `skin.joints` = `[0..J, J..J+H]` (bone `j` of the rig is joint `j` of the skin);
+//!   `inverseBindMatrices` = `W_j(0)^-1` for the primaries and `B_h^-1` for the helpers.
+//! - `skin.extras.helperbones` = the controller document of [`crate::io::controller_json`]
+//!   (the same object as the JSON sidecar).
+//! - Weights: at most 4 influences per vertex (the largest, renormalised), sorted by weight,
+//!   f32 values that sum to 1 exactly as f32 and within one f32 ulp as f64 (the remainder goes
+//!   on the largest); unused slots are joint 0 with weight 0. `JOINTS_0` is u8 up to 256 bones,
+//!   else u16.
+//! - Animation `range_of_motion` ([`GltfExportConfig::clip_frames`] frames at
+//!   [`GltfExportConfig::fps`]): the path of [`range_of_motion`]; per frame the rotation of every
+//!   primary joint with a DOF (`O_j Rz Ry Rx`) and the translation and rotation of every helper
+//!   (`t_h + dt`, `R_h exp([w]_x)`, from its controller), LINEAR, each quaternion track kept in
+//!   one hemisphere (consecutive keys have a non-negative dot product).
+//!   `animations[0].extras.helperbones = {"dof_names": [...], "poses": [[...], ...]}` holds the
+//!   pose (radians) of every frame.
+use crate::error::FormatError;
+use crate::io::controller_json::{self, ControllerDoc, ParsedControllers};
+use crate::io::glb::{parse_glb, AccessorType, Glb, GlbBuilder, Target};
+use crate::model::{Rig, SparseWeights};
+use crate::runtime::helper_local;
+use crate::skeleton::Skeleton;
+use nalgebra::{Isometry3, Matrix4, UnitQuaternion};
+use serde_json::{json, Value};
+use std::path::Path;
+
+/// Options of the glTF export.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GltfExportConfig {
+    /// Frames of the baked range-of-motion clip; 0 writes no animation. Default: 121.
+    pub clip_frames: usize,
+    /// Frames per second of the clip. Default: 30.
+    pub fps: f64,
+}
+
+impl Default for GltfExportConfig {
+    fn default() -> Self {
+        GltfExportConfig { clip_frames: 121, fps: 30.0 }
+    }
+}
+
+/// The name of the baked clip.
+pub const CLIP_NAME: &str = "range_of_motion";
+/// The name of the extra common root added when the skeleton has several roots.
+pub const EXTRA_ROOT_NAME: &str = "helperbones_root";
+
+/// The range-of-motion path through the DOF space: `frames` poses (radians), shape `(F, D)`.
+///
+/// DOF `d` follows a triangle wave with `d + 1` periods over the clip, each period going from
+/// its rest value `z_d = clamp(0, lower, upper)` up to `upper`, down to `lower` and back to
+/// `z_d` (linear in time between those corners). So the clip starts and ends in the bind pose,
+/// every DOF reaches both limits, and the DOFs' different frequencies visit combinations of
+/// them (what the cross terms of the controllers respond to).
+pub fn range_of_motion(skeleton: &Skeleton, frames: usize) -> Vec<f64> {
+    let d_count = skeleton.dof_count();
+    let mut out = vec![0.0; frames * d_count];
+    for f in 0..frames {
+        let s = if frames > 1 { f as f64 / (frames - 1) as f64 } else { 0.0 };
+        for (d, dof) in skeleton.dofs.iter().enumerate() {
+            let (lo, hi) = (dof.lower, dof.upper);
+            let z = 0.0f64.clamp(lo, hi);
+            // Phase in [0, 1) within the current period; the corners z -> hi -> z -> lo -> z.
+            let x = s * (d + 1) as f64;
+            let phase = if f + 1 == frames { 0.0 } else { x - x.floor() };
+            let (up, down) = (hi - z, z - lo);
+            let total = 2.0 * (up + down);
+            let v = if total <= 0.0 {
+                z
+            } else {
+                let mut u = phase * total;
+                if u < up {
+                    z + u
+                } else {
+                    u -= up;
+                    if u < up + down {
+                        hi - u
+                    } else {
+                        u -= up + down;
+                        lo + u
+                    }
+                }
+            };
+            out[f * d_count + d] = v;
+        }
+    }
+    out
+}
+
+/// At most 4 influences per vertex as glTF wants them: joint indices `(I, 4)` and f32 weights
+/// `(I, 4)`, sorted by weight (largest first), duplicate bones merged, renormalised in f64,
+/// converted to f32 with the remainder on the largest so that the four f32 values sum to 1;
+/// unused slots are joint 0, weight 0. A vertex whose weights are all zero gets joint 0 weight 1.
+pub fn gltf_weights(weights: &SparseWeights) -> (Vec<u32>, Vec<f32>) {
+    let n = weights.vertex_count();
+    let mut joints = vec![0u32; n * 4];
+    let mut out = vec![0f32; n * 4];
+    let mut slots: Vec<(u32, f64)> = Vec::with_capacity(weights.influences);
+    for i in 0..n {
+        slots.clear();
+        for (b, w) in weights.vertex(i) {
+            if w > 0.0 {
+                match slots.iter_mut().find(|s| s.0 == b) {
+                    Some(s) => s.1 += w,
+                    None => slots.push((b, w)),
+                }
+            }
+        }
+        // Largest first; ties by bone index so the output is deterministic.
+        slots.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        slots.truncate(4);
+        let sum: f64 = slots.iter().map(|s| s.1).sum();
+        if slots.is_empty() || sum <= 0.0 {
+            out[i * 4] = 1.0;
+            continue;
+        }
+        let mut f = [0f32; 4];
+        for (s, &(b, w)) in slots.iter().enumerate() {
+            joints[i * 4 + s] = b;
+            f[s] = (w / sum) as f32;
+        }
+        f[0] = fix_largest(&f);
+        out[i * 4..i * 4 + 4].copy_from_slice(&f);
+    }
+    (joints, out)
+}
+
+/// The f32 value of the largest weight that makes the four weights sum to 1 and keeps it the
+/// largest: exactly 1 in f32 (left to right, as the Khronos validator sums them) with an f64
+/// sum within 2e-7 of 1 when a value within 8 ulps does that (usually), else the value with
+/// the f64 sum closest to 1 (then the f32 sum is within one f32 ulp of 1). The validator
+/// allows 2e-7 per non-zero weight.
+fn fix_largest(f: &[f32; 4]) -> f32 {
+    let rest64 = f[1] as f64 + f[2] as f64 + f[3] as f64;
+    let guess = (1.0 - rest64) as f32;
+    let mut best = guess;
+    let mut best_key = (true, f64::INFINITY);
+    let mut c = guess;
+    for _ in 0..8 {
+        c = next_down(c);
+    }
+    for _ in 0..17 {
+        if c < f[1] {
+            c = next_up(c);
+            continue;
+        }
+        let f32sum = ((c + f[1]) + f[2]) + f[3];
+        let err = (c as f64 + rest64 - 1.0).abs();
+        // Exact in f32 first (the validator sums in f32), then the closest in f64.
+        let key = (f32sum != 1.0 || err > 2e-7, err);
+        if key.0 < best_key.0 || (key.0 == best_key.0 && key.1 < best_key.1) {
+            best = c;
+            best_key = key;
+        }
+        c = next_up(c);
+    }
+    best
+}
+
+fn next_up(x: f32) -> f32 {
+    if x.is_nan() || x == f32::INFINITY {
+        return x;
+    }
+    if x == 0.0 {
+        return f32::from_bits(1);
+    }
+    let b = x.to_bits();
+    f32::from_bits(if x > 0.0 { b + 1 } else { b - 1 })
+}
+
+fn next_down(x: f32) -> f32 {
+    -next_up(-x)
+}
+
+fn quat_xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    [q.i, q.j, q.k, q.w]
+}
+
+fn mat4_f32(t: &Isometry3<f64>) -> [f32; 16] {
+    let m: Matrix4<f64> = t.to_homogeneous();
+    let mut out = [0f32; 16];
+    // nalgebra stores column-major, as glTF does.
+    for (o, v) in out.iter_mut().zip(m.as_slice()) {
+        *o = *v as f32;
+    }
+    out
+}
+
+/// Keeps consecutive quaternions in one hemisphere: flips `q` when `q . prev < 0`.
+fn same_hemisphere(prev: Option<[f64; 4]>, q: [f64; 4]) -> [f64; 4] {
+    match prev {
+        Some(p) if p.iter().zip(&q).map(|(a, b)| a * b).sum::<f64>() < 0.0 => q.map(|x| -x),
+        _ => q,
+    }
+}
+
+/// Builds the GLB of `rig` (see the module doc). `path` only names the output in errors.
+pub fn export_glb(
+    rig: &Rig,
+    config: &GltfExportConfig,
+    path: &Path,
+) -> Result<Vec<u8>, FormatError> {
+    rig.validate().map_err(|e| FormatError::model(path, e))?;
+    if !(config.fps.is_finite() && config.fps > 0.0) {
+        return Err(FormatError::field(
+            path,
+            "config.fps",
+            format!("must be positive, found {}", config.fps),
+        ));
+    }
+    let sk = &rig.skeleton;
+    let (j_count, h_count) = (sk.joint_count(), rig.helpers.len());
+    let bones = j_count + h_count;
+    if j_count == 0 {
+        return Err(FormatError::field(
+            path,
+            "skeleton",
+            "a skinned glTF needs at least one joint",
+        ));
+    }
+    if rig.bind.vertex_count() == 0 {
+        return Err(FormatError::field(path, "bind", "the bind mesh has no vertices"));
+    }
+    if bones + 1 > u16::MAX as usize {
+        return Err(FormatError::field(
+            path,
+            "skin.joints",
+            format!("{bones} bones exceed JOINTS_0's u16 range"),
+        ));
+    }
+    let rest = sk.rest_world_transforms();
+    let rest_local: Vec<Isometry3<f64>> =
+        rig.helpers.iter().map(|h| rest[h.parent].inverse() * h.rest).collect();
+    let mut b = GlbBuilder::new();
+
+    // Mesh.
+    let pos: Vec<f32> =
+        rig.bind.positions.iter().flat_map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
+    let pos_acc = b.push_f32(&pos, AccessorType::Vec3, Some(Target::ArrayBuffer), true);
+    let (joints4, weights4) = gltf_weights(&rig.weights);
+    let joints_acc = if bones <= 256 {
+        let j8: Vec<u8> = joints4.iter().map(|&j| j as u8).collect();
+        b.push_u8(&j8, AccessorType::Vec4, Some(Target::ArrayBuffer), false)
+    } else {
+        let j16: Vec<u16> = joints4.iter().map(|&j| j as u16).collect();
+        b.push_u16(&j16, AccessorType::Vec4, Some(Target::ArrayBuffer), false)
+    };
+    let weights_acc = b.push_f32(&weights4, AccessorType::Vec4, Some(Target::ArrayBuffer), false);
+    let mut prim = json!({"attributes": {"POSITION": pos_acc, "JOINTS_0": joints_acc, "WEIGHTS_0": weights_acc}, "mode": 4});
+    if !rig.bind.triangles.is_empty() {
+        let idx = if rig.bind.vertex_count() <= u16::MAX as usize {
+            let v: Vec<u16> = rig.bind.triangles.iter().flatten().map(|&x| x as u16).collect();
+            b.push_u16(&v, AccessorType::Scalar, Some(Target::ElementArrayBuffer), false)
+        } else {
+            let v: Vec<u32> = rig.bind.triangles.iter().flatten().copied().collect();
+            b.push_u32(&v, AccessorType::Scalar, Some(Target::ElementArrayBuffer))
+        };
+        prim["indices"] = idx.into();
+    } else {
+        prim["mode"] = 0.into(); // points
+    }
+    let mesh = b.push("meshes", json!({"name": "bind", "primitives": [prim]}));
+
+    // Joint nodes.
+    let roots: Vec<usize> = (0..j_count).filter(|&j| sk.joints[j].parent.is_none()).collect();
+    for (j, joint) in sk.joints.iter().enumerate() {
+        let mut children: Vec<usize> =
+            (0..j_count).filter(|&c| sk.joints[c].parent == Some(j)).collect();
+        children.extend((0..h_count).filter(|&h| rig.helpers[h].parent == j).map(|h| j_count + h));
+        let mut node = json!({
+            "name": joint.name,
+            "translation": joint.translation.as_slice(),
+            "rotation": quat_xyzw(&joint.orient),
+            "extras": {"helperbones": {"role": "primary", "index": j}},
+        });
+        if !children.is_empty() {
+            node["children"] = json!(children);
+        }
+        b.push("nodes", node);
+    }
+    for (h, hb) in rig.helpers.iter().enumerate() {
+        let l = &rest_local[h];
+        b.push(
+            "nodes",
+            json!({
+                "name": hb.name,
+                "translation": l.translation.vector.as_slice(),
+                "rotation": quat_xyzw(&l.rotation),
+                "extras": {"helperbones": {"role": "helper", "index": h, "bone": j_count + h, "parent": sk.joints[hb.parent].name}},
+            }),
+        );
+    }
+    let mesh_node_index = bones;
+    let mut skin_joints: Vec<usize> = (0..bones).collect();
+    let mut ibm: Vec<[f32; 16]> = rest.iter().map(|t| mat4_f32(&t.inverse())).collect();
+    ibm.extend(rig.helpers.iter().map(|h| mat4_f32(&h.rest.inverse())));
+    let mut scene_nodes: Vec<usize>;
+    let skeleton_root;
+    if roots.len() > 1 {
+        let extra = bones + 1;
+        skin_joints.push(extra);
+        ibm.push(mat4_f32(&Isometry3::identity()));
+        scene_nodes = vec![extra];
+        skeleton_root = extra;
+    } else {
+        scene_nodes = vec![roots[0]];
+        skeleton_root = roots[0];
+    }
+    let ibm_acc = b.push_mat4(&ibm);
+    let doc = controller_json::controller_doc(rig);
+    let doc_value = serde_json::to_value(&doc)
+        .map_err(|e| FormatError::field(path, "skin.extras", e.to_string()))?;
+    let skin = b.push(
+        "skins",
+        json!({
+            "name": "rig",
+            "joints": skin_joints,
+            "inverseBindMatrices": ibm_acc,
+            "skeleton": skeleton_root,
+            "extras": {"helperbones": doc_value},
+        }),
+    );
+    let mn = b.push("nodes", json!({"name": "bind", "mesh": mesh, "skin": skin}));
+    debug_assert_eq!(mn, mesh_node_index);
+    if roots.len() > 1 {
+        b.push("nodes", json!({"name": EXTRA_ROOT_NAME, "children": roots}));
+    }
+    scene_nodes.push(mesh_node_index);
+    b.push("scenes", json!({"name": "rig", "nodes": scene_nodes}));
+    b.json_mut().insert("scene".into(), 0.into());
+
+    // The clip.
+    if config.clip_frames > 0 && sk.dof_count() > 0 {
+        add_clip(&mut b, rig, config, &rest_local);
+    }
+    b.to_bytes(path)
+}
+
+fn add_clip(
+    b: &mut GlbBuilder,
+    rig: &Rig,
+    config: &GltfExportConfig,
+    rest_local: &[Isometry3<f64>],
+) {
+    let sk = &rig.skeleton;
+    let frames = config.clip_frames;
+    let d_count = sk.dof_count();
+    let j_count = sk.joint_count();
+    let poses = range_of_motion(sk, frames);
+    let times: Vec<f32> = (0..frames).map(|f| (f as f64 / config.fps) as f32).collect();
+    let time_acc = b.push_f32(&times, AccessorType::Scalar, None, true);
+    let animated: Vec<usize> =
+        (0..j_count).filter(|&j| sk.dofs.iter().any(|d| d.joint == j)).collect();
+    let with_ctl = !rig.controllers.is_empty();
+    let mut joint_rot: Vec<Vec<f32>> = vec![Vec::with_capacity(frames * 4); animated.len()];
+    let mut helper_t: Vec<Vec<f32>> = vec![Vec::with_capacity(frames * 3); rig.helpers.len()];
+    let mut helper_r: Vec<Vec<f32>> = vec![Vec::with_capacity(frames * 4); rig.helpers.len()];
+    let mut prev_j: Vec<Option<[f64; 4]>> = vec![None; animated.len()];
+    let mut prev_h: Vec<Option<[f64; 4]>> = vec![None; rig.helpers.len()];
+    let mut local = vec![Isometry3::identity(); j_count];
+    for f in 0..frames {
+        let pose = &poses[f * d_count..(f + 1) * d_count];
+        sk.local_transforms(pose, &mut local).expect("the path has D values per frame");
+        for (a, &j) in animated.iter().enumerate() {
+            let q = same_hemisphere(prev_j[a], quat_xyzw(&local[j].rotation));
+            prev_j[a] = Some(q);
+            joint_rot[a].extend(q.map(|x| x as f32));
+        }
+        if with_ctl {
+            for (h, ctl) in rig.controllers.iter().enumerate() {
+                let l = helper_local(&rest_local[h], &ctl.channels(pose));
+                helper_t[h].extend(l.translation.vector.iter().map(|&x| x as f32));
+                let q = same_hemisphere(prev_h[h], quat_xyzw(&l.rotation));
+                prev_h[h] = Some(q);
+                helper_r[h].extend(q.map(|x| x as f32));
+            }
+        }
+    }
+    let mut samplers = Vec::new();
+    let mut channels = Vec::new();
+    let mut add = |b: &mut GlbBuilder, data: &[f32], ty: AccessorType, node: usize, path: &str| {
+        let acc = b.push_f32(data, ty, None, false);
+        samplers.push(json!({"input": time_acc, "output": acc, "interpolation": "LINEAR"}));
+        channels
+            .push(json!({"sampler": samplers.len() - 1, "target": {"node": node, "path": path}}));
+    };
+    for (a, &j) in animated.iter().enumerate() {
+        add(b, &joint_rot[a], AccessorType::Vec4, j, "rotation");
+    }
+    if with_ctl {
+        for h in 0..rig.helpers.len() {
+            add(b, &helper_t[h], AccessorType::Vec3, j_count + h, "translation");
+            add(b, &helper_r[h], AccessorType::Vec4, j_count + h, "rotation");
+        }
+    }
+    let pose_rows: Vec<Vec<f64>> = poses.chunks(d_count.max(1)).map(|c| c.to_vec()).collect();
+    b.push(
+        "animations",
+        json!({
+            "name": CLIP_NAME,
+            "samplers": samplers,
+            "channels": channels,
+            "extras": {"helperbones": {"dof_names": sk.dof_names(), "fps": config.fps, "poses": pose_rows}},
+        }),
+    );
+}
+
+/// Writes the GLB of `rig` to `path` atomically.
+pub fn write_glb(path: &Path, rig: &Rig, config: &GltfExportConfig) -> Result<(), FormatError> {
+    let bytes = export_glb(rig, config, path)?;
+    crate::io::atomic::write_atomic(path, &bytes)
+}
+
+/// What [`parse_exported_glb`] reads back from an exported GLB.
+#[derive(Clone, Debug)]
+pub struct ExportedGlb {
+    /// Skin joint names, primaries then helpers (`J + H`; no extra root).
+    pub bone_names: Vec<String>,
+    /// `J`, the primary joint count.
+    pub primary_count: usize,
+    /// Weights as stored (f32 widened to f64), 4 slots per vertex, shape `(I, 4)`.
+    pub weights: SparseWeights,
+    /// Vertex count `I`.
+    pub vertex_count: usize,
+    /// The controller document in `skin.extras.helperbones`.
+    pub doc: ControllerDoc,
+    /// Its controllers, checked.
+    pub controllers: ParsedControllers,
+    /// Poses of the clip's frames (radians), shape `(F, D)`; empty without a clip.
+    pub clip_poses: Vec<f64>,
+    /// Frame times of the clip (seconds), shape `(F,)`.
+    pub clip_times: Vec<f32>,
+}
+
+fn get<'a>(v: &'a Value, key: &str, field: &str, path: &Path) -> Result<&'a Value, FormatError> {
+    v.get(key).ok_or_else(|| FormatError::field(path, format!("{field}.{key}"), "missing"))
+}
+
+/// Reads an exported GLB back: the skin, the weights, the controllers, the clip's poses.
+pub fn parse_exported_glb(path: &Path, bytes: &[u8]) -> Result<ExportedGlb, FormatError> {
+    let glb: Glb = parse_glb(path, bytes)?;
+    let root = &glb.json;
+    let skin = glb.item("skins", 0)?;
+    let extras =
+        get(get(skin, "extras", "skins[0]", path)?, "helperbones", "skins[0].extras", path)?;
+    let doc: ControllerDoc = serde_json::from_value(extras.clone())
+        .map_err(|e| FormatError::field(path, "skins[0].extras.helperbones", e.to_string()))?;
+    let controllers = controller_json::parse_doc(&doc, path)?;
+    let joints: Vec<usize> = get(skin, "joints", "skins[0]", path)?
+        .as_array()
+        .ok_or_else(|| FormatError::field(path, "skins[0].joints", "not an array"))?
+        .iter()
+        .enumerate()
+        .map(|(a, v)| {
+            v.as_u64().map(|x| x as usize).ok_or_else(|| {
+                FormatError::field(path, format!("skins[0].joints[{a}]"), "not an index")
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let mut bone_names = Vec::with_capacity(joints.len());
+    let mut primary_count = 0;
+    for (a, &n) in joints.iter().enumerate() {
+        let node = glb.item("nodes", n)?;
+        let name = node.get("name").and_then(Value::as_str).unwrap_or_default().to_string();
+        let role = node.pointer("/extras/helperbones/role").and_then(Value::as_str);
+        match role {
+            Some("primary") => {
+                if a != primary_count {
+                    return Err(FormatError::field(
+                        path,
+                        format!("skins[0].joints[{a}]"),
+                        "a primary joint after a helper",
+                    ));
+                }
+                primary_count += 1;
+            }
+            Some("helper") => {
+                let h = a - primary_count;
+                let idx = node.pointer("/extras/helperbones/index").and_then(Value::as_u64);
+                if idx != Some(h as u64) {
+                    return Err(FormatError::field(
+                        path,
+                        format!("nodes[{n}].extras.helperbones.index"),
+                        format!("expected {h}, found {idx:?}"),
+                    ));
+                }
+            }
+            _ if name == EXTRA_ROOT_NAME && a + 1 == joints.len() => continue,
+            _ => {
+                return Err(FormatError::field(
+                    path,
+                    format!("nodes[{n}].extras.helperbones.role"),
+                    "missing: not a helperbones export",
+                ))
+            }
+        }
+        bone_names.push(name);
+    }
+    let h_count = bone_names.len() - primary_count;
+    if h_count != controllers.controllers.len() {
+        return Err(FormatError::field(
+            path,
+            "skins[0].extras.helperbones.helpers",
+            format!("{} helpers for {h_count} helper joints", controllers.controllers.len()),
+        ));
+    }
+    // The skinned mesh: the node that uses skin 0.
+    let nodes = root
+        .get("nodes")
+        .and_then(Value::as_array)
+        .ok_or_else(|| FormatError::field(path, "nodes", "missing"))?;
+    let mesh_node = nodes
+        .iter()
+        .find(|n| n.get("skin").and_then(Value::as_u64) == Some(0))
+        .ok_or_else(|| FormatError::field(path, "nodes", "no node uses skins[0]"))?;
+    let mesh_i =
+        get(mesh_node, "mesh", "skinned node", path)?.as_u64().unwrap_or(u64::MAX) as usize;
+    let prim =
+        glb.item("meshes", mesh_i)?.pointer("/primitives/0/attributes").ok_or_else(|| {
+            FormatError::field(
+                path,
+                format!("meshes[{mesh_i}].primitives[0].attributes"),
+                "missing",
+            )
+        })?;
+    let acc = |key: &str| -> Result<usize, FormatError> {
+        prim.get(key).and_then(Value::as_u64).map(|x| x as usize).ok_or_else(|| {
+            FormatError::field(
+                path,
+                format!("meshes[{mesh_i}].primitives[0].attributes.{key}"),
+                "missing",
+            )
+        })
+    };
+    let (_, pos) = glb.accessor_f32(acc("POSITION")?)?;
+    let (_, j4) = glb.accessor_u32(acc("JOINTS_0")?)?;
+    let (_, w4) = glb.accessor_f32(acc("WEIGHTS_0")?)?;
+    let vertex_count = pos.len() / 3;
+    if j4.len() != vertex_count * 4 || w4.len() != vertex_count * 4 {
+        return Err(FormatError::field(
+            path,
+            "JOINTS_0/WEIGHTS_0",
+            format!("expected {} VEC4 elements", vertex_count),
+        ));
+    }
+    if let Some(s) = j4.iter().position(|&j| j as usize >= joints.len()) {
+        return Err(FormatError::field(
+            path,
+            format!("JOINTS_0[{}]", s / 4),
+            format!("joint {} out of range", j4[s]),
+        ));
+    }
+    let weights =
+        SparseWeights { influences: 4, bones: j4, weights: w4.iter().map(|&w| w as f64).collect() };
+    let mut clip_poses = Vec::new();
+    let mut clip_times = Vec::new();
+    if let Some(anim) = root.pointer("/animations/0") {
+        if let Some(rows) = anim.pointer("/extras/helperbones/poses").and_then(Value::as_array) {
+            let d = controllers.dof_names.len();
+            for (f, r) in rows.iter().enumerate() {
+                let r = r.as_array().filter(|r| r.len() == d).ok_or_else(|| {
+                    FormatError::field(
+                        path,
+                        format!("animations[0].extras.helperbones.poses[{f}]"),
+                        format!("expected {d} numbers"),
+                    )
+                })?;
+                for v in r {
+                    clip_poses.push(v.as_f64().ok_or_else(|| {
+                        FormatError::field(
+                            path,
+                            format!("animations[0].extras.helperbones.poses[{f}]"),
+                            "not a number",
+                        )
+                    })?);
+                }
+            }
+        }
+        if let Some(input) = anim.pointer("/samplers/0/input").and_then(Value::as_u64) {
+            clip_times = glb.accessor_f32(input as usize)?.1;
+        }
+    }
+    Ok(ExportedGlb {
+        bone_names,
+        primary_count,
+        weights,
+        vertex_count,
+        doc,
+        controllers,
+        clip_poses,
+        clip_times,
+    })
+}
+
+/// Reads an exported GLB file back.
+pub fn read_exported_glb(path: &Path) -> Result<ExportedGlb, FormatError> {
+    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    parse_exported_glb(path, &bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weights_sum_to_one_in_f32() {
+        let w = SparseWeights {
+            influences: 6,
+            bones: vec![3, 1, 2, 5, 4, 1, 0, 0, 0, 0, 0, 0],
+            weights: vec![0.1, 0.2, 0.3, 0.15, 0.05, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        };
+        let (j, f) = gltf_weights(&w);
+        // Vertex 0: bone 1 merged (0.4), then 2 (0.3), 5 (0.15), 3 (0.1); 4 dropped.
+        assert_eq!(&j[0..4], &[1, 2, 5, 3]);
+        let s: f32 = f[0..4].iter().sum();
+        assert_eq!(s, 1.0);
+        assert!(f[0] >= f[1] && f[1] >= f[2] && f[2] >= f[3]);
+        // Vertex 1 had no weight: joint 0, weight 1.
+        assert_eq!((&j[4..8], &f[4..8]), (&[0, 0, 0, 0][..], &[1.0, 0.0, 0.0, 0.0][..]));
+        // Many random-ish vertices: f32 sums exactly 1, f64 sums within 1e-7.
+        for k in 1..2000u32 {
+            let a = (k as f64 * 0.6180339887).fract();
+            let b = (k as f64 * 0.41421356).fract() * (1.0 - a);
+            let c = (k as f64 * 0.7320508).fract() * (1.0 - a - b);
+            let w = SparseWeights {
+                influences: 4,
+                bones: vec![0, 1, 2, 3],
+                weights: vec![a, b, c, 1.0 - a - b - c],
+            };
+            let (_, f) = gltf_weights(&w);
+            let s32: f32 = f.iter().sum();
+            let s64: f64 = f.iter().map(|&x| x as f64).sum();
+            assert!((s64 - 1.0).abs() <= 2e-7, "{k}: {s64}");
+            // The validator sums in f32 and allows 2e-7 per non-zero weight.
+            assert!((s32 - 1.0).abs() <= f32::EPSILON, "{k}: {f:?}");
+            assert!(f.windows(2).all(|p| p[0] >= p[1]), "{k}: not sorted {f:?}");
+        }
+    }
+
+    #[test]
+    fn range_of_motion_starts_at_rest_and_reaches_limits() {
+        use crate::skeleton::{Channel, Dof, Joint};
+        let sk = Skeleton {
+            joints: vec![Joint {
+                name: "a".into(),
+                parent: None,
+                translation: Default::default(),
+                orient: UnitQuaternion::identity(),
+            }],
+            dofs: vec![
+                Dof { joint: 0, channel: Channel::RotateX, lower: -1.0, upper: 0.5 },
+                Dof { joint: 0, channel: Channel::RotateZ, lower: 0.2, upper: 2.0 },
+            ],
+        };
+        let f = 161;
+        let p = range_of_motion(&sk, f);
+        assert_eq!(&p[0..2], &[0.0, 0.2]);
+        assert_eq!(&p[(f - 1) * 2..], &[0.0, 0.2]);
+        for d in 0..2 {
+            let vals: Vec<f64> = (0..f).map(|k| p[k * 2 + d]).collect();
+            let lo = vals.iter().cloned().fold(f64::INFINITY, f64::min);
+            let hi = vals.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            assert!(
+                (lo - sk.dofs[d].lower).abs() < 0.05 && (hi - sk.dofs[d].upper).abs() < 0.05,
+                "{d}: {lo} {hi}"
+            );
+            assert!(lo >= sk.dofs[d].lower && hi <= sk.dofs[d].upper);
+        }
+    }
+}

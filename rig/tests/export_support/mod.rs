@@ -1,0 +1,198 @@
+//! Small hand-built rigs for the export tests: a 3-joint leg-like chain, a capped cylinder of
+//! height 2 around it, two helpers with hand-written controllers.
+#![allow(dead_code)]
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use rig::model::{Controller, HelperBone, PolyTerm, Rig, SparseWeights};
+use rig::skeleton::{Channel, Dof, Joint, Skeleton};
+use rig::Mesh;
+
+/// hip (root, at y = 2) -> knee (y = 1, with a joint orient) -> ankle (y = 0); DOFs hip.rotateX,
+/// hip.rotateZ, knee.rotateX.
+pub fn skeleton() -> Skeleton {
+    Skeleton {
+        joints: vec![
+            Joint {
+                name: "hip".into(),
+                parent: None,
+                translation: Vector3::new(0.0, 2.0, 0.0),
+                orient: UnitQuaternion::identity(),
+            },
+            Joint {
+                name: "knee".into(),
+                parent: Some(0),
+                translation: Vector3::new(0.0, -1.0, 0.0),
+                orient: UnitQuaternion::from_euler_angles(0.0, 0.2, 0.0),
+            },
+            Joint {
+                name: "ankle".into(),
+                parent: Some(1),
+                translation: Vector3::new(0.0, -1.0, 0.0),
+                orient: UnitQuaternion::identity(),
+            },
+        ],
+        dofs: vec![
+            Dof { joint: 0, channel: Channel::RotateX, lower: -1.2, upper: 0.6 },
+            Dof { joint: 0, channel: Channel::RotateZ, lower: -0.4, upper: 0.4 },
+            Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.0 },
+        ],
+    }
+}
+
+/// A cylinder of radius 0.15 from y = 0 to y = 2, `rings` x `segments` side vertices plus two
+/// cap centres, closed, counter-clockwise from outside.
+pub fn cylinder(rings: usize, segments: usize) -> Mesh {
+    let mut positions = Vec::new();
+    for r in 0..rings {
+        let y = 2.0 * r as f64 / (rings - 1) as f64;
+        for s in 0..segments {
+            let a = std::f64::consts::TAU * s as f64 / segments as f64;
+            positions.push(Vector3::new(0.15 * a.cos(), y, 0.15 * a.sin()));
+        }
+    }
+    let bottom = positions.len() as u32;
+    positions.push(Vector3::new(0.0, 0.0, 0.0));
+    let top = positions.len() as u32;
+    positions.push(Vector3::new(0.0, 2.0, 0.0));
+    let mut triangles = Vec::new();
+    let id = |r: usize, s: usize| (r * segments + s % segments) as u32;
+    for r in 0..rings - 1 {
+        for s in 0..segments {
+            let (a, b, c, d) = (id(r, s), id(r, s + 1), id(r + 1, s), id(r + 1, s + 1));
+            triangles.push([a, c, b]);
+            triangles.push([b, c, d]);
+        }
+    }
+    for s in 0..segments {
+        triangles.push([bottom, id(0, s), id(0, s + 1)]);
+        triangles.push([top, id(rings - 1, s + 1), id(rings - 1, s)]);
+    }
+    Mesh { positions, triangles }
+}
+
+/// Weights: a smooth blend of the chain's joints by height, plus the helpers near their spots.
+/// Up to 4 influences, sorted, summing to 1.
+pub fn weights(mesh: &Mesh, helpers: bool) -> SparseWeights {
+    let mut bones = Vec::new();
+    let mut weights = Vec::new();
+    for p in &mesh.positions {
+        let mut w: Vec<(u32, f64)> = Vec::new();
+        // Hat functions around y = 2 (hip), 1 (knee), 0 (ankle), width 1.
+        for (j, c) in [(0u32, 2.0), (1, 1.0), (2, 0.0)] {
+            let x: f64 = 1.0 - ((p.y - c) as f64).abs() / 1.0;
+            if x > 0.0 {
+                w.push((j, x));
+            }
+        }
+        if helpers {
+            // helper1 (bone 3) at the front of the knee, helper2 (bone 4) at the back of the thigh.
+            let h1 = (1.0 - ((p - Vector3::new(0.0, 1.0, 0.15)).norm() / 0.45)).max(0.0);
+            let h2 = (1.0 - ((p - Vector3::new(0.0, 1.5, -0.15)).norm() / 0.5)).max(0.0);
+            if h1 > 0.0 {
+                w.push((3, 0.8 * h1));
+            }
+            if h2 > 0.0 {
+                w.push((4, 0.6 * h2));
+            }
+        }
+        w.sort_by(|a, b| b.1.total_cmp(&a.1));
+        w.truncate(4);
+        let s: f64 = w.iter().map(|x| x.1).sum();
+        for k in 0..4 {
+            match w.get(k) {
+                Some(&(b, x)) => {
+                    bones.push(b);
+                    weights.push(x / s);
+                }
+                None => {
+                    bones.push(0);
+                    weights.push(0.0);
+                }
+            }
+        }
+    }
+    SparseWeights { influences: 4, bones, weights }
+}
+
+/// The test rig: 3 joints, a cylinder of `rings` x `segments`, two helpers with controllers
+/// using every kind of term.
+pub fn rig_with(rings: usize, segments: usize) -> Rig {
+    let skeleton = skeleton();
+    let bind = cylinder(rings, segments);
+    let helpers = vec![
+        HelperBone {
+            name: "helper1".into(),
+            parent: 1,
+            rest: Isometry3::from_parts(
+                Vector3::new(0.0, 1.0, 0.15).into(),
+                UnitQuaternion::from_euler_angles(0.1, -0.3, 0.05),
+            ),
+        },
+        HelperBone {
+            name: "helper2".into(),
+            parent: 0,
+            rest: Isometry3::translation(0.0, 1.5, -0.15),
+        },
+    ];
+    let controllers = vec![
+        Controller {
+            terms: vec![
+                PolyTerm::Constant,
+                PolyTerm::Linear { d: 2 },
+                PolyTerm::Square { d: 2 },
+                PolyTerm::Cross { a: 0, b: 2 },
+            ],
+            coefficients: vec![
+                [0.001, 0.0, 0.002, 0.0, 0.0, 0.0],
+                [0.0, 0.0123, 0.04, 0.35, 0.0, -0.05],
+                [0.0, -0.006, 0.01, 0.0, 0.08, 0.0],
+                [0.005, 0.0, 0.0, 0.1, 0.0, 0.0],
+            ],
+        },
+        Controller {
+            terms: vec![
+                PolyTerm::Linear { d: 0 },
+                PolyTerm::Linear { d: 1 },
+                PolyTerm::Square { d: 0 },
+            ],
+            coefficients: vec![
+                [0.0, 0.0, -0.03, -0.2, 0.0, 0.0],
+                [0.02, 0.0, 0.0, 0.0, 0.0, 0.15],
+                [0.0, 0.01, 0.0, 0.0, 0.0, 0.0],
+            ],
+        },
+    ];
+    let weights = weights(&bind, true);
+    let rig = Rig { skeleton, bind, helpers, weights, controllers };
+    rig.validate().expect("the test rig is valid");
+    rig
+}
+
+/// The default test rig: 9 rings of 12.
+pub fn rig() -> Rig {
+    rig_with(9, 12)
+}
+
+/// Path of the repository root (the workspace).
+pub fn repo_root() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("rig/ has a parent")
+        .to_path_buf()
+}
+
+/// Whether node and npm are on PATH; prints a note when not.
+pub fn have_node(test: &str) -> bool {
+    let ok = |c: &str| {
+        std::process::Command::new(c)
+            .arg("--version")
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
+    };
+    if ok("node") && ok("npm") {
+        true
+    } else {
+        eprintln!("note: {test} skipped: node/npm not installed (scripts/setup.sh installs them)");
+        false
+    }
+}
