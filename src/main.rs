@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod pipeline;
 
 /// Build helper bone rigs from examples.
 #[derive(Parser, Debug)]
@@ -24,6 +25,12 @@ enum Command {
     Eval(cmd::eval::Args),
     /// Export a rig as glTF 2.0 and/or Maya MEL.
     Export(cmd::export::Args),
+    /// Run the pipeline (pipeline.toml): every stage, cached by the hash of its config and inputs.
+    Run(cmd::run::Args),
+    /// Redo a recorded run (run.json) in a temporary folder and check every hash.
+    Verify(cmd::verify::Args),
+    /// Error against the number of training examples, per helper count: CSV + PNG + SVG.
+    Study(cmd::study::Args),
 }
 
 fn main() {
@@ -34,6 +41,9 @@ fn main() {
         Command::Fit(a) => cmd::fit::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Export(a) => cmd::export::run(a),
+        Command::Run(a) => cmd::run::run(a),
+        Command::Verify(a) => cmd::verify::run(a),
+        Command::Study(a) => cmd::study::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -4,3 +4,6 @@ pub mod export;
 pub mod fit;
 pub mod generate;
 pub mod inspect;
+pub mod run;
+pub mod study;
+pub mod verify;

@@ -1,0 +1,55 @@
+//! `helperbones run [pipeline.toml] [--out DIR]`: run the pipeline's stages in order, reusing
+//! every stage whose configuration and inputs are unchanged, and write `DIR/run.json`.
+use crate::pipeline::{run_pipeline, Manifest, RunOptions};
+use std::path::PathBuf;
+
+/// Arguments of `helperbones run`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The manifest.
+    #[arg(default_value = "pipeline.toml")]
+    pub manifest: PathBuf,
+    /// The run folder (stage outputs, `run.json`).
+    #[arg(long, default_value = "out/run")]
+    pub out: PathBuf,
+    /// Worker threads (default: one per core). Outputs are identical for any count.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Rerun every stage, even those whose outputs are cached.
+    #[arg(long)]
+    pub force: bool,
+    /// Run only these stages (comma-separated; the stages they read are added): generate, fit,
+    /// controller, eval, export, study.
+    #[arg(long, value_delimiter = ',')]
+    pub stages: Vec<String>,
+    /// Also run the study (as `[study] enabled = true`).
+    #[arg(long)]
+    pub study: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let manifest = Manifest::load(&args.manifest)?;
+    let mut stages = if args.stages.is_empty() {
+        RunOptions::default_stages(&manifest)
+    } else {
+        args.stages.clone()
+    };
+    if args.study && !stages.iter().any(|s| s == "study") {
+        stages.push("study".into());
+    }
+    let base = args
+        .manifest
+        .parent()
+        .map(|p| if p.as_os_str().is_empty() { PathBuf::from(".") } else { p.to_path_buf() })
+        .unwrap_or_else(|| PathBuf::from("."));
+    let opts = RunOptions {
+        out: args.out.clone(),
+        threads: args.threads,
+        force: args.force,
+        stages,
+        verbose: true,
+    };
+    let record = run_pipeline(&manifest, Some(&args.manifest), &base, &opts)?;
+    println!("{}", crate::pipeline::run::summary(&record, &args.out));
+    Ok(())
+}

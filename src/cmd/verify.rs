@@ -1,0 +1,42 @@
+//! `helperbones verify run.json`: redo a recorded run from scratch in a temporary folder and check
+//! every hash. Exits 0 when everything matches, 1 when something differs, 2 on an error.
+use crate::pipeline::verify::verify;
+use std::path::PathBuf;
+
+/// Arguments of `helperbones verify`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The run record written by `helperbones run`.
+    pub run_json: PathBuf,
+    /// Worker threads for the redo (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Redo into this folder and keep it (default: a temporary folder, removed afterwards).
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let report = verify(&args.run_json, args.threads, args.keep.as_deref(), true)?;
+    for (path, problem) in &report.changed_inputs {
+        println!("input changed: {path}: {problem}");
+    }
+    for (path, recorded, redone) in &report.mismatches {
+        println!("output differs: {path}: recorded {recorded}, redone {redone}");
+    }
+    for path in &report.volatile {
+        println!("not compared (carries timings): {path}");
+    }
+    if report.passed() {
+        println!("verify: passed: {} outputs identical ({:.1} s)", report.matched, report.seconds);
+        Ok(())
+    } else {
+        println!(
+            "verify: FAILED: {} inputs changed, {} outputs differ, {} identical",
+            report.changed_inputs.len(),
+            report.mismatches.len(),
+            report.matched
+        );
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,381 @@
+//! Runs the stages in order and writes `run.json`.
+//!
+//! Stage graph (folder under the run folder, inputs):
+//!
+//! | stage | folder | reads |
+//! |---|---|---|
+//! | `generate` | `dataset/` | `[generator]` (+ the files it names) |
+//! | `fit` | `fit/` | `dataset/` |
+//! | `controller` | `rig/` | `dataset/`, `fit/` |
+//! | `eval` | `rig/` (`eval.json` beside the rig) | `dataset/`, `rig/` |
+//! | `export` | `export/` | `rig/` |
+//! | `study` (optional) | `study/` | `dataset/` |
+use super::cache::{run_stage, StageRecord, StageSpec};
+use super::manifest::Manifest;
+use super::{stages, study};
+use anyhow::Context;
+use rig::io::atomic::{sha256_file, write_atomic};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Every stage, in order.
+pub const ALL_STAGES: [&str; 6] = ["generate", "fit", "controller", "eval", "export", "study"];
+
+/// How to run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// The run folder.
+    pub out: PathBuf,
+    /// Worker threads (`None`: rayon's default, one per core). Outputs do not depend on it.
+    pub threads: Option<usize>,
+    /// Rerun every stage even when its outputs are cached.
+    pub force: bool,
+    /// Stages to run, in order (a subset of [`ALL_STAGES`]; upstream stages a selected stage
+    /// reads are added).
+    pub stages: Vec<String>,
+    /// Print progress lines on stderr.
+    pub verbose: bool,
+}
+
+impl RunOptions {
+    /// The stages `helperbones run` runs for `manifest`: all five, and the study when
+    /// `[study] enabled = true`.
+    pub fn default_stages(manifest: &Manifest) -> Vec<String> {
+        let mut s: Vec<String> = ALL_STAGES[..5].iter().map(|s| s.to_string()).collect();
+        if manifest.study.enabled {
+            s.push("study".into());
+        }
+        s
+    }
+}
+
+/// A file read or written, with its sha256.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FileHash {
+    pub path: String,
+    pub sha256: String,
+}
+
+/// `run.json`: everything needed to redo the run and check it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// `helperbones.run`.
+    pub schema: String,
+    /// Schema version, 1.
+    pub version: u32,
+    pub tool_version: String,
+    /// `git rev-parse HEAD` in the manifest's folder, when it works.
+    pub git_commit: Option<String>,
+    /// The manifest file, if the run came from one.
+    pub manifest: Option<FileHash>,
+    /// Folder against which relative paths in the configuration are resolved (absolute).
+    pub base_dir: String,
+    /// Worker threads used (informational: outputs do not depend on it).
+    pub threads: usize,
+    /// The whole configuration, defaults filled in.
+    pub configuration: serde_json::Value,
+    /// sha256 of every input file (the manifest and the files stages read).
+    pub inputs: BTreeMap<String, String>,
+    /// sha256 of every output file (paths relative to the run folder).
+    pub outputs: BTreeMap<String, String>,
+    /// Per-stage records: key, outputs, timings, figures.
+    pub stages: Vec<StageRecord>,
+    /// Headline figures (from the stages' figures).
+    pub figures: serde_json::Value,
+    /// Wall time of the whole run (s).
+    pub seconds: f64,
+    /// False when every stage was cached.
+    pub work_done: bool,
+}
+
+impl RunRecord {
+    /// Reads `run.json`.
+    pub fn load(path: &Path) -> anyhow::Result<RunRecord> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let r: RunRecord = serde_json::from_slice(&bytes)
+            .with_context(|| format!("{}: not a run record", path.display()))?;
+        if r.schema != "helperbones.run" || r.version != 1 {
+            anyhow::bail!(
+                "{}: schema: expected helperbones.run version 1, found {} version {}",
+                path.display(),
+                r.schema,
+                r.version
+            );
+        }
+        Ok(r)
+    }
+    /// The record of stage `name`.
+    pub fn stage(&self, name: &str) -> Option<&StageRecord> {
+        self.stages.iter().find(|s| s.name == name)
+    }
+}
+
+/// `git rev-parse HEAD` in `dir`, or `None`.
+pub fn git_commit(dir: &Path) -> Option<String> {
+    let out = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(dir)
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    let s = String::from_utf8(out.stdout).ok()?.trim().to_string();
+    (s.len() == 40 && s.bytes().all(|b| b.is_ascii_hexdigit())).then_some(s)
+}
+
+fn upstream(stage: &str) -> &'static [&'static str] {
+    match stage {
+        "fit" => &["generate"],
+        "controller" => &["generate", "fit"],
+        "eval" => &["generate", "controller"],
+        "export" => &["controller"],
+        "study" => &["generate"],
+        _ => &[],
+    }
+}
+
+fn folder(stage: &str) -> &'static str {
+    match stage {
+        "generate" => "dataset",
+        "fit" => "fit",
+        "controller" | "eval" => "rig",
+        "export" => "export",
+        "study" => "study",
+        _ => "",
+    }
+}
+
+/// The stages to run, closed under "reads", in pipeline order.
+fn closure(selected: &[String]) -> anyhow::Result<Vec<&'static str>> {
+    let mut want = std::collections::BTreeSet::new();
+    fn add(s: &str, want: &mut std::collections::BTreeSet<&'static str>) -> anyhow::Result<()> {
+        let Some(&name) = ALL_STAGES.iter().find(|&&x| x == s) else {
+            anyhow::bail!("unknown stage `{s}`: expected one of {}", ALL_STAGES.join(", "));
+        };
+        if want.insert(name) {
+            for u in upstream(name) {
+                add(u, want)?;
+            }
+        }
+        Ok(())
+    }
+    for s in selected {
+        add(s, &mut want)?;
+    }
+    Ok(ALL_STAGES.iter().copied().filter(|s| want.contains(s)).collect())
+}
+
+/// Runs the selected stages of `manifest` into `opts.out` and writes `OUT/run.json`.
+/// `manifest_path` (if any) is hashed as an input; `base_dir` resolves relative paths.
+pub fn run_pipeline(
+    manifest: &Manifest,
+    manifest_path: Option<&Path>,
+    base_dir: &Path,
+    opts: &RunOptions,
+) -> anyhow::Result<RunRecord> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.threads.unwrap_or(0))
+        .build()
+        .context("cannot start the worker threads")?;
+    pool.install(|| {
+        run_in_pool(manifest, manifest_path, base_dir, opts, pool.current_num_threads())
+    })
+}
+
+fn run_in_pool(
+    manifest: &Manifest,
+    manifest_path: Option<&Path>,
+    base_dir: &Path,
+    opts: &RunOptions,
+    threads: usize,
+) -> anyhow::Result<RunRecord> {
+    let start = Instant::now();
+    let out = opts.out.as_path();
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("{}: cannot create the run folder", out.display()))?;
+    let base_dir = std::fs::canonicalize(base_dir).unwrap_or_else(|_| base_dir.to_path_buf());
+    let order = closure(&opts.stages)?;
+    let mut done: BTreeMap<&str, StageRecord> = BTreeMap::new();
+    for (n, &name) in order.iter().enumerate() {
+        let inputs: Vec<&StageRecord> = upstream(name).iter().map(|u| &done[u]).collect();
+        let dir_of = |s: &str| out.join(folder(s));
+        let (config, external) = match name {
+            "generate" => (
+                serde_json::to_value(&manifest.generator)?,
+                stages::generator_inputs(&manifest.generator, &base_dir),
+            ),
+            "fit" => (serde_json::to_value(&manifest.fitter)?, vec![]),
+            "controller" => (serde_json::to_value(&manifest.controller)?, vec![]),
+            "eval" => (
+                serde_json::json!({"eval": manifest.eval, "lbs_weights": manifest.fitter.weights}),
+                vec![],
+            ),
+            "export" => (serde_json::to_value(&manifest.export)?, vec![]),
+            "study" => (
+                serde_json::json!({"study": manifest.study, "fitter": manifest.fitter, "controller": manifest.controller}),
+                vec![],
+            ),
+            _ => unreachable!(),
+        };
+        let spec = StageSpec { name, dir: folder(name), config, inputs, external };
+        if opts.verbose {
+            eprintln!("[{}/{}] {name} ...", n + 1, order.len());
+        }
+        let record = run_stage(out, &spec, opts.force, |tmp| match name {
+            "generate" => stages::generate(&manifest.generator, &base_dir, tmp),
+            "fit" => stages::fit(&manifest.fitter, &dir_of("generate"), tmp),
+            "controller" => {
+                stages::controller(&manifest.controller, &dir_of("generate"), &dir_of("fit"), tmp)
+            }
+            "eval" => stages::eval(
+                &manifest.eval,
+                &manifest.fitter.weights,
+                &dir_of("generate"),
+                &dir_of("controller"),
+                tmp,
+            ),
+            "export" => stages::export(&manifest.export, &dir_of("controller"), tmp),
+            "study" => study::study_stage(manifest, &dir_of("generate"), tmp),
+            _ => unreachable!(),
+        })?;
+        if opts.verbose {
+            if record.cached {
+                eprintln!("      {name}: up to date (key {}), no work", &record.key[..12]);
+            } else {
+                eprintln!(
+                    "      {name}: done in {:.2} s, {} files",
+                    record.seconds,
+                    record.outputs.len()
+                );
+            }
+        }
+        done.insert(name, record);
+    }
+    let stages: Vec<StageRecord> = order.iter().map(|s| done.remove(s).unwrap()).collect();
+    let work_done = stages.iter().any(|s| !s.cached);
+    if opts.verbose && !work_done {
+        eprintln!("nothing to do: every stage is up to date in {}", out.display());
+    }
+    let mut inputs = BTreeMap::new();
+    let manifest_hash = match manifest_path {
+        Some(p) => {
+            let h = sha256_file(p)?;
+            let abs = std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+            inputs.insert(abs.to_string_lossy().into_owned(), h.clone());
+            Some(FileHash { path: abs.to_string_lossy().into_owned(), sha256: h })
+        }
+        None => None,
+    };
+    let mut outputs = BTreeMap::new();
+    let mut figures = serde_json::Map::new();
+    for s in &stages {
+        inputs.extend(s.external.clone());
+        outputs.extend(s.outputs.clone());
+        figures.insert(s.name.clone(), s.figures.clone());
+    }
+    let record = RunRecord {
+        schema: "helperbones.run".into(),
+        version: 1,
+        tool_version: rig::TOOL_VERSION.into(),
+        git_commit: git_commit(&base_dir),
+        manifest: manifest_hash,
+        base_dir: base_dir.to_string_lossy().into_owned(),
+        threads,
+        configuration: manifest.to_json(),
+        inputs,
+        outputs,
+        stages,
+        figures: serde_json::Value::Object(figures),
+        seconds: start.elapsed().as_secs_f64(),
+        work_done,
+    };
+    let path = out.join("run.json");
+    write_atomic(&path, serde_json::to_string_pretty(&record)?.as_bytes())?;
+    Ok(record)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn closure_adds_upstream_in_order() {
+        assert_eq!(
+            closure(&["eval".into()]).unwrap(),
+            vec!["generate", "fit", "controller", "eval"]
+        );
+        assert_eq!(closure(&["study".into()]).unwrap(), vec!["generate", "study"]);
+        assert!(closure(&["nope".into()])
+            .unwrap_err()
+            .to_string()
+            .contains("unknown stage `nope`"));
+    }
+}
+
+/// A short text table of a run: examples, vertices, helpers, held-out RMSE with and without
+/// helpers, stage times and the paths written.
+pub fn summary(record: &RunRecord, out: &Path) -> String {
+    let f = |stage: &str, key: &str| {
+        record
+            .figures
+            .get(stage)
+            .and_then(|s| s.get(key))
+            .cloned()
+            .unwrap_or(serde_json::Value::Null)
+    };
+    let num = |v: serde_json::Value| v.as_f64();
+    let mut s = String::new();
+    let mut row = |k: &str, v: String| s.push_str(&format!("  {k:<34} {v}\n"));
+    let height = num(f("eval", "height"));
+    let metres = |v: Option<f64>| match (v, height) {
+        (Some(x), Some(h)) if h > 0.0 => {
+            format!("{:.3} mm ({:.3} % of the height)", x * 1e3, 100.0 * x / h)
+        }
+        (Some(x), _) => format!("{:.3} mm", x * 1e3),
+        _ => "-".into(),
+    };
+    let int =
+        |v: serde_json::Value| v.as_u64().map(|x| x.to_string()).unwrap_or_else(|| "-".into());
+    row(
+        "examples (train/validation/test)",
+        format!(
+            "{} ({}/{}/{})",
+            int(f("generate", "examples")),
+            int(f("generate", "train")),
+            int(f("generate", "validation")),
+            int(f("generate", "test"))
+        ),
+    );
+    row("vertices", int(f("generate", "vertices")));
+    row("helpers", int(f("fit", "helpers")));
+    row("held-out RMSE with helpers", metres(num(f("eval", "rmse"))));
+    row("held-out RMSE, LBS only (H = 0)", metres(num(f("eval", "rmse_lbs"))));
+    row("held-out max error with helpers", metres(num(f("eval", "max_error"))));
+    for st in &record.stages {
+        let t = if st.cached {
+            format!("cached (made in {:.2} s)", st.made_seconds)
+        } else {
+            format!("{:.2} s", st.seconds)
+        };
+        row(&format!("time: {}", st.name), t);
+    }
+    row("time: total", format!("{:.2} s", record.seconds));
+    let mut paths = vec![out.join("run.json").display().to_string()];
+    for st in &record.stages {
+        paths.extend(
+            st.outputs
+                .keys()
+                .filter(|p| p.split('/').count() <= 2)
+                .map(|p| out.join(p).display().to_string()),
+        );
+    }
+    paths.dedup();
+    s.push_str("  wrote:\n");
+    for p in paths {
+        s.push_str(&format!("    {p}\n"));
+    }
+    s.trim_end().to_string()
+}

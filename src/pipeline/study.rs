@@ -1,0 +1,317 @@
+//! The study: how the held-out error falls as the number of training examples grows, per helper
+//! count.
+//!
+//! The training examples are put in one seeded random order (ChaCha8, `[study] seed`) and the
+//! subset of size `n` is the first `n` of that order, so the subsets are nested. Every cell
+//! (`n`, `h`) is fitted with the `[fitter]` and `[controller]` settings (helpers overridden by
+//! `h`) and scored on all of the dataset's test examples, the same fixed set for every cell.
+//!
+//! Writes `study.csv` (`examples,helpers,rmse,max_error,fit_seconds,nonzero_terms`, metres and
+//! seconds) and `study.png` / `study.svg`: held-out RMSE against examples on log axes, one line
+//! per helper count, drawn with the bundled DejaVu Sans (`data/fonts/`), so the plots do not
+//! depend on the machine's fonts.
+use super::cache::StageOutput;
+use super::manifest::Manifest;
+use super::stages::{self, Score};
+use anyhow::Context;
+use plotters::prelude::*;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rig::io::atomic::write_atomic;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// `[study]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StudyConfig {
+    /// Also run the study in `helperbones run` (`helperbones study` always runs it). Default: false.
+    pub enabled: bool,
+    /// Training-set sizes; sizes above the number of training examples are capped to it.
+    /// Default: [50, 100, 200, 400, 800, 1600, 3200, 6750].
+    pub examples: Vec<usize>,
+    /// Helper counts, one line each in the plot. Default: [0, 1, 2, 3, 4, 5, 6, 7, 8].
+    pub helpers: Vec<usize>,
+    /// Seed of the order in which training examples enter the subsets. Default: 1.
+    pub seed: u64,
+}
+
+impl Default for StudyConfig {
+    fn default() -> Self {
+        StudyConfig {
+            enabled: false,
+            examples: vec![50, 100, 200, 400, 800, 1600, 3200, 6750],
+            helpers: (0..=8).collect(),
+            seed: 1,
+        }
+    }
+}
+
+/// One row of `study.csv`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StudyRow {
+    pub examples: usize,
+    pub helpers: usize,
+    pub score: Score,
+}
+
+/// The nested subsets: for each requested size (capped at `train.len()`, duplicates dropped,
+/// ascending), the first `n` training examples of one seeded order, returned sorted.
+pub fn nested_subsets(train: &[usize], sizes: &[usize], seed: u64) -> Vec<Vec<usize>> {
+    let mut order = train.to_vec();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    order.shuffle(&mut rng);
+    let mut sizes: Vec<usize> =
+        sizes.iter().map(|&n| n.min(train.len())).filter(|&n| n > 0).collect();
+    sizes.sort_unstable();
+    sizes.dedup();
+    sizes
+        .into_iter()
+        .map(|n| {
+            let mut s = order[..n].to_vec();
+            s.sort_unstable();
+            s
+        })
+        .collect()
+}
+
+/// The `study` stage: reads the dataset, fits every cell, writes the CSV and the plots.
+pub fn study_stage(
+    manifest: &Manifest,
+    dataset_dir: &Path,
+    out: &Path,
+) -> anyhow::Result<StageOutput> {
+    let ds = stages::read_dataset(dataset_dir)?;
+    let cfg = &manifest.study;
+    if cfg.helpers.is_empty() || cfg.examples.is_empty() {
+        anyhow::bail!(
+            "study: `study.examples` and `study.helpers` must each list at least one value"
+        );
+    }
+    let train = ds.with_role(rig::Role::Train);
+    let test = ds.with_role(rig::Role::Test);
+    if test.is_empty() {
+        anyhow::bail!("study: the dataset has no test examples to score on");
+    }
+    let subsets = nested_subsets(&train, &cfg.examples, cfg.seed);
+    let mut rows = Vec::new();
+    let total = subsets.len() * cfg.helpers.len();
+    for subset in &subsets {
+        for &h in &cfg.helpers {
+            let score =
+                stages::fit_and_score(&ds, subset, h, &manifest.fitter, &manifest.controller)
+                    .with_context(|| {
+                        format!("study cell: {} examples, {h} helpers", subset.len())
+                    })?;
+            eprintln!(
+                "      study {:>3}/{total}: {:>5} examples, {h} helpers: held-out RMSE {:.3e} m, fit {:.2} s",
+                rows.len() + 1,
+                subset.len(),
+                score.rmse,
+                score.fit_seconds
+            );
+            rows.push(StudyRow { examples: subset.len(), helpers: h, score });
+        }
+    }
+    write_atomic(&out.join("study.csv"), csv(&rows).as_bytes())?;
+    plot(&rows, &out.join("study.png"), &out.join("study.svg"), ds.bind.height())?;
+    let figures = serde_json::json!({
+        "cells": rows.len(),
+        "train_examples": train.len(),
+        "test_examples": test.len(),
+        "rows": rows.iter().map(|r| serde_json::json!({
+            "examples": r.examples, "helpers": r.helpers, "rmse": r.score.rmse, "max_error": r.score.max_error,
+            "nonzero_terms": r.score.nonzero_terms,
+        })).collect::<Vec<_>>(),
+    });
+    Ok(StageOutput { figures, volatile: vec!["study.csv".into()] })
+}
+
+/// The CSV text (header + one row per cell; floats in Rust's shortest round-trip form).
+pub fn csv(rows: &[StudyRow]) -> String {
+    let mut s = String::from("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms\n");
+    for r in rows {
+        s.push_str(&format!(
+            "{},{},{},{},{:.3},{}\n",
+            r.examples,
+            r.helpers,
+            r.score.rmse,
+            r.score.max_error,
+            r.score.fit_seconds,
+            r.score.nonzero_terms
+        ));
+    }
+    s
+}
+
+static FONT: &[u8] = include_bytes!("../../data/fonts/DejaVuSans.ttf");
+
+/// Registers the bundled DejaVu Sans as plotters' `sans-serif` (once).
+pub fn register_bundled_font() -> anyhow::Result<()> {
+    static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let ok = *ONCE.get_or_init(|| {
+        plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok()
+    });
+    if ok {
+        Ok(())
+    } else {
+        anyhow::bail!("data/fonts/DejaVuSans.ttf: the bundled font does not load")
+    }
+}
+
+const COLOURS: [RGBColor; 9] = [
+    RGBColor(0, 0, 0),
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
+
+/// Draws held-out RMSE (mm) against examples, log-log, one line per helper count, into a PNG
+/// and an SVG. `height` (m) labels the right-hand axis note with the RMSE in % of the height.
+pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::Result<()> {
+    register_bundled_font()?;
+    if rows.is_empty() {
+        anyhow::bail!("study: nothing to plot");
+    }
+    let (w, h) = (960u32, 640u32);
+    let mut rgb = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        draw(root, rows, height)?;
+    }
+    let mut text = String::new();
+    {
+        let root = SVGBackend::with_string(&mut text, (w, h)).into_drawing_area();
+        draw(root, rows, height)?;
+    }
+    rig::io::png::write_rgb8(png, w, h, &rgb)?;
+    write_atomic(svg, text.as_bytes())?;
+    Ok(())
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    rows: &[StudyRow],
+    height: f64,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
+    root.fill(&WHITE).map_err(err)?;
+    let mm = |r: &StudyRow| (r.score.rmse * 1e3).max(1e-6);
+    let xs = rows.iter().map(|r| r.examples as f64);
+    let (xmin, xmax) = xs.clone().fold((f64::INFINITY, 0.0f64), |(a, b), x| (a.min(x), b.max(x)));
+    let (ymin, ymax) =
+        rows.iter().map(mm).fold((f64::INFINITY, 0.0f64), |(a, b), y| (a.min(y), b.max(y)));
+    let (xlo, xhi) = (xmin / 1.3, xmax * 1.3);
+    let (ylo, yhi) = (ymin / 1.5, ymax * 1.5);
+    let caption = if height > 0.0 {
+        format!("Held-out RMSE vs training examples (mesh height {:.2} m)", height)
+    } else {
+        "Held-out RMSE vs training examples".to_string()
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(caption, ("sans-serif", 24))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(72)
+        .build_cartesian_2d((xlo..xhi).log_scale(), (ylo..yhi).log_scale())
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("training examples (log)")
+        .y_desc("held-out RMSE (mm, log)")
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 17))
+        .x_label_formatter(&|x| format!("{}", x.round() as i64))
+        .y_label_formatter(&|y| format!("{y:.3}"))
+        .draw()
+        .map_err(err)?;
+    let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
+    helpers.sort_unstable();
+    helpers.dedup();
+    for (n, &h) in helpers.iter().enumerate() {
+        let colour = COLOURS[n % COLOURS.len()];
+        let pts: Vec<(f64, f64)> =
+            rows.iter().filter(|r| r.helpers == h).map(|r| (r.examples as f64, mm(r))).collect();
+        let label = if h == 1 { "1 helper".to_string() } else { format!("{h} helpers") };
+        chart
+            .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
+            .map_err(err)?
+            .label(label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled()))).map_err(err)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn subsets_are_nested_deterministic_and_capped() {
+        let train: Vec<usize> = (0..500).map(|k| k * 2 + 1).collect();
+        let s = nested_subsets(&train, &[50, 100, 200, 1000, 100], 7);
+        assert_eq!(s.iter().map(|x| x.len()).collect::<Vec<_>>(), vec![50, 100, 200, 500]);
+        for w in s.windows(2) {
+            assert!(w[0].iter().all(|k| w[1].binary_search(k).is_ok()), "subsets must be nested");
+        }
+        assert!(s[0].iter().all(|k| train.contains(k)));
+        assert_eq!(s, nested_subsets(&train, &[50, 100, 200, 1000], 7));
+        assert_ne!(s[0], nested_subsets(&train, &[50], 8)[0], "the seed matters");
+    }
+
+    #[test]
+    fn plot_writes_png_and_svg_deterministically() {
+        let rows: Vec<StudyRow> = [50usize, 100, 200, 400]
+            .iter()
+            .flat_map(|&n| {
+                (0..3).map(move |h| StudyRow {
+                    examples: n,
+                    helpers: h,
+                    score: Score {
+                        rmse: 0.01 / (1.0 + h as f64) * (50.0 / n as f64).sqrt(),
+                        max_error: 0.05,
+                        fit_seconds: 0.1,
+                        nonzero_terms: 3,
+                    },
+                })
+            })
+            .collect();
+        let t = tempfile::tempdir().unwrap();
+        let (p1, s1) = (t.path().join("a.png"), t.path().join("a.svg"));
+        let (p2, s2) = (t.path().join("b.png"), t.path().join("b.svg"));
+        plot(&rows, &p1, &s1, 2.0).unwrap();
+        plot(&rows, &p2, &s2, 2.0).unwrap();
+        if let Ok(keep) = std::env::var("HELPERBONES_KEEP_PLOT") {
+            std::fs::copy(&p1, keep).unwrap();
+        }
+        let png = std::fs::read(&p1).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        assert_eq!(png, std::fs::read(&p2).unwrap());
+        let svg = std::fs::read_to_string(&s1).unwrap();
+        assert!(svg.contains("<svg") && svg.contains("2 helpers"), "legend text in the SVG");
+        assert_eq!(svg, std::fs::read_to_string(&s2).unwrap());
+        let csv = csv(&rows);
+        assert_eq!(csv.lines().count(), rows.len() + 1);
+        assert!(csv.starts_with("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms\n"));
+    }
+}
