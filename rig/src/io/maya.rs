@@ -210,7 +210,6 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
         );
         let _ = writeln!(w, "    setAttr \"{}.rotateOrder\" 0;", joint.name);
         for dof in sk.dofs.iter().filter(|d| d.joint == j) {
-            let a = ["X", "Y", "Z"][dof.channel.axis()];
             let fl = ["x", "y", "z"][dof.channel.axis()];
             let _ = writeln!(
                 w,
@@ -219,7 +218,6 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
                 num(dof.upper * deg),
                 joint.name
             );
-            let _ = a;
         }
         let _ = writeln!(w, "}}");
     }
@@ -275,15 +273,23 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
                     parts.push(format!("{} * {m}", num(v)));
                 }
             }
-            let mut rhs = num(constant);
+            // `c0 + c1 * a.rotateX - ...`, the constant left out when it is 0 and terms follow.
+            let mut rhs = String::new();
+            if constant != 0.0 || parts.is_empty() {
+                rhs.push_str(&num(constant));
+            }
             for p in parts {
-                if let Some(stripped) = p.strip_prefix('-') {
-                    rhs.push_str(" - ");
-                    rhs.push_str(stripped);
-                } else {
-                    rhs.push_str(" + ");
-                    rhs.push_str(&p);
+                let (neg, mag) = match p.strip_prefix('-') {
+                    Some(m) => (true, m),
+                    None => (false, p.as_str()),
+                };
+                match (rhs.is_empty(), neg) {
+                    (true, false) => {}
+                    (true, true) => rhs.push('-'),
+                    (false, false) => rhs.push_str(" + "),
+                    (false, true) => rhs.push_str(" - "),
                 }
+                rhs.push_str(mag);
             }
             let ename = format!("{}_{}_expr", hb.name, attr);
             let _ = writeln!(w, "if (`objExists \"{ename}\"`) delete \"{ename}\";");
