@@ -1,0 +1,177 @@
+//! `poses.csv`: header = DOF names, one row per example, values in radians.
+//!
+//! Values are written with Rust's shortest round-trip formatting (`{:?}` of f64: `0.1`,
+//! `-0.0`, `1e-7`), so they parse back bit-exact. DOF names never contain commas or quotes
+//! (they are `joint.rotateX` with Maya-style joint names), so no quoting is needed. With no
+//! DOFs the header and every row are empty lines.
+use crate::error::FormatError;
+use crate::io::atomic::write_atomic_with;
+use std::io::Write;
+use std::path::Path;
+
+/// Writes `poses` (shape `(K, D)`, radians; `K = rows`) under the header `names` (`D` names).
+pub fn write_poses_csv(
+    path: &Path,
+    names: &[String],
+    rows: usize,
+    poses: &[f64],
+) -> Result<(), FormatError> {
+    let d = names.len();
+    if let Some(n) = names.iter().find(|n| n.contains([',', '"', '\n', '\r']) || n.is_empty()) {
+        return Err(FormatError::field(
+            path,
+            "header",
+            format!("DOF name {n:?} is empty or contains a comma, quote or newline"),
+        ));
+    }
+    if poses.len() != rows * d {
+        return Err(FormatError::field(
+            path,
+            "rows",
+            format!("{} values, expected {rows} rows x {d} columns", poses.len()),
+        ));
+    }
+    if let Some(p) = poses.iter().position(|x| !x.is_finite()) {
+        return Err(FormatError::field(
+            path,
+            format!("row {} column {}", p / d, names[p % d]),
+            "value is not finite",
+        ));
+    }
+    write_atomic_with(path, |w| {
+        writeln!(w, "{}", names.join(","))?;
+        for k in 0..rows {
+            let row = &poses[k * d..(k + 1) * d];
+            for (c, x) in row.iter().enumerate() {
+                if c > 0 {
+                    w.write_all(b",")?;
+                }
+                write!(w, "{x:?}")?;
+            }
+            w.write_all(b"\n")?;
+        }
+        Ok(())
+    })
+}
+
+/// Parses `poses.csv` text: `(header names, values (rows, D), rows)`. Checks that every row
+/// has as many values as the header and that every value is a finite number.
+pub fn parse_poses_csv(
+    path: &Path,
+    text: &str,
+) -> Result<(Vec<String>, Vec<f64>, usize), FormatError> {
+    let mut lines: Vec<&str> =
+        text.split('\n').map(|l| l.strip_suffix('\r').unwrap_or(l)).collect();
+    if lines.last() == Some(&"") {
+        lines.pop();
+    }
+    let Some(header) = lines.first() else {
+        return Err(FormatError::field(path, "header", "the file is empty"));
+    };
+    let split = |l: &str| -> Vec<String> {
+        if l.is_empty() {
+            Vec::new()
+        } else {
+            l.split(',').map(|s| s.trim().to_string()).collect()
+        }
+    };
+    let names = split(header);
+    let d = names.len();
+    let mut values = Vec::with_capacity((lines.len() - 1) * d);
+    for (k, line) in lines[1..].iter().enumerate() {
+        let cells = split(line);
+        let field = || format!("row {k} (line {})", k + 2);
+        if cells.len() != d {
+            return Err(FormatError::field(
+                path,
+                field(),
+                format!("{} values, the header has {d} columns", cells.len()),
+            ));
+        }
+        for (c, cell) in cells.iter().enumerate() {
+            let x: f64 = cell.parse().map_err(|_| {
+                FormatError::field(
+                    path,
+                    format!("{} column {}", field(), names[c]),
+                    format!("{cell:?} is not a number"),
+                )
+            })?;
+            if !x.is_finite() {
+                return Err(FormatError::field(
+                    path,
+                    format!("{} column {}", field(), names[c]),
+                    format!("{cell} is not finite"),
+                ));
+            }
+            values.push(x);
+        }
+    }
+    Ok((names, values, lines.len() - 1))
+}
+
+/// Reads `poses.csv` and checks the header against `expected_names` and the row count against
+/// `expected_rows`; returns the values, shape `(K, D)`.
+pub fn read_poses_csv(
+    path: &Path,
+    expected_names: &[String],
+    expected_rows: usize,
+) -> Result<Vec<f64>, FormatError> {
+    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let text =
+        std::str::from_utf8(&bytes).map_err(|_| FormatError::field(path, "text", "not UTF-8"))?;
+    let (names, values, rows) = parse_poses_csv(path, text)?;
+    if names != expected_names {
+        let missing: Vec<&String> = expected_names.iter().filter(|n| !names.contains(n)).collect();
+        let extra: Vec<&String> = names.iter().filter(|n| !expected_names.contains(n)).collect();
+        let msg = if missing.is_empty() && extra.is_empty() {
+            format!("columns {names:?} are not in the DOF order {expected_names:?}")
+        } else {
+            format!(
+                "{} columns, expected {}; missing {missing:?}, unexpected {extra:?}",
+                names.len(),
+                expected_names.len()
+            )
+        };
+        return Err(FormatError::field(path, "header", msg));
+    }
+    if rows != expected_rows {
+        return Err(FormatError::field(
+            path,
+            "rows",
+            format!("{rows} rows, expected {expected_rows} examples"),
+        ));
+    }
+    Ok(values)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_is_bit_exact_and_errors_name_the_place() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("poses.csv");
+        let names = vec!["hip.rotateX".to_string(), "knee.rotateX".to_string()];
+        let v = vec![0.1, -0.0, 1e-310, std::f64::consts::PI / 7.0, -1e22, 5e-324];
+        write_poses_csv(&p, &names, 3, &v).unwrap();
+        let back = read_poses_csv(&p, &names, 3).unwrap();
+        assert!(back.iter().zip(&v).all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert!(read_poses_csv(&p, &names, 4).unwrap_err().to_string().contains("rows"));
+        std::fs::write(&p, "hip.rotateX\n0.1\n").unwrap();
+        let e = read_poses_csv(&p, &names, 1).unwrap_err().to_string();
+        assert!(
+            e.contains("poses.csv") && e.contains("header") && e.contains("knee.rotateX"),
+            "{e}"
+        );
+        std::fs::write(&p, "hip.rotateX,knee.rotateX\n0.1,0.2\n0.3\n").unwrap();
+        let e = read_poses_csv(&p, &names, 2).unwrap_err().to_string();
+        assert!(e.contains("row 1 (line 3)"), "{e}");
+        std::fs::write(&p, "hip.rotateX,knee.rotateX\n0.1,NaN\n").unwrap();
+        let e = read_poses_csv(&p, &names, 1).unwrap_err().to_string();
+        assert!(e.contains("column knee.rotateX"), "{e}");
+        assert!(write_poses_csv(&p, &names, 1, &[0.0, f64::NAN]).is_err());
+        write_poses_csv(&p, &[], 2, &[]).unwrap();
+        assert_eq!(read_poses_csv(&p, &[], 2).unwrap(), Vec::<f64>::new());
+    }
+}
