@@ -272,3 +272,59 @@ fn bad_inputs_are_errors() {
     let cfg: Result<ControllerConfig, _> = serde_json::from_str(r#"{"path_lenght": 3}"#);
     assert!(cfg.is_err());
 }
+
+/// The Done-when figure on a synthetic bulging leg (663 vertices, 5 DOFs): SSDR with 4 helpers,
+/// controllers, weight refit; held-out RMSE <= 0.5x LBS and <= 1 % of the height. About 6 s
+/// in debug; `HB_E2E_EXAMPLES=6750` runs the full DragonLeg size (release: a few seconds).
+#[test]
+fn four_helpers_halve_the_lbs_error_on_a_bulging_leg() {
+    use fitter::synthetic::{make, SyntheticSpec};
+    let examples: usize =
+        std::env::var("HB_E2E_EXAMPLES").ok().and_then(|s| s.parse().ok()).unwrap_or(1200);
+    let spec = SyntheticSpec { examples, ..SyntheticSpec::dragon_leg() };
+    let mut ds = make::<f32>(&spec).into_dataset();
+    for (k, r) in ds.roles.iter_mut().enumerate() {
+        *r = match k % 10 {
+            0..=5 => Role::Train,
+            6 | 7 => Role::Validation,
+            _ => Role::Test,
+        };
+    }
+    let t0 = std::time::Instant::now();
+    let data = fitter::FitData::from_dataset(&ds).unwrap();
+    let fit_cfg = fitter::FitConfig { helpers: 4, ..Default::default() };
+    let fit = fitter::fit_helpers(&data, &fit_cfg, &mut |_| {}).unwrap();
+    let t_fit = t0.elapsed().as_secs_f64();
+    let cfg = ControllerConfig { weights: fit_cfg.weights.clone(), ..Default::default() };
+    let (rig, report) = build_controllers(&ds, &fit, &cfg).unwrap();
+    let lbs = lbs_baseline(&rig, &ds, &fit_cfg.weights).unwrap();
+    let ev = evaluate(&rig, &ds, Some(&lbs)).unwrap();
+    let (h, l) = (ev.height, ev.lbs.unwrap());
+    eprintln!(
+        "fit {t_fit:.1} s, controllers {:.1} s, train rmse {:.3e} (free helpers {:.3e})",
+        report.seconds, report.train_rmse, report.train_rmse_free_helpers
+    );
+    for hr in &report.helpers {
+        eprintln!(
+            "  {} nonzeros {:?} (of {} terms per channel)",
+            hr.name,
+            hr.nonzeros,
+            report.features - 1
+        );
+    }
+    eprintln!(
+        "held-out ({} examples, height {h:.3} m): rig H=4 rmse {:.4e} m ({:.3} %) p95 {:.4e} max {:.4e}; LBS H=0 rmse {:.4e} m ({:.3} %) p95 {:.4e} max {:.4e}; ratio {:.3}",
+        ev.examples.len(),
+        ev.rig.rmse,
+        100.0 * ev.rig.rmse / h,
+        ev.rig.p95_error,
+        ev.rig.max_error,
+        l.rmse,
+        100.0 * l.rmse / h,
+        l.p95_error,
+        l.max_error,
+        ev.rig.rmse / l.rmse
+    );
+    assert!(ev.rig.rmse <= 0.5 * l.rmse, "rig {} vs LBS {}", ev.rig.rmse, l.rmse);
+    assert!(ev.rig.rmse <= 0.01 * h, "rig {} vs height {h}", ev.rig.rmse);
+}

@@ -166,3 +166,56 @@ pub fn table(ev: &Evaluation) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fitter::synthetic::{make, SyntheticSpec};
+    use rig::Role;
+
+    #[test]
+    fn writes_json_exr_and_png_for_the_test_examples() {
+        let syn = make::<f32>(&SyntheticSpec { bulge: 0.2, ..SyntheticSpec::small() });
+        let weights = syn.weights.clone();
+        let mut ds = syn.into_dataset();
+        for (k, r) in ds.roles.iter_mut().enumerate() {
+            *r = if k % 4 == 3 { Role::Test } else { Role::Train };
+        }
+        // The true primary weights, no helpers: errors come from the bulge alone.
+        let rig = Rig {
+            skeleton: ds.skeleton.clone(),
+            bind: ds.bind.clone(),
+            helpers: vec![],
+            weights,
+            controllers: vec![],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let (ev, summary) = eval_to_dir(&rig, &ds, dir.path(), &EvalOptions::default()).unwrap();
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.path().join("eval.json")).unwrap()).unwrap();
+        for key in [
+            "rmse",
+            "max_error",
+            "p95_error",
+            "rmse_lbs",
+            "max_error_lbs",
+            "height",
+            "examples",
+            "helpers",
+        ] {
+            assert!(json.get(key).is_some(), "eval.json lacks {key}");
+        }
+        assert_eq!(summary.examples, ds.with_role(Role::Test).len());
+        assert!(summary.rmse > 0.0 && summary.max_error >= summary.p95_error);
+        // The baseline's weights are fitted on train examples, so they cannot be much worse
+        // than the true weights on the test examples.
+        assert!(summary.rmse_lbs.unwrap() <= summary.rmse * 1.5);
+        let vat = rig::io::vat::read_vat_full(&dir.path().join("errors.exr")).unwrap();
+        assert_eq!((vat.vertex_count, vat.frames, vat.components), (ds.vertex_count(), 10, 1));
+        let worst = vat.values.iter().copied().fold(0.0f32, f32::max) as f64;
+        assert!((worst - ev.rig.max_error).abs() <= 1e-6 * ev.rig.max_error.max(1e-9));
+        let png = std::fs::read(dir.path().join("errors.png")).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        assert!(table(&ev).contains("LBS (H = 0)"));
+    }
+}
