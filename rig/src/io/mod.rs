@@ -2,13 +2,16 @@
 //! the file and field in its error; every writer writes to a temporary name and renames.
 pub mod atomic;
 pub mod controller_json;
+pub mod dataset_dir;
 pub mod glb;
+pub mod gltf;
 pub mod gltf_export;
+pub mod manifest;
 pub mod maya;
 pub mod npy;
 pub mod obj;
 pub mod png;
+pub mod poses_csv;
+pub mod rig_file;
 pub mod sequence;
 pub mod vat;
-pub mod gltf;
-pub mod rig_file;
