@@ -27,7 +27,10 @@ impl WeightConfig {
             return Err(FitError::ZeroInfluences(0));
         }
         if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
-            return Err(FitError::Config(format!("weights.smoothness must be finite and >= 0, found {}", self.smoothness)));
+            return Err(FitError::Config(format!(
+                "weights.smoothness must be finite and >= 0, found {}",
+                self.smoothness
+            )));
         }
         Ok(())
     }
@@ -50,13 +53,25 @@ pub struct FitConfig {
     /// Seed-region size for meshes without triangles: the worst vertex and its nearest
     /// neighbours (with triangles the 1-ring is used). Default 6.
     pub seed_neighbours: usize,
+    /// After each alternation, try a step `beta` times as long along the transforms' update
+    /// (weights re-solved, kept only if the error falls; `beta` doubles on success up to 64 and
+    /// halves on failure down to 1.5). Default true.
+    pub extrapolate: bool,
     /// The weight solve (its `influences` is the CLI's `--influences`).
     pub weights: WeightConfig,
 }
 
 impl Default for FitConfig {
     fn default() -> Self {
-        FitConfig { helpers: 4, iterations: 20, tolerance: 1e-3, transform_sweeps: 5, seed_neighbours: 6, weights: WeightConfig::default() }
+        FitConfig {
+            helpers: 4,
+            iterations: 20,
+            tolerance: 1e-3,
+            transform_sweeps: 5,
+            seed_neighbours: 6,
+            extrapolate: true,
+            weights: WeightConfig::default(),
+        }
     }
 }
 
@@ -64,7 +79,10 @@ impl FitConfig {
     pub fn validate(&self) -> Result<(), FitError> {
         self.weights.validate()?;
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
-            return Err(FitError::Config(format!("tolerance must be finite and >= 0, found {}", self.tolerance)));
+            return Err(FitError::Config(format!(
+                "tolerance must be finite and >= 0, found {}",
+                self.tolerance
+            )));
         }
         if self.transform_sweeps == 0 {
             return Err(FitError::Config("transform_sweeps must be at least 1".into()));
@@ -93,7 +111,14 @@ pub struct DecomposeConfig {
 
 impl Default for DecomposeConfig {
     fn default() -> Self {
-        DecomposeConfig { bones: 10, iterations: 30, tolerance: 1e-5, transform_sweeps: 5, init_iterations: 8, weights: WeightConfig::default() }
+        DecomposeConfig {
+            bones: 10,
+            iterations: 30,
+            tolerance: 1e-5,
+            transform_sweeps: 5,
+            init_iterations: 8,
+            weights: WeightConfig::default(),
+        }
     }
 }
 
@@ -104,7 +129,10 @@ impl DecomposeConfig {
             return Err(FitError::ZeroBones);
         }
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
-            return Err(FitError::Config(format!("tolerance must be finite and >= 0, found {}", self.tolerance)));
+            return Err(FitError::Config(format!(
+                "tolerance must be finite and >= 0, found {}",
+                self.tolerance
+            )));
         }
         if self.transform_sweeps == 0 {
             return Err(FitError::Config("transform_sweeps must be at least 1".into()));

@@ -61,7 +61,11 @@ impl<'a> FitData<'a, f32> {
     pub fn with_examples(dataset: &'a Dataset, examples: Vec<usize>) -> Result<Self, FitError> {
         let d = dataset.dof_count();
         if dataset.poses.len() != dataset.example_count() * d {
-            return Err(FitError::Shape { what: "pose values (examples x DOFs)".into(), expected: dataset.example_count() * d, found: dataset.poses.len() });
+            return Err(FitError::Shape {
+                what: "pose values (examples x DOFs)".into(),
+                expected: dataset.example_count() * d,
+                found: dataset.poses.len(),
+            });
         }
         FitData::new(&dataset.bind, &dataset.skeleton, &dataset.poses, &dataset.offsets, examples)
     }
@@ -75,7 +79,13 @@ impl<'a> FitData<'a, f32> {
 impl<'a, S: Sample> FitData<'a, S> {
     /// Helper-mode data: `offsets` `(K_all, I, 3)` from `bind`, `poses` `(K_all, D)`, fit on
     /// `examples`. Computes the primary transforms and checks shapes and finiteness.
-    pub fn new(bind: &'a Mesh, skeleton: &'a Skeleton, poses: &'a [f64], offsets: &'a [S], examples: Vec<usize>) -> Result<Self, FitError> {
+    pub fn new(
+        bind: &'a Mesh,
+        skeleton: &'a Skeleton,
+        poses: &'a [f64],
+        offsets: &'a [S],
+        examples: Vec<usize>,
+    ) -> Result<Self, FitError> {
         skeleton.validate().map_err(|e| FitError::Config(format!("skeleton: {e}")))?;
         if skeleton.joint_count() == 0 {
             return Err(FitError::NoJoint);
@@ -85,15 +95,26 @@ impl<'a, S: Sample> FitData<'a, S> {
         }
         let d = skeleton.dof_count();
         let all = poses.len() / d;
-        let mut data = FitData { bind, values: offsets, absolute: false, examples, skeleton: Some(skeleton), primary: Vec::new() };
+        let mut data = FitData {
+            bind,
+            values: offsets,
+            absolute: false,
+            examples,
+            skeleton: Some(skeleton),
+            primary: Vec::new(),
+        };
         data.check(all)?;
-        let rest_inv: Vec<_> = skeleton.rest_world_transforms().iter().map(|t| t.inverse()).collect();
+        let rest_inv: Vec<_> =
+            skeleton.rest_world_transforms().iter().map(|t| t.inverse()).collect();
         let jn = skeleton.joint_count();
         let mut primary = vec![Isometry3::identity(); data.examples.len() * jn];
         for (kk, &k) in data.examples.iter().enumerate() {
             let pose = &poses[k * d..(k + 1) * d];
             if let Some(c) = pose.iter().position(|x| !x.is_finite()) {
-                return Err(FitError::Pose { example: k, message: format!("DOF {c} is not finite") });
+                return Err(FitError::Pose {
+                    example: k,
+                    message: format!("DOF {c} is not finite"),
+                });
             }
             skeleton
                 .skinning_transforms(pose, &rest_inv, &mut primary[kk * jn..(kk + 1) * jn])
@@ -110,7 +131,14 @@ impl<'a, S: Sample> FitData<'a, S> {
             return Err(FitError::NoVertex);
         }
         let all = positions.len() / n;
-        let mut data = FitData { bind: rest, values: positions, absolute: true, examples: (0..all).collect(), skeleton: None, primary: Vec::new() };
+        let mut data = FitData {
+            bind: rest,
+            values: positions,
+            absolute: true,
+            examples: (0..all).collect(),
+            skeleton: None,
+            primary: Vec::new(),
+        };
         data.check(all)?;
         Ok(data)
     }
@@ -121,7 +149,11 @@ impl<'a, S: Sample> FitData<'a, S> {
             return Err(FitError::NoVertex);
         }
         if self.values.len() != all * i * 3 {
-            return Err(FitError::Shape { what: "example values (examples x vertices x 3)".into(), expected: all * i * 3, found: self.values.len() });
+            return Err(FitError::Shape {
+                what: "example values (examples x vertices x 3)".into(),
+                expected: all * i * 3,
+                found: self.values.len(),
+            });
         }
         for (v, p) in self.bind.positions.iter().enumerate() {
             if !p.iter().all(|x| x.is_finite()) {

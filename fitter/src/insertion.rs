@@ -26,14 +26,22 @@ pub struct Insertion {
 
 /// The seed region of vertex `v`: itself and its 1-ring, or (no triangles) its `neighbours`
 /// nearest vertices at rest.
-pub fn seed_region(u: &[Vector3<f64>], ring: &[Vec<u32>], v: usize, neighbours: usize) -> Vec<usize> {
+pub fn seed_region(
+    u: &[Vector3<f64>],
+    ring: &[Vec<u32>],
+    v: usize,
+    neighbours: usize,
+) -> Vec<usize> {
     let mut region = vec![v];
     if !ring[v].is_empty() {
         region.extend(ring[v].iter().map(|&x| x as usize));
         return region;
     }
-    let mut d: Vec<(f64, usize)> = (0..u.len()).filter(|&i| i != v).map(|i| ((u[i] - u[v]).norm_squared(), i)).collect();
-    d.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap_or(std::cmp::Ordering::Equal).then(a.1.cmp(&b.1)));
+    let mut d: Vec<(f64, usize)> =
+        (0..u.len()).filter(|&i| i != v).map(|i| ((u[i] - u[v]).norm_squared(), i)).collect();
+    d.sort_by(|a, b| {
+        a.0.partial_cmp(&b.0).unwrap_or(std::cmp::Ordering::Equal).then(a.1.cmp(&b.1))
+    });
     region.extend(d.iter().take(neighbours).map(|x| x.1));
     region
 }
@@ -100,31 +108,94 @@ pub fn plan_insertion<S: Sample>(
         }
     }
     let rest = Isometry3::from_parts(Translation3::from(centroid), rest_world[parent].rotation);
-    // One Kabsch fit per example.
-    let mut m = [0.0; 16];
-    for &i in &region {
-        let ut = [u[i].x, u[i].y, u[i].z, 1.0];
-        for p in 0..4 {
-            for q in 0..4 {
-                m[p * 4 + q] += ut[p] * ut[q];
+    let transforms = robust_region_fit(data, &region);
+    Insertion { vertex, region, parent, rest, transforms }
+}
+
+/// Region vertices whose triples are tried by the robust seed fit.
+const TRIPLE_VERTICES: usize = 8;
+
+/// One Kabsch fit per example to the region, robust to vertices that do not move rigidly with
+/// the others (blended with other bones): least median of squares over the rigid fits of
+/// triples of region vertices (each scored by the median over the region of the per-vertex
+/// residual summed over all examples), then a Kabsch fit on the vertices at or below the best
+/// median. A rigid patch covering half the seed region is thus recovered exactly.
+pub fn robust_region_fit<S: Sample>(data: &FitData<'_, S>, region: &[usize]) -> Vec<T34> {
+    let n = region.len();
+    let all = vec![1.0; n];
+    if n < 4 {
+        return fit_region(data, region, &all);
+    }
+    let u = &data.bind.positions;
+    let residuals = |t: &[T34]| -> Vec<f64> {
+        region
+            .iter()
+            .map(|&i| {
+                (0..data.example_count())
+                    .map(|k| {
+                        (crate::transforms::apply(&t[k], &u[i]) - data.position(k, i))
+                            .norm_squared()
+                    })
+                    .sum::<f64>()
+            })
+            .collect()
+    };
+    let median = |e: &[f64]| -> f64 {
+        let mut s = e.to_vec();
+        s.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+        s[(s.len() - 1) / 2]
+    };
+    let m = n.min(TRIPLE_VERTICES);
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    let mut c = vec![0.0; n];
+    for a in 0..m {
+        for b in a + 1..m {
+            for d in b + 1..m {
+                c.fill(0.0);
+                c[a] = 1.0;
+                c[b] = 1.0;
+                c[d] = 1.0;
+                let t = fit_region(data, region, &c);
+                let e = residuals(&t);
+                let med = median(&e);
+                if best.as_ref().is_none_or(|(bm, _)| med < *bm) {
+                    best = Some((med, e));
+                }
             }
         }
     }
-    let transforms: Vec<T34> = (0..data.example_count())
+    let (med, e) = best.expect("at least one triple");
+    let inliers: Vec<f64> = e.iter().map(|&x| if x <= med { 1.0 } else { 0.0 }).collect();
+    fit_region(data, region, &inliers)
+}
+
+/// Kabsch fit of the region per example with importance `c` per region vertex.
+fn fit_region<S: Sample>(data: &FitData<'_, S>, region: &[usize], c: &[f64]) -> Vec<T34> {
+    let u = &data.bind.positions;
+    let mut m = [0.0; 16];
+    for (&i, &ci) in region.iter().zip(c) {
+        let ut = [u[i].x, u[i].y, u[i].z, 1.0];
+        for p in 0..4 {
+            for q in 0..4 {
+                m[p * 4 + q] += ci * ut[p] * ut[q];
+            }
+        }
+    }
+    (0..data.example_count())
         .into_par_iter()
         .map(|k| {
             let mut a = [0.0; 12];
-            for &i in &region {
+            for (&i, &ci) in region.iter().zip(c) {
                 let v = data.position(k, i);
                 let ut = [u[i].x, u[i].y, u[i].z, 1.0];
                 for r in 0..3 {
                     for q in 0..4 {
-                        a[r * 4 + q] += v[r] * ut[q];
+                        a[r * 4 + q] += ci * v[r] * ut[q];
                     }
                 }
             }
-            rigid_from_moments(&a, &m).unwrap_or([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+            rigid_from_moments(&a, &m)
+                .unwrap_or([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
         })
-        .collect();
-    Insertion { vertex, region, parent, rest, transforms }
+        .collect()
 }

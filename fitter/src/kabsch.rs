@@ -68,7 +68,11 @@ pub fn rigid_from_moments(a: &[f64; 12], m: &[f64; 16]) -> Option<T34> {
 
 /// Weighted Kabsch fit of `targets ~ T * points` (weights `a_i` as in the module doc, `None`
 /// for all 1). Returns the identity for an empty set.
-pub fn fit_rigid(points: &[Vector3<f64>], targets: &[Vector3<f64>], weights: Option<&[f64]>) -> Isometry3<f64> {
+pub fn fit_rigid(
+    points: &[Vector3<f64>],
+    targets: &[Vector3<f64>],
+    weights: Option<&[f64]>,
+) -> Isometry3<f64> {
     let mut a = [0.0; 12];
     let mut m = [0.0; 16];
     for (i, (u, q)) in points.iter().zip(targets).enumerate() {
@@ -85,7 +89,9 @@ pub fn fit_rigid(points: &[Vector3<f64>], targets: &[Vector3<f64>], weights: Opt
             }
         }
     }
-    rigid_from_moments(&a, &m).map(|t| crate::transforms::from34(&t)).unwrap_or_else(Isometry3::identity)
+    rigid_from_moments(&a, &m)
+        .map(|t| crate::transforms::from34(&t))
+        .unwrap_or_else(Isometry3::identity)
 }
 
 /// Builds an isometry from a proper rotation matrix and a translation.
@@ -101,8 +107,11 @@ mod tests {
     #[test]
     fn recovers_a_known_rigid_transform() {
         let truth = Isometry3::new(Vector3::new(0.3, -1.0, 2.0), Vector3::new(0.4, -0.9, 1.3));
-        let pts: Vec<_> = (0..7).map(|i| Vector3::new((i as f64).sin(), (i as f64 * 1.7).cos(), i as f64 * 0.1)).collect();
-        let tg: Vec<_> = pts.iter().map(|p| truth.transform_vector(p) + truth.translation.vector).collect();
+        let pts: Vec<_> = (0..7)
+            .map(|i| Vector3::new((i as f64).sin(), (i as f64 * 1.7).cos(), i as f64 * 0.1))
+            .collect();
+        let tg: Vec<_> =
+            pts.iter().map(|p| truth.transform_vector(p) + truth.translation.vector).collect();
         let fit = fit_rigid(&pts, &tg, None);
         assert!((fit.to_homogeneous() - truth.to_homogeneous()).norm() < 1e-12);
         let w: Vec<f64> = (0..7).map(|i| 0.2 + i as f64 * 0.1).collect();
@@ -114,7 +123,12 @@ mod tests {
     #[test]
     fn reflection_is_never_returned() {
         // targets are a mirror image: the best proper rotation still has det +1
-        let pts = [Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 1.0, 0.0), Vector3::new(0.0, 0.0, 1.0), Vector3::new(0.0, 0.0, 0.0)];
+        let pts = [
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(0.0, 1.0, 0.0),
+            Vector3::new(0.0, 0.0, 1.0),
+            Vector3::new(0.0, 0.0, 0.0),
+        ];
         let tg: Vec<_> = pts.iter().map(|p| Vector3::new(-p.x, p.y, p.z)).collect();
         let fit = fit_rigid(&pts, &tg, None);
         let r = fit.rotation.to_rotation_matrix();

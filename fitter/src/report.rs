@@ -63,12 +63,22 @@ pub struct ErrorStats {
 }
 
 /// Exact error of `weights` with `transforms` `(K, B)` on the fit examples of `data`.
-pub fn measure<S: Sample>(data: &FitData<'_, S>, transforms: &[Isometry3<f64>], bones: usize, weights: &SparseWeights) -> ErrorStats {
+pub fn measure<S: Sample>(
+    data: &FitData<'_, S>,
+    transforms: &[Isometry3<f64>],
+    bones: usize,
+    weights: &SparseWeights,
+) -> ErrorStats {
     let t: Vec<T34> = transforms.iter().map(to34).collect();
     measure34(data, &t, bones, weights)
 }
 
-pub(crate) fn measure34<S: Sample>(data: &FitData<'_, S>, t: &[T34], bones: usize, weights: &SparseWeights) -> ErrorStats {
+pub(crate) fn measure34<S: Sample>(
+    data: &FitData<'_, S>,
+    t: &[T34],
+    bones: usize,
+    weights: &SparseWeights,
+) -> ErrorStats {
     let iv = data.vertex_count();
     let kn = data.example_count();
     let kk = weights.influences;
@@ -91,7 +101,11 @@ pub(crate) fn measure34<S: Sample>(data: &FitData<'_, S>, t: &[T34], bones: usiz
                     }
                     let m = &tk[weights.bones[i * kk + s] as usize];
                     for r in 0..3 {
-                        p[r] += w * (m[r * 4] * u[i].x + m[r * 4 + 1] * u[i].y + m[r * 4 + 2] * u[i].z + m[r * 4 + 3]);
+                        p[r] += w
+                            * (m[r * 4] * u[i].x
+                                + m[r * 4 + 1] * u[i].y
+                                + m[r * 4 + 2] * u[i].z
+                                + m[r * 4 + 3]);
                     }
                 }
                 let d2 = (v.x - p[0]).powi(2) + (v.y - p[1]).powi(2) + (v.z - p[2]).powi(2);

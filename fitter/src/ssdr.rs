@@ -13,7 +13,7 @@ use crate::config::FitConfig;
 use crate::data::{FitData, Sample};
 use crate::insertion::plan_insertion;
 use crate::report::{measure34, FitReport, IterationReport};
-use crate::transforms::{from34, to34, update_transforms, T34};
+use crate::transforms::{extrapolate, from34, to34, update_transforms, T34};
 use crate::weights::{WeightSolution, WeightSystem};
 use crate::FitError;
 use nalgebra::Isometry3;
@@ -49,12 +49,19 @@ impl HelperFit {
 }
 
 /// Checks the inputs shared by both fits.
-pub(crate) fn check_common<S: Sample>(data: &FitData<'_, S>, influences: usize) -> Result<(), FitError> {
+pub(crate) fn check_common<S: Sample>(
+    data: &FitData<'_, S>,
+    influences: usize,
+) -> Result<(), FitError> {
     if influences == 0 {
         return Err(FitError::ZeroInfluences(influences));
     }
     if data.example_count() < 2 {
-        return Err(FitError::TooFewExamples { what: "fit", needed: 2, found: data.example_count() });
+        return Err(FitError::TooFewExamples {
+            what: "fit",
+            needed: 2,
+            found: data.example_count(),
+        });
     }
     if data.vertex_count() == 0 {
         return Err(FitError::NoVertex);
@@ -64,7 +71,11 @@ pub(crate) fn check_common<S: Sample>(data: &FitData<'_, S>, influences: usize) 
 
 /// Fits `cfg.helpers` helper bones and the weights of every bone to the fit examples of `data`.
 /// `progress` is called after every iteration.
-pub fn fit_helpers<S: Sample>(data: &FitData<'_, S>, cfg: &FitConfig, progress: &mut dyn FnMut(&IterationReport)) -> Result<HelperFit, FitError> {
+pub fn fit_helpers<S: Sample>(
+    data: &FitData<'_, S>,
+    cfg: &FitConfig,
+    progress: &mut dyn FnMut(&IterationReport),
+) -> Result<HelperFit, FitError> {
     let start = Instant::now();
     cfg.validate()?;
     check_common(data, cfg.weights.influences)?;
@@ -82,7 +93,11 @@ pub fn fit_helpers<S: Sample>(data: &FitData<'_, S>, cfg: &FitConfig, progress: 
     let kn = data.example_count();
     let jn = skeleton.joint_count();
     if data.primary.len() != kn * jn {
-        return Err(FitError::Shape { what: "primary transforms (examples x joints)".into(), expected: kn * jn, found: data.primary.len() });
+        return Err(FitError::Shape {
+            what: "primary transforms (examples x joints)".into(),
+            expected: kn * jn,
+            found: data.primary.len(),
+        });
     }
     let ring = data.bind.one_ring();
     let smooth_ring = if cfg.weights.smoothness > 0.0 { Some(ring.as_slice()) } else { None };
@@ -97,7 +112,13 @@ pub fn fit_helpers<S: Sample>(data: &FitData<'_, S>, cfg: &FitConfig, progress: 
     check_finite(&sol)?;
     let mut history = Vec::new();
     let mut push = |history: &mut Vec<IterationReport>, helpers: usize, stage: &str, rmse: f64| {
-        let r = IterationReport { iteration: history.len() + 1, helpers, stage: stage.into(), rmse, seconds: start.elapsed().as_secs_f64() };
+        let r = IterationReport {
+            iteration: history.len() + 1,
+            helpers,
+            stage: stage.into(),
+            rmse,
+            seconds: start.elapsed().as_secs_f64(),
+        };
         progress(&r);
         history.push(r);
     };
@@ -106,11 +127,22 @@ pub fn fit_helpers<S: Sample>(data: &FitData<'_, S>, cfg: &FitConfig, progress: 
     let mut helpers: Vec<HelperBone> = Vec::new();
     let mut taken = vec![false; iv];
     for h in 0..cfg.helpers {
-        let ins = plan_insertion(data, &sol.weights, &sol.vertex_errors, &ring, cfg.seed_neighbours, &taken);
+        let ins = plan_insertion(
+            data,
+            &sol.weights,
+            &sol.vertex_errors,
+            &ring,
+            cfg.seed_neighbours,
+            &taken,
+        );
         for &i in &ins.region {
             taken[i] = true;
         }
-        helpers.push(HelperBone { name: format!("helper{}", h + 1), parent: ins.parent, rest: ins.rest });
+        helpers.push(HelperBone {
+            name: format!("helper{}", h + 1),
+            parent: ins.parent,
+            rest: ins.rest,
+        });
         // Widen the transform table by one column.
         let nb = bones + 1;
         let mut t2 = Vec::with_capacity(kn * nb);
@@ -127,11 +159,14 @@ pub fn fit_helpers<S: Sample>(data: &FitData<'_, S>, cfg: &FitConfig, progress: 
         let new = sys.solve(data, &cfg.weights, Some(&prev), smooth_ring);
         check_finite(&new)?;
         let before = sol.rmse;
-        sol = if new.rmse <= before { new } else { keep(sol) };
+        if new.rmse <= before {
+            sol = new;
+        }
         push(&mut history, h + 1, "insert", sol.rmse);
 
         let free: Vec<bool> = (0..bones).map(|j| j >= jn).collect();
         let helper_cols: Vec<usize> = (jn..bones).collect();
+        let mut beta = 2.0;
         for _ in 0..cfg.iterations {
             let t_old = t.clone();
             update_transforms(data, &sol.weights, &mut t, bones, &free, cfg.transform_sweeps);
@@ -148,6 +183,21 @@ pub fn fit_helpers<S: Sample>(data: &FitData<'_, S>, cfg: &FitConfig, progress: 
                 break;
             }
             sol = new;
+            if cfg.extrapolate {
+                let saved = sys.clone();
+                let t_ext = extrapolate(&t_old, &t, beta, &free);
+                sys.update_rhs(data, &t_ext, &helper_cols, false);
+                sys.update_moments(&t_ext, kn);
+                let ext = sys.solve(data, &cfg.weights, Some(&sol.weights), smooth_ring);
+                if ext.rmse.is_finite() && ext.rmse < sol.rmse {
+                    t = t_ext;
+                    sol = ext;
+                    beta = (beta * 2.0).min(64.0);
+                } else {
+                    sys = saved;
+                    beta = (beta * 0.5).max(1.5);
+                }
+            }
             push(&mut history, h + 1, "update", sol.rmse);
             if before <= 0.0 || (before - sol.rmse) / before < cfg.tolerance {
                 break;
@@ -163,7 +213,13 @@ pub fn fit_helpers<S: Sample>(data: &FitData<'_, S>, cfg: &FitConfig, progress: 
             helper_transforms.push(from34(&t[k * bones + jn + h]));
         }
     }
-    let rig = Rig { skeleton: skeleton.clone(), bind: data.bind.clone(), helpers, weights: sol.weights, controllers: Vec::new() };
+    let rig = Rig {
+        skeleton: skeleton.clone(),
+        bind: data.bind.clone(),
+        helpers,
+        weights: sol.weights,
+        controllers: Vec::new(),
+    };
     let report = FitReport {
         rmse: exact.rmse,
         max_error: exact.max_error,
@@ -180,13 +236,12 @@ pub fn fit_helpers<S: Sample>(data: &FitData<'_, S>, cfg: &FitConfig, progress: 
     Ok(HelperFit { rig, helper_transforms, examples: data.examples.clone(), report })
 }
 
-fn keep(sol: WeightSolution) -> WeightSolution {
-    sol
-}
-
 pub(crate) fn check_finite(sol: &WeightSolution) -> Result<(), FitError> {
     if let Some(i) = sol.weights.weights.iter().position(|w| !w.is_finite()) {
-        return Err(FitError::Diverged(format!("weights of vertex {}", i / sol.weights.influences)));
+        return Err(FitError::Diverged(format!(
+            "weights of vertex {}",
+            i / sol.weights.influences
+        )));
     }
     if !sol.rmse.is_finite() {
         return Err(FitError::Diverged("rmse".into()));

@@ -22,7 +22,20 @@ pub fn to34(t: &Isometry3<f64>) -> T34 {
     let r = t.rotation.to_rotation_matrix();
     let m = r.matrix();
     let v = t.translation.vector;
-    [m[(0, 0)], m[(0, 1)], m[(0, 2)], v.x, m[(1, 0)], m[(1, 1)], m[(1, 2)], v.y, m[(2, 0)], m[(2, 1)], m[(2, 2)], v.z]
+    [
+        m[(0, 0)],
+        m[(0, 1)],
+        m[(0, 2)],
+        v.x,
+        m[(1, 0)],
+        m[(1, 1)],
+        m[(1, 2)],
+        v.y,
+        m[(2, 0)],
+        m[(2, 1)],
+        m[(2, 2)],
+        v.z,
+    ]
 }
 
 /// The isometry of a `[R | t]` whose `R` is a rotation.
@@ -66,7 +79,8 @@ pub fn weight_moments(u: &[Vector3<f64>], weights: &SparseWeights, bones: usize)
                         continue;
                     }
                     for r in 0..kk {
-                        let (b, wb) = (weights.bones[i * kk + r] as usize, weights.weights[i * kk + r]);
+                        let (b, wb) =
+                            (weights.bones[i * kk + r] as usize, weights.weights[i * kk + r]);
                         if wb == 0.0 {
                             continue;
                         }
@@ -94,7 +108,14 @@ pub fn weight_moments(u: &[Vector3<f64>], weights: &SparseWeights, bones: usize)
 
 /// Updates the transforms of the bones with `free[j]` in every example, in place.
 /// `t`: `(K, B)`. `sweeps` Gauss-Seidel sweeps over the free bones (in index order).
-pub fn update_transforms<S: Sample>(data: &FitData<'_, S>, weights: &SparseWeights, t: &mut [T34], bones: usize, free: &[bool], sweeps: usize) {
+pub fn update_transforms<S: Sample>(
+    data: &FitData<'_, S>,
+    weights: &SparseWeights,
+    t: &mut [T34],
+    bones: usize,
+    free: &[bool],
+    sweeps: usize,
+) {
     let u = &data.bind.positions;
     let wm = weight_moments(u, weights, bones);
     let free_list: Vec<usize> = (0..bones).filter(|&j| free[j]).collect();
@@ -178,7 +199,33 @@ pub fn update_transforms<S: Sample>(data: &FitData<'_, S>, weights: &SparseWeigh
 fn sub_mul(a: &mut [f64; 12], s: &T34, w: &[f64; 16]) {
     for r in 0..3 {
         for q in 0..4 {
-            a[r * 4 + q] -= s[r * 4] * w[q] + s[r * 4 + 1] * w[4 + q] + s[r * 4 + 2] * w[8 + q] + s[r * 4 + 3] * w[12 + q];
+            a[r * 4 + q] -= s[r * 4] * w[q]
+                + s[r * 4 + 1] * w[4 + q]
+                + s[r * 4 + 2] * w[8 + q]
+                + s[r * 4 + 3] * w[12 + q];
         }
     }
+}
+
+/// Extrapolates the free bones' transforms along the last update:
+/// `R = R_old (R_old^T R_new)^beta`, `t = t_old + beta (t_new - t_old)` (beta > 1 steps beyond
+/// the new transforms). Used as a line search on the alternation (accepted only if it lowers
+/// the error), which removes most of the slow linear convergence of block coordinate descent.
+pub fn extrapolate(t_old: &[T34], t_new: &[T34], beta: f64, free: &[bool]) -> Vec<T34> {
+    let bones = free.len();
+    let mut out = t_new.to_vec();
+    out.par_chunks_mut(bones).enumerate().for_each(|(k, row)| {
+        for j in 0..bones {
+            if !free[j] {
+                continue;
+            }
+            let a = from34(&t_old[k * bones + j]);
+            let b = from34(&t_new[k * bones + j]);
+            let delta = a.rotation.inverse() * b.rotation;
+            let r = a.rotation * delta.powf(beta);
+            let t = a.translation.vector + (b.translation.vector - a.translation.vector) * beta;
+            row[j] = to34(&Isometry3::from_parts(Translation3::from(t), r));
+        }
+    });
+    out
 }

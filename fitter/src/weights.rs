@@ -67,10 +67,15 @@ pub fn solve_weights<S: Sample>(
         return Err(FitError::ZeroBones);
     }
     if transforms.len() != k * bones {
-        return Err(FitError::Shape { what: "transforms (examples x bones)".into(), expected: k * bones, found: transforms.len() });
+        return Err(FitError::Shape {
+            what: "transforms (examples x bones)".into(),
+            expected: k * bones,
+            found: transforms.len(),
+        });
     }
     if let Some(p) = previous {
-        p.validate(data.vertex_count(), bones, 1e-6).map_err(|e| FitError::Config(format!("previous weights: {e}")))?;
+        p.validate(data.vertex_count(), bones, 1e-6)
+            .map_err(|e| FitError::Config(format!("previous weights: {e}")))?;
     }
     let t: Vec<T34> = transforms.iter().map(to34).collect();
     let mut sys = WeightSystem::new(data.vertex_count(), bones);
@@ -99,7 +104,14 @@ pub(crate) struct WeightSystem {
 
 impl WeightSystem {
     pub fn new(vertices: usize, bones: usize) -> Self {
-        WeightSystem { vertices, bones, moments: vec![[0.0; 16]; bones * bones], rhs: vec![[0.0; 4]; vertices * bones], norms: vec![0.0; vertices], examples: 0 }
+        WeightSystem {
+            vertices,
+            bones,
+            moments: vec![[0.0; 16]; bones * bones],
+            rhs: vec![[0.0; 4]; vertices * bones],
+            norms: vec![0.0; vertices],
+            examples: 0,
+        }
     }
 
     /// Grows to `bones` bones, keeping the existing columns (a helper was inserted).
@@ -119,50 +131,60 @@ impl WeightSystem {
 
     /// Recomputes `N_ia` for the bones `cols` (and `c_i` if `norms`), streaming the examples
     /// once. `t`: `(K, B)`.
-    pub fn update_rhs<S: Sample>(&mut self, data: &FitData<'_, S>, t: &[T34], cols: &[usize], norms: bool) {
+    pub fn update_rhs<S: Sample>(
+        &mut self,
+        data: &FitData<'_, S>,
+        t: &[T34],
+        cols: &[usize],
+        norms: bool,
+    ) {
         let b = self.bones;
         let k_count = data.example_count();
         self.examples = k_count;
         let u = &data.bind.positions;
         let absolute = data.absolute;
-        self.rhs.par_chunks_mut(VERTEX_CHUNK * b).zip(self.norms.par_chunks_mut(VERTEX_CHUNK)).enumerate().for_each(|(c, (rhs, nrm))| {
-            let i0 = c * VERTEX_CHUNK;
-            let n = nrm.len();
-            for i in 0..n {
-                for &a in cols {
-                    rhs[i * b + a] = [0.0; 4];
-                }
-                if norms {
-                    nrm[i] = 0.0;
-                }
-            }
-            for kk in 0..k_count {
-                let vals = data.example_values(kk);
-                let tk = &t[kk * b..(kk + 1) * b];
+        self.rhs
+            .par_chunks_mut(VERTEX_CHUNK * b)
+            .zip(self.norms.par_chunks_mut(VERTEX_CHUNK))
+            .enumerate()
+            .for_each(|(c, (rhs, nrm))| {
+                let i0 = c * VERTEX_CHUNK;
+                let n = nrm.len();
                 for i in 0..n {
-                    let gi = i0 + i;
-                    let s = &vals[gi * 3..gi * 3 + 3];
-                    let (mut x, mut y, mut z) = (s[0].to_f64(), s[1].to_f64(), s[2].to_f64());
-                    if !absolute {
-                        x += u[gi].x;
-                        y += u[gi].y;
-                        z += u[gi].z;
+                    for &a in cols {
+                        rhs[i * b + a] = [0.0; 4];
                     }
                     if norms {
-                        nrm[i] += x * x + y * y + z * z;
-                    }
-                    let row = &mut rhs[i * b..(i + 1) * b];
-                    for &a in cols {
-                        let m = &tk[a];
-                        let r = &mut row[a];
-                        r[0] += m[0] * x + m[4] * y + m[8] * z;
-                        r[1] += m[1] * x + m[5] * y + m[9] * z;
-                        r[2] += m[2] * x + m[6] * y + m[10] * z;
-                        r[3] += m[3] * x + m[7] * y + m[11] * z;
+                        nrm[i] = 0.0;
                     }
                 }
-            }
-        });
+                for kk in 0..k_count {
+                    let vals = data.example_values(kk);
+                    let tk = &t[kk * b..(kk + 1) * b];
+                    for i in 0..n {
+                        let gi = i0 + i;
+                        let s = &vals[gi * 3..gi * 3 + 3];
+                        let (mut x, mut y, mut z) = (s[0].to_f64(), s[1].to_f64(), s[2].to_f64());
+                        if !absolute {
+                            x += u[gi].x;
+                            y += u[gi].y;
+                            z += u[gi].z;
+                        }
+                        if norms {
+                            nrm[i] += x * x + y * y + z * z;
+                        }
+                        let row = &mut rhs[i * b..(i + 1) * b];
+                        for &a in cols {
+                            let m = &tk[a];
+                            let r = &mut row[a];
+                            r[0] += m[0] * x + m[4] * y + m[8] * z;
+                            r[1] += m[1] * x + m[5] * y + m[9] * z;
+                            r[2] += m[2] * x + m[6] * y + m[10] * z;
+                            r[3] += m[3] * x + m[7] * y + m[11] * z;
+                        }
+                    }
+                }
+            });
     }
 
     /// Recomputes every `M_ab` from `t` `(K, B)`; examples summed in fixed chunks, in order.
@@ -182,7 +204,9 @@ impl WeightSystem {
                             let out = &mut m[a * b + bb];
                             for p in 0..4 {
                                 for q in 0..4 {
-                                    out[p * 4 + q] += sa[p] * sb[q] + sa[4 + p] * sb[4 + q] + sa[8 + p] * sb[8 + q];
+                                    out[p * 4 + q] += sa[p] * sb[q]
+                                        + sa[4 + p] * sb[4 + q]
+                                        + sa[8 + p] * sb[8 + q];
                                 }
                             }
                         }
@@ -215,7 +239,13 @@ impl WeightSystem {
 
     /// Solves every vertex. `previous`: weights to never do worse than (and the smoothness
     /// prior); `ring`: 1-rings, needed when `cfg.smoothness > 0`.
-    pub fn solve<S: Sample>(&self, data: &FitData<'_, S>, cfg: &WeightConfig, previous: Option<&SparseWeights>, ring: Option<&[Vec<u32>]>) -> WeightSolution {
+    pub fn solve<S: Sample>(
+        &self,
+        data: &FitData<'_, S>,
+        cfg: &WeightConfig,
+        previous: Option<&SparseWeights>,
+        ring: Option<&[Vec<u32>]>,
+    ) -> WeightSolution {
         let kk = cfg.influences;
         let b = self.bones;
         let iv = self.vertices;
@@ -241,19 +271,26 @@ impl WeightSystem {
                             let m = &self.moments[a * b + bb];
                             let mut s = 0.0;
                             for p in 0..4 {
-                                s += ut[p] * (m[p * 4] * ut[0] + m[p * 4 + 1] * ut[1] + m[p * 4 + 2] * ut[2] + m[p * 4 + 3] * ut[3]);
+                                s += ut[p]
+                                    * (m[p * 4] * ut[0]
+                                        + m[p * 4 + 1] * ut[1]
+                                        + m[p * 4 + 2] * ut[2]
+                                        + m[p * 4 + 3] * ut[3]);
                             }
                             ws.g[a * b + bb] = s;
                             ws.g[bb * b + a] = s;
                         }
                     }
-                    let prev: Option<&[u32]> = previous.map(|p| &p.bones[i * p.influences..(i + 1) * p.influences]);
-                    let prevw: Option<&[f64]> = previous.map(|p| &p.weights[i * p.influences..(i + 1) * p.influences]);
+                    let prev: Option<&[u32]> =
+                        previous.map(|p| &p.bones[i * p.influences..(i + 1) * p.influences]);
+                    let prevw: Option<&[f64]> =
+                        previous.map(|p| &p.weights[i * p.influences..(i + 1) * p.influences]);
                     // Smoothness prior.
                     if cfg.smoothness > 0.0 {
                         if let (Some(p), Some(r)) = (previous, ring) {
                             if !r[i].is_empty() {
-                                let tr: f64 = (0..b).map(|a| ws.g[a * b + a]).sum::<f64>() / b as f64;
+                                let tr: f64 =
+                                    (0..b).map(|a| ws.g[a * b + a]).sum::<f64>() / b as f64;
                                 let s = cfg.smoothness * tr;
                                 let inv = 1.0 / r[i].len() as f64;
                                 ws.gs.copy_from_slice(&ws.g);
@@ -277,7 +314,12 @@ impl WeightSystem {
                     ws.order.clear();
                     ws.order.extend((0..b).filter(|&a| ws.best[a] > 0.0));
                     let best = &ws.best;
-                    ws.order.sort_by(|&x, &y| best[y].partial_cmp(&best[x]).unwrap_or(std::cmp::Ordering::Equal).then(x.cmp(&y)));
+                    ws.order.sort_by(|&x, &y| {
+                        best[y]
+                            .partial_cmp(&best[x])
+                            .unwrap_or(std::cmp::Ordering::Equal)
+                            .then(x.cmp(&y))
+                    });
                     let sum: f64 = ws.order.iter().map(|&a| best[a]).sum();
                     let slots = &mut bo[li * kk..(li + 1) * kk];
                     let wslots = &mut wo[li * kk..(li + 1) * kk];
@@ -298,7 +340,11 @@ impl WeightSystem {
             });
         let total: f64 = err.iter().sum();
         let rmse = (total / (iv as f64 * self.examples.max(1) as f64)).sqrt();
-        WeightSolution { weights: SparseWeights { influences: kk, bones: bones_out, weights: w_out }, vertex_errors: err, rmse }
+        WeightSolution {
+            weights: SparseWeights { influences: kk, bones: bones_out, weights: w_out },
+            vertex_errors: err,
+            rmse,
+        }
     }
 }
 
@@ -371,7 +417,11 @@ fn objective(g: &[f64], b: &[f64], n: usize, w: &[f64]) -> f64 {
 pub(crate) fn solve_vertex(ws: &mut Workspace, k: usize, prev: Option<(&[u32], &[f64])>) {
     let n = ws.n;
     let smooth = std::mem::replace(&mut ws.smooth, false);
-    let (g, b) = if smooth { (std::mem::take(&mut ws.gs), std::mem::take(&mut ws.bs)) } else { (std::mem::take(&mut ws.g), std::mem::take(&mut ws.b)) };
+    let (g, b) = if smooth {
+        (std::mem::take(&mut ws.gs), std::mem::take(&mut ws.bs))
+    } else {
+        (std::mem::take(&mut ws.g), std::mem::take(&mut ws.b))
+    };
     let mut best_f = f64::INFINITY;
     ws.best.fill(0.0);
     // 1. exact solution over all bones.
@@ -388,7 +438,9 @@ pub(crate) fn solve_vertex(ws: &mut Workspace, k: usize, prev: Option<(&[u32], &
         ws.order.clear();
         ws.order.extend((0..n).filter(|&a| ws.cand[a] > 0.0));
         let cand = &ws.cand;
-        ws.order.sort_by(|&x, &y| cand[y].partial_cmp(&cand[x]).unwrap_or(std::cmp::Ordering::Equal).then(x.cmp(&y)));
+        ws.order.sort_by(|&x, &y| {
+            cand[y].partial_cmp(&cand[x]).unwrap_or(std::cmp::Ordering::Equal).then(x.cmp(&y))
+        });
         ws.set.clear();
         for s in 0..k {
             ws.set.push(ws.order[s]);
@@ -683,7 +735,11 @@ mod tests {
             let mut fmin = f64::INFINITY;
             for s in 0..=steps {
                 for t in 0..=steps - s {
-                    let w = [s as f64 / steps as f64, t as f64 / steps as f64, (steps - s - t) as f64 / steps as f64];
+                    let w = [
+                        s as f64 / steps as f64,
+                        t as f64 / steps as f64,
+                        (steps - s - t) as f64 / steps as f64,
+                    ];
                     fmin = fmin.min(objective(&g, &b, 3, &w));
                 }
             }

@@ -1,0 +1,141 @@
+//! The helper-bone fit on synthetic data with known answers.
+use fitter::ssdr::dense_weights;
+use fitter::synthetic::{make, SyntheticSpec};
+use fitter::{fit_helpers, FitConfig, FitData, FitError, IterationReport};
+
+fn quiet() -> impl FnMut(&IterationReport) {
+    |_r: &IterationReport| {}
+}
+
+fn check_weights(w: &rig::SparseWeights, vertices: usize, bones: usize, k: usize) {
+    assert_eq!(w.influences, k);
+    assert_eq!(w.vertex_count(), vertices);
+    for i in 0..vertices {
+        let mut sum = 0.0;
+        let mut nnz = 0;
+        for (b, x) in w.vertex(i) {
+            assert!(x >= 0.0, "vertex {i}: negative weight {x}");
+            assert!((b as usize) < bones);
+            sum += x;
+            nnz += (x != 0.0) as usize;
+        }
+        assert!((sum - 1.0).abs() < 1e-12, "vertex {i}: weights sum to {sum}");
+        assert!(nnz <= k, "vertex {i}: {nnz} non-zeros > {k}");
+    }
+}
+
+#[test]
+fn lbs_data_gives_back_its_weights_exactly() {
+    let syn = make::<f64>(&SyntheticSpec::small());
+    let data = syn.fit_data();
+    let cfg = FitConfig { helpers: 0, ..FitConfig::default() };
+    let fit = fit_helpers(&data, &cfg, &mut quiet()).unwrap();
+    let got = dense_weights(&fit.rig.weights, 3);
+    let want = dense_weights(&syn.weights, 3);
+    let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-6, "weights off by {worst}");
+    let h = data.height();
+    assert!(fit.report.rmse < 1e-9 * h, "rmse {} vs height {h}", fit.report.rmse);
+    check_weights(&fit.rig.weights, data.vertex_count(), 3, 4);
+}
+
+#[test]
+fn one_known_rigid_helper_is_recovered() {
+    let spec = SyntheticSpec { helper: true, examples: 60, ..SyntheticSpec::small() };
+    let syn = make::<f64>(&spec);
+    let data = syn.fit_data();
+    let cfg = FitConfig { helpers: 1, ..FitConfig::default() };
+    let fit = fit_helpers(&data, &cfg, &mut quiet()).unwrap();
+    let h = data.height();
+    assert!(
+        fit.report.rmse < 1e-6 * h,
+        "rmse {} vs height {h} (first {})",
+        fit.report.rmse,
+        fit.report.history[0].rmse
+    );
+    assert_eq!(fit.rig.helpers.len(), 1);
+    assert_eq!(fit.helper_transforms.len(), data.example_count());
+    fit.rig.validate().unwrap();
+}
+
+#[test]
+fn weights_are_simplex_and_sparse_and_rmse_never_rises() {
+    let spec = SyntheticSpec { helper: true, bulge: 0.3, examples: 80, ..SyntheticSpec::small() };
+    let syn = make::<f32>(&spec);
+    let ds = syn.into_dataset();
+    let data = FitData::from_dataset(&ds).unwrap();
+    for k in [1, 2, 4] {
+        let mut cfg =
+            FitConfig { helpers: 3, iterations: 15, tolerance: 0.0, ..FitConfig::default() };
+        cfg.weights.influences = k;
+        let mut seen = Vec::new();
+        let fit = fit_helpers(&data, &cfg, &mut |r: &IterationReport| seen.push(r.rmse)).unwrap();
+        check_weights(&fit.rig.weights, data.vertex_count(), 6, k);
+        assert_eq!(seen.len(), fit.report.history.len());
+        for w in seen.windows(2) {
+            assert!(w[1] <= w[0], "K={k}: rmse rose from {} to {}", w[0], w[1]);
+        }
+        assert!(seen.last().unwrap() < &seen[0], "K={k}: helpers did not help");
+        fit.rig.validate().unwrap();
+    }
+}
+
+#[test]
+fn bad_input_is_a_clear_error() {
+    let syn = make::<f32>(&SyntheticSpec { examples: 5, ..SyntheticSpec::small() });
+    let mut ds = syn.clone().into_dataset();
+    // fewer than 2 training examples
+    ds.roles = vec![rig::Role::Test; 5];
+    ds.roles[0] = rig::Role::Train;
+    let data = FitData::from_dataset(&ds).unwrap();
+    assert!(matches!(
+        fit_helpers(&data, &FitConfig::default(), &mut quiet()),
+        Err(FitError::TooFewExamples { found: 1, .. })
+    ));
+    let ds = syn.clone().into_dataset();
+    let data = FitData::from_dataset(&ds).unwrap();
+    // K = 0
+    let mut cfg = FitConfig::default();
+    cfg.weights.influences = 0;
+    assert!(matches!(fit_helpers(&data, &cfg, &mut quiet()), Err(FitError::ZeroInfluences(0))));
+    // H > I
+    let cfg = FitConfig { helpers: data.vertex_count() + 1, ..FitConfig::default() };
+    assert!(matches!(fit_helpers(&data, &cfg, &mut quiet()), Err(FitError::TooManyHelpers { .. })));
+    // NaN positions
+    let mut ds = syn.clone().into_dataset();
+    ds.offsets[3 * 17 + 1] = f32::NAN;
+    let e = FitData::from_dataset(&ds).unwrap_err();
+    assert_eq!(e, FitError::NonFinite { example: 0, vertex: 17 });
+    assert!(e.to_string().contains("vertex 17"));
+    // a skeleton with no DOF
+    let mut ds = syn.into_dataset();
+    ds.skeleton.dofs.clear();
+    ds.poses.clear();
+    assert_eq!(FitData::from_dataset(&ds).unwrap_err(), FitError::NoDof);
+}
+
+#[test]
+fn result_is_bit_identical_for_1_and_2_threads() {
+    let spec = SyntheticSpec {
+        helper: true,
+        bulge: 0.3,
+        examples: 300,
+        rings: 20,
+        segments: 12,
+        ..SyntheticSpec::small()
+    };
+    let syn = make::<f32>(&spec);
+    let data = syn.fit_data();
+    let cfg = FitConfig { helpers: 2, iterations: 5, ..FitConfig::default() };
+    let run = |n: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+        pool.install(|| fit_helpers(&data, &cfg, &mut quiet()).unwrap())
+    };
+    let (a, b) = (run(1), run(2));
+    assert_eq!(a.rig, b.rig);
+    assert_eq!(a.helper_transforms, b.helper_transforms);
+    assert_eq!(a.report.rmse.to_bits(), b.report.rmse.to_bits());
+    let ha: Vec<u64> = a.report.history.iter().map(|r| r.rmse.to_bits()).collect();
+    let hb: Vec<u64> = b.report.history.iter().map(|r| r.rmse.to_bits()).collect();
+    assert_eq!(ha, hb);
+}
