@@ -172,11 +172,14 @@ pub fn rig() -> Rig {
     rig_with(9, 12)
 }
 
-/// Path of the repository root (the workspace).
+/// Path of the repository root (the workspace): the first ancestor of this crate's manifest
+/// directory that holds `scripts/check-gltf.sh` (this module is used by `rig` and by the
+/// binary's tests).
 pub fn repo_root() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("rig/ has a parent")
+    let here = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    here.ancestors()
+        .find(|p| p.join("scripts/check-gltf.sh").is_file())
+        .unwrap_or(here)
         .to_path_buf()
 }
 
