@@ -112,7 +112,8 @@ impl ControllerConfig {
                 self.selection_tolerance
             )));
         }
-        if self.lasso.max_sweeps == 0 || !(self.lasso.tolerance >= 0.0) {
+        if self.lasso.max_sweeps == 0 || self.lasso.tolerance.is_nan() || self.lasso.tolerance < 0.0
+        {
             return Err(FitError::Config(
                 "controller.lasso: max_sweeps must be >= 1 and tolerance >= 0".into(),
             ));
@@ -367,7 +368,7 @@ fn channel_candidates(design: &Design, y: &[f64], cfg: &ControllerConfig) -> Vec
     let mean = y.iter().sum::<f64>() / n;
     let yc: Vec<f64> = y.iter().map(|v| v - mean).collect();
     let lm = lambda_max(design, &yc);
-    if !(lm > 0.0) {
+    if lm.is_nan() || lm <= 0.0 {
         // A constant target: only the constant.
         let coef = design.to_original(&vec![0.0; design.width()], mean);
         return vec![Candidate { coef, nonzeros: 0, lambda_ratio: 1.0 }];

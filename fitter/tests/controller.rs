@@ -299,6 +299,13 @@ fn four_helpers_halve_the_lbs_error_on_a_bulging_leg() {
     let (rig, report) = build_controllers(&ds, &fit, &cfg).unwrap();
     let lbs = lbs_baseline(&rig, &ds, &fit_cfg.weights).unwrap();
     let ev = evaluate(&rig, &ds, Some(&lbs)).unwrap();
+    if let Ok(out) = std::env::var("HB_E2E_OUT") {
+        // Keep the dataset and the rig for `helperbones eval OUT/rig.json OUT/dataset`.
+        let out = std::path::Path::new(&out);
+        std::fs::create_dir_all(out).unwrap();
+        rig::io::dataset_dir::write_dataset(&out.join("dataset"), &ds).unwrap();
+        rig::io::rig_file::write_rig(&out.join("rig.json"), &rig).unwrap();
+    }
     let (h, l) = (ev.height, ev.lbs.unwrap());
     eprintln!(
         "fit {t_fit:.1} s, controllers {:.1} s, train rmse {:.3e} (free helpers {:.3e})",

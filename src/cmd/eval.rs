@@ -56,7 +56,7 @@ impl Default for EvalOptions {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let rig = rig::io::rig_file::read_rig(&args.rig)?;
-    let dataset = crate::pipeline::stages::read_dataset(&args.dataset)?;
+    let dataset = rig::io::dataset_dir::read_dataset(&args.dataset)?;
     let out = match &args.out {
         Some(o) => o.clone(),
         None => args.rig.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(".")),
