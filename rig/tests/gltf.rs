@@ -81,6 +81,20 @@ fn reads_rigged_simple_and_cesium_man() {
     for (j, joint) in c.skeleton.joints.iter().enumerate() {
         assert!(joint.parent.is_none_or(|p| p < j));
     }
+    // Both are placed Y-up in the scene's frame, with the joints inside the mesh's bounds.
+    assert!((c.mesh.height() - 1.5065).abs() < 1e-3, "CesiumMan height {}", c.mesh.height());
+    assert!((s.mesh.height() - 9.1502).abs() < 1e-3, "RiggedSimple height {}", s.mesh.height());
+    for m in [&s, &c] {
+        let (lo, hi) = m.mesh.bounds();
+        let pad = (hi - lo) * 0.1;
+        for (j, w) in m.skeleton.rest_world_transforms().iter().enumerate() {
+            let p = w.translation.vector;
+            assert!(
+                (0..3).all(|a| p[a] >= lo[a] - pad[a] && p[a] <= hi[a] + pad[a]),
+                "joint {j} at {p:?} outside {lo:?}..{hi:?}"
+            );
+        }
+    }
 }
 
 #[test]

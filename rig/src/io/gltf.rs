@@ -29,7 +29,8 @@ pub const BIND_SCHEMA: &str = "helperbones.bind";
 /// A skinned mesh read from glTF.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SkinnedMesh {
-    /// Bind mesh in the skin's bind space (the space the inverse bind matrices map from).
+    /// Bind mesh: in the scene's world frame when the file's node pose is rigidly related to
+    /// the bind pose (`W_root * IBM_root` applied), else in the skin's bind space.
     pub mesh: Mesh,
     /// Joints of the skin, parents first, with rest local transforms from the bind pose (the
     /// inverse of the inverse bind matrices; node transforms when there are none). DOFs empty,
@@ -311,7 +312,7 @@ pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
     // Skeleton: the skin's joints, parents first.
     let skin_joints: Vec<usize> =
         skin.as_ref().map(|s| s.joints().map(|j| j.index()).collect()).unwrap_or_default();
-    let bind_world: Vec<Matrix4<f64>> = match skin.as_ref() {
+    let mut bind_world: Vec<Matrix4<f64>> = match skin.as_ref() {
         Some(s) => {
             let reader = s.reader(get);
             match reader.read_inverse_bind_matrices() {
@@ -372,6 +373,22 @@ pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
         }
         if order.len() == before {
             return Err(err("skins".into(), "joint hierarchy has a cycle".into()));
+        }
+    }
+    // Place the bind pose in the scene's world frame: with the file's node pose at the bind
+    // pose, `W_root * IBM_root` is the transform from the mesh's bind space to the world (e.g.
+    // a Z-up to Y-up node above the armature). Applied to the mesh and every joint when it is
+    // rigid; identity otherwise.
+    let mut placement = Matrix4::identity();
+    if let (Some(&root), true) = (order.first(), skin.is_some()) {
+        let m = world[skin_joints[root]]
+            * bind_world[root].try_inverse().unwrap_or_else(Matrix4::identity);
+        let near_identity = (m - Matrix4::identity()).abs().max() < 1e-6;
+        if rigid(&m).is_ok() && !near_identity {
+            placement = m;
+            for b in bind_world.iter_mut() {
+                *b = m * *b;
+            }
         }
     }
     let mut new_index = vec![0usize; jcount];
@@ -445,7 +462,7 @@ pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
             // A skinned mesh's node transform is ignored (glTF 2.0 §3.7.3.3); a plain mesh is
             // placed by it.
             positions.push(if skinned_node {
-                v
+                placement.transform_point(&v.into()).coords
             } else {
                 node_world.transform_point(&v.into()).coords
             });
