@@ -242,6 +242,11 @@ fn weights_and_controllers_round_trip() {
             assert!((g.1 - w.1).abs() < 1e-7, "vertex {i}: {} vs {}", g.1, w.1);
         }
     }
+    let summary = back.summary();
+    assert!(
+        summary.contains("3 primary joints, 2 helpers") && summary.contains("knee.rotateX^2"),
+        "{summary}"
+    );
     // The clip's poses are the range-of-motion path.
     assert_eq!(back.clip_poses, range_of_motion(&r.skeleton, 31));
     assert_eq!(back.clip_times.len(), 31);
@@ -288,7 +293,7 @@ fn glb_content_skins_like_rig_deform() {
 }
 
 #[test]
-fn several_roots_get_a_common_root_and_big_rigs_use_u16_joints() {
+fn several_roots_get_a_common_root() {
     let mut r = rig_with(5, 6);
     r.skeleton.joints[2].parent = None;
     r.skeleton.joints[2].translation = Vector3::new(0.0, 0.0, 0.0);
@@ -304,6 +309,49 @@ fn several_roots_get_a_common_root_and_big_rigs_use_u16_joints() {
     let poses = range_of_motion(&r.skeleton, 11);
     let ours = deform(&r, &poses[5 * 3..6 * 3]);
     assert!(max_dev(&ours, &glb_positions(&bytes, Some(5))) < 1e-5 * r.bind.height());
+}
+
+#[test]
+fn more_than_256_bones_use_u16_joints() {
+    use rig::skeleton::{Channel, Dof, Joint, Skeleton};
+    let n: usize = 300;
+    let joints = (0..n)
+        .map(|j| Joint {
+            name: format!("j{j}"),
+            parent: j.checked_sub(1),
+            translation: Vector3::new(0.0, if j == 0 { 0.0 } else { 0.01 }, 0.0),
+            orient: UnitQuaternion::identity(),
+        })
+        .collect();
+    let dofs = (0..n)
+        .step_by(50)
+        .map(|j| Dof { joint: j, channel: Channel::RotateZ, lower: -0.3, upper: 0.3 })
+        .collect();
+    let skeleton = Skeleton { joints, dofs };
+    let positions: Vec<Vector3<f64>> =
+        (0..n).map(|j| Vector3::new(0.05, 0.01 * j as f64, 0.0)).collect();
+    let bones: Vec<u32> = (0..n as u32).flat_map(|j| [j, j.saturating_sub(1), 0, 0]).collect();
+    let weights: Vec<f64> = (0..n)
+        .flat_map(|j| if j == 0 { [1.0, 0.0, 0.0, 0.0] } else { [0.7, 0.3, 0.0, 0.0] })
+        .collect();
+    let r = Rig {
+        skeleton,
+        bind: rig::Mesh { positions, triangles: vec![] },
+        helpers: vec![],
+        weights: SparseWeights { influences: 4, bones, weights },
+        controllers: vec![],
+    };
+    r.validate().unwrap();
+    let bytes = export(&r, 9);
+    let g = parse_glb(Path::new("t.glb"), &bytes).unwrap();
+    let ja =
+        g.json["meshes"][0]["primitives"][0]["attributes"]["JOINTS_0"].as_u64().unwrap() as usize;
+    assert_eq!(g.json["accessors"][ja]["componentType"], 5123);
+    let poses = range_of_motion(&r.skeleton, 9);
+    let d = r.skeleton.dof_count();
+    let ours = deform(&r, &poses[2 * d..3 * d]);
+    assert!(max_dev(&ours, &glb_positions(&bytes, Some(2))) < 1e-5 * r.bind.height());
+    assert!(max_dev(&ours, &r.bind.positions) > 0.05 * r.bind.height());
 }
 
 #[test]
@@ -324,18 +372,11 @@ fn bad_input_is_an_error_not_a_panic() {
     assert!(export_glb(&r, &GltfExportConfig::default(), Path::new("bad.glb")).is_err());
     // Reading back a GLB that is not ours names what is missing.
     let bytes = export(&rig(), 5);
-    let mut g = parse_glb(Path::new("t.glb"), &bytes).unwrap();
-    g.json["skins"][0].as_object_mut().unwrap().remove("extras");
-    let mut b = rig::io::glb::GlbBuilder::new();
-    *b.json_mut() = g.json.as_object().unwrap().clone();
-    b.json_mut().remove("buffers");
-    let _ = b.push_view(&g.bin, None);
-    let mut j = b.json().clone();
-    j.remove("bufferViews");
+    let g = parse_glb(Path::new("t.glb"), &bytes).unwrap();
     let mut j2 = g.json.clone();
     j2["skins"][0].as_object_mut().unwrap().remove("extras");
     let mut text = serde_json::to_vec(&j2).unwrap();
-    while text.len() % 4 != 0 {
+    while !text.len().is_multiple_of(4) {
         text.push(b' ');
     }
     let mut out = Vec::new();

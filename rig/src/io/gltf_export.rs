@@ -161,7 +161,7 @@ fn fix_largest(f: &[f32; 4]) -> f32 {
         let err = (c as f64 + rest64 - 1.0).abs();
         // Exact in f32 first (the validator sums in f32), then the closest in f64.
         let key = (f32sum != 1.0 || err > 2e-7, err);
-        if key.0 < best_key.0 || (key.0 == best_key.0 && key.1 < best_key.1) {
+        if key < best_key {
             best = c;
             best_key = key;
         }
@@ -443,6 +443,64 @@ pub struct ExportedGlb {
     pub clip_poses: Vec<f64>,
     /// Frame times of the clip (seconds), shape `(F,)`.
     pub clip_times: Vec<f32>,
+}
+
+impl ExportedGlb {
+    /// A text summary for `helperbones inspect FILE.glb`: bones, weights (influences per
+    /// vertex, the largest deviation of a weight sum from 1), every controller term with its six
+    /// coefficients, the clip.
+    pub fn summary(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::new();
+        let h = self.bone_names.len() - self.primary_count;
+        let _ = writeln!(
+            s,
+            "helperbones GLB (controllers schema {} v{}): {} primary joints, {h} helpers, {} vertices",
+            self.doc.schema, self.doc.version, self.primary_count, self.vertex_count
+        );
+        let _ = writeln!(s, "bones: {}", self.bone_names.join(", "));
+        let mut hist = [0usize; 5];
+        let mut worst = 0.0f64;
+        for i in 0..self.vertex_count {
+            let n = self.weights.vertex(i).filter(|x| x.1 > 0.0).count();
+            hist[n.min(4)] += 1;
+            let sum: f64 = self.weights.vertex(i).map(|x| x.1).sum();
+            worst = worst.max((sum - 1.0).abs());
+        }
+        let _ = writeln!(
+            s,
+            "weights: vertices with 1/2/3/4 influences: {}/{}/{}/{}; max |sum - 1| = {worst:.2e}",
+            hist[1], hist[2], hist[3], hist[4]
+        );
+        let _ = writeln!(s, "DOFs (radians): {}", self.controllers.dof_names.join(", "));
+        for (k, c) in self.controllers.controllers.iter().enumerate() {
+            let _ = writeln!(
+                s,
+                "helper {k} {} (parent {}): {} terms, non-zeros per channel {:?}",
+                self.controllers.helper_names[k],
+                self.controllers.helper_parents[k],
+                c.terms.len(),
+                c.nonzeros()
+            );
+            for (t, co) in c.terms.iter().zip(&c.coefficients) {
+                let m = controller_json::monomial_name(*t, &self.controllers.dof_names);
+                let _ = writeln!(s, "  {m}: {co:?}");
+            }
+        }
+        match (self.clip_times.first(), self.clip_times.last()) {
+            (Some(a), Some(b)) => {
+                let _ = writeln!(
+                    s,
+                    "clip {CLIP_NAME}: {} frames, {a} s to {b} s",
+                    self.clip_times.len()
+                );
+            }
+            _ => {
+                let _ = writeln!(s, "no clip");
+            }
+        }
+        s
+    }
 }
 
 fn get<'a>(v: &'a Value, key: &str, field: &str, path: &Path) -> Result<&'a Value, FormatError> {

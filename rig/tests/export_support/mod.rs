@@ -78,7 +78,7 @@ pub fn weights(mesh: &Mesh, helpers: bool) -> SparseWeights {
         let mut w: Vec<(u32, f64)> = Vec::new();
         // Hat functions around y = 2 (hip), 1 (knee), 0 (ankle), width 1.
         for (j, c) in [(0u32, 2.0), (1, 1.0), (2, 0.0)] {
-            let x: f64 = 1.0 - ((p.y - c) as f64).abs() / 1.0;
+            let x: f64 = 1.0 - (p.y - c).abs();
             if x > 0.0 {
                 w.push((j, x));
             }
