@@ -25,10 +25,20 @@ pub struct Args {
     /// Also run the study (as `[study] enabled = true`).
     #[arg(long)]
     pub study: bool,
+    /// Print the whole configuration (the manifest laid over every default) as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Also write the results as a Markdown table to this file (for the README).
+    #[arg(long)]
+    pub report_md: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let manifest = Manifest::load(&args.manifest)?;
+    if args.print_config {
+        print!("{}", toml::to_string(&manifest)?);
+        return Ok(());
+    }
     let mut stages = if args.stages.is_empty() {
         RunOptions::default_stages(&manifest)
     } else {
@@ -48,8 +58,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         force: args.force,
         stages,
         verbose: true,
+        record: "run.json".into(),
     };
     let record = run_pipeline(&manifest, Some(&args.manifest), &base, &opts)?;
     println!("{}", crate::pipeline::run::summary(&record, &args.out));
+    if let Some(md) = &args.report_md {
+        if let Some(parent) = md.parent() {
+            std::fs::create_dir_all(parent).ok();
+        }
+        rig::io::atomic::write_atomic(md, crate::pipeline::run::markdown(&record).as_bytes())?;
+        println!("  wrote {}", md.display());
+    }
     Ok(())
 }

@@ -9,7 +9,8 @@ pub struct Args {
     /// The manifest (`[generator]`, `[fitter]`, `[controller]` and `[study]` are used).
     #[arg(default_value = "pipeline.toml")]
     pub manifest: PathBuf,
-    /// The run folder (the dataset and `study/`).
+    /// The run folder (the dataset, `study/` and `study-run.json`); it may be a `run` folder,
+    /// whose cached dataset is then reused.
     #[arg(long, default_value = "out/study")]
     pub out: PathBuf,
     /// Worker threads (default: one per core).
@@ -33,13 +34,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         force: args.force,
         stages: vec!["study".into()],
         verbose: true,
+        record: "study-run.json".into(),
     };
     let record = run_pipeline(&manifest, Some(&args.manifest), &base, &opts)?;
     let dir = args.out.join("study");
     for f in ["study.csv", "study.png", "study.svg"] {
         println!("{}", dir.join(f).display());
     }
-    println!("{}", args.out.join("run.json").display());
+    println!("{}", args.out.join("study-run.json").display());
     let _ = record;
     Ok(())
 }

@@ -67,10 +67,6 @@ impl StageRecord {
             self.outputs.iter().filter(|(k, _)| !self.volatile.contains(k)).collect();
         sha256_hex(canonical_json(&serde_json::to_value(stable).unwrap()).as_bytes())
     }
-    /// The path of output `name` (relative to the stage folder) under the run folder `out`.
-    pub fn path(&self, out: &Path, name: &str) -> PathBuf {
-        out.join(&self.dir).join(name)
-    }
 }
 
 /// Canonical JSON: object keys sorted (serde_json's map is a BTreeMap here), no whitespace,

@@ -44,16 +44,6 @@ pub enum ManifestError {
     Key { path: PathBuf, line: usize, key: String, message: String },
 }
 
-impl ManifestError {
-    /// The dotted key at fault, when there is one.
-    pub fn key(&self) -> Option<&str> {
-        match self {
-            ManifestError::Key { key, .. } => Some(key),
-            _ => None,
-        }
-    }
-}
-
 impl Manifest {
     /// Reads and parses the manifest at `path`.
     pub fn load(path: &Path) -> Result<Manifest, ManifestError> {
@@ -324,6 +314,18 @@ mod tests {
 
     fn err(text: &str) -> ManifestError {
         Manifest::parse(text, Path::new("m.toml")).unwrap_err()
+    }
+
+    trait Key {
+        fn key(&self) -> Option<&str>;
+    }
+    impl Key for ManifestError {
+        fn key(&self) -> Option<&str> {
+            match self {
+                ManifestError::Key { key, .. } => Some(key),
+                _ => None,
+            }
+        }
     }
 
     #[test]

@@ -15,5 +15,5 @@ pub mod stages;
 pub mod study;
 pub mod verify;
 
-pub use manifest::{Manifest, ManifestError};
+pub use manifest::Manifest;
 pub use run::{run_pipeline, RunOptions};

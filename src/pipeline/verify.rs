@@ -64,6 +64,7 @@ pub fn verify(
         force: true,
         stages: record.stages.iter().map(|s| s.name.clone()).collect(),
         verbose,
+        record: "run.json".into(),
     };
     // The manifest's hash was checked above; the redo runs from the recorded configuration.
     let redo = run_pipeline(&manifest, None, Path::new(&record.base_dir), &opts)?;

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# The README's main command: set-up, a release build, then one `helperbones run` that generates
+# the leg's examples with the FEM muscle model, fits 4 helper bones, builds their controllers,
+# scores the rig on held-out poses against plain LBS and exports glTF + Maya. It ends with a
+# short table (examples, vertices, helpers, held-out RMSE with and without helpers, times) and
+# the paths it wrote.
+#
+# The default manifest is scripts/demo.toml: the full DragonLeg mesh with 800 Latin-hypercube
+# poses, so that the whole demo fits in about 10 minutes on a 2-core machine from a fresh clone.
+# The full 6,750-pose reproduction is scripts/reproduce-dragonleg.sh (pipeline.toml).
+#   MANIFEST=pipeline.toml OUT=out/dragonleg scripts/demo.sh   # the full run through this script
+#   README=1 scripts/demo.sh                                   # also splice the table into README.md
+set -euo pipefail
+cd "$(dirname "$0")/.."
+manifest=${MANIFEST:-scripts/demo.toml}
+out=${OUT:-out/demo}
+t0=$(date +%s)
+bash scripts/setup.sh
+cargo build --release --locked -p helperbones
+t1=$(date +%s)
+mkdir -p docs/results
+target/release/helperbones run "$manifest" --out "$out" --report-md docs/results/demo.md
+t2=$(date +%s)
+echo
+echo "demo: set-up + build $((t1 - t0)) s, run $((t2 - t1)) s, total $((t2 - t0)) s"
+echo "demo: rerun with 'target/release/helperbones run $manifest --out $out' (cached: no work);"
+echo "      check with 'target/release/helperbones verify $out/run.json'"
+if [ "${README:-0}" = 1 ]; then bash scripts/results-to-readme.sh demo docs/results/demo.md; fi

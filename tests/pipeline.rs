@@ -1,0 +1,218 @@
+//! End-to-end tests of `helperbones run / verify / study` on a reduced manifest written by the
+//! test (tens of poses, a coarse mesh, few iterations): a rerun does no work, changing
+//! `[fitter]` reruns the fit and what follows but not the generator, `verify` passes, 1 and 2
+//! threads give the same hashes, a bad key exits 2 naming the dotted key.
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Output};
+
+const REDUCED: &str = r#"
+# A reduced DragonLeg: a coarse surface, 24 Latin-hypercube poses (+ 6 validation, 6 test).
+[generator.surface]
+rings = 17
+ring_vertices = 10
+[generator.sampling]
+mode = "lhs"
+poses = 24
+validation_fraction = 0.25
+test_fraction = 0.25
+chunk = 6
+[generator.solver]
+tolerance = 1e-4
+[fitter]
+helpers = 2
+iterations = 4
+[controller]
+path_length = 10
+[export.glb]
+clip_frames = 5
+[study]
+enabled = true
+examples = [8, 24]
+helpers = [0, 1]
+"#;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_helperbones"))
+}
+
+fn run(args: &[&str]) -> Output {
+    let out = bin().args(args).output().expect("the binary runs");
+    out
+}
+
+fn ok(args: &[&str]) -> Output {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "helperbones {args:?} failed ({:?}):\n{}\n{}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn record(dir: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap()
+}
+
+fn cached(r: &Value, stage: &str) -> bool {
+    r["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == stage)
+        .unwrap_or_else(|| panic!("no stage {stage}"))["cached"]
+        .as_bool()
+        .unwrap()
+}
+
+/// The non-volatile outputs and their hashes.
+fn stable_outputs(r: &Value) -> Vec<(String, String)> {
+    let volatile: Vec<&str> = r["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|s| s["volatile"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()))
+        .collect();
+    r["outputs"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(k, _)| !volatile.contains(&k.as_str()))
+        .map(|(k, v)| (k.clone(), v.as_str().unwrap().to_string()))
+        .collect()
+}
+
+#[test]
+fn run_rerun_change_verify_and_threads() {
+    let t = tempfile::tempdir().unwrap();
+    let manifest = t.path().join("reduced.toml");
+    std::fs::write(&manifest, REDUCED).unwrap();
+    let (m, a, b) = (manifest.to_str().unwrap(), t.path().join("a"), t.path().join("b"));
+    let (a_s, b_s) = (a.to_str().unwrap(), b.to_str().unwrap());
+
+    // First run, one thread.
+    ok(&["run", m, "--out", a_s, "--threads", "1"]);
+    let r1 = record(&a);
+    assert_eq!(r1["schema"], "helperbones.run");
+    assert!(r1["work_done"].as_bool().unwrap());
+    for stage in ["generate", "fit", "controller", "eval", "export", "study"] {
+        assert!(!cached(&r1, stage), "{stage} ran");
+    }
+    for f in [
+        "dataset/dataset.json",
+        "rig/rig.json",
+        "rig/eval.json",
+        "export/rig.glb",
+        "export/rig.mel",
+        "study/study.csv",
+        "study/study.png",
+        "study/study.svg",
+    ] {
+        assert!(a.join(f).is_file(), "{f} written");
+        assert!(r1["outputs"][f].as_str().is_some_and(|h| h.len() == 64), "{f} hashed in run.json");
+    }
+    let manifest_abs = std::fs::canonicalize(&manifest).unwrap();
+    assert!(
+        r1["inputs"][manifest_abs.to_str().unwrap()].is_string(),
+        "the manifest is hashed as an input"
+    );
+    assert_eq!(r1["configuration"]["fitter"]["helpers"], 2);
+    let eval: Value =
+        serde_json::from_slice(&std::fs::read(a.join("rig/eval.json")).unwrap()).unwrap();
+    let rmse = eval["rmse"].as_f64().unwrap();
+    assert!(rmse.is_finite() && rmse > 0.0);
+    assert_eq!(
+        r1["figures"]["eval"]["rmse"].as_f64(),
+        Some(rmse),
+        "headline figures come from eval.json"
+    );
+    let csv = std::fs::read_to_string(a.join("study/study.csv")).unwrap();
+    assert_eq!(
+        csv.lines().next(),
+        Some("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms")
+    );
+    assert_eq!(csv.lines().count(), 1 + 2 * 2, "2 sizes x 2 helper counts");
+
+    // Same manifest, two threads, another folder: the same bytes.
+    ok(&["run", m, "--out", b_s, "--threads", "2"]);
+    assert_eq!(
+        stable_outputs(&r1),
+        stable_outputs(&record(&b)),
+        "1 and 2 threads give the same hashes"
+    );
+
+    // Rerun with nothing changed: no work, and it says so.
+    let out = ok(&["run", m, "--out", a_s]);
+    let r2 = record(&a);
+    assert!(!r2["work_done"].as_bool().unwrap());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("nothing to do"),
+        "the rerun says it did nothing"
+    );
+    assert_eq!(stable_outputs(&r1), stable_outputs(&r2));
+
+    // verify redoes the run in a temporary folder and checks every hash.
+    let out = ok(&["verify", a.join("run.json").to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("verify: passed"));
+
+    // Change [fitter]: the fit and what follows rerun, the generator does not.
+    std::fs::write(
+        &manifest,
+        REDUCED.replace("helpers = 2\niterations = 4", "helpers = 1\niterations = 4"),
+    )
+    .unwrap();
+    ok(&["run", m, "--out", a_s]);
+    let r3 = record(&a);
+    assert!(cached(&r3, "generate"), "the generator is not rerun");
+    for stage in ["fit", "controller", "eval", "export", "study"] {
+        assert!(!cached(&r3, stage), "{stage} reran after [fitter] changed");
+    }
+    assert_eq!(r3["outputs"]["dataset/shapes.exr"], r1["outputs"]["dataset/shapes.exr"]);
+    assert_ne!(r3["outputs"]["fit/rig.json"], r1["outputs"]["fit/rig.json"]);
+
+    // A tampered output fails verification of the new record? No: verify redoes from the
+    // configuration; tampering with a recorded hash must make it fail.
+    let mut bad = r3.clone();
+    bad["outputs"]["rig/rig.json"] = Value::String("0".repeat(64));
+    std::fs::write(t.path().join("bad.json"), serde_json::to_vec(&bad).unwrap()).unwrap();
+    let out = run(&["verify", t.path().join("bad.json").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1), "verify fails on a wrong hash");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("output differs: rig/rig.json"));
+}
+
+#[test]
+fn bad_key_exits_2_naming_the_dotted_key() {
+    let t = tempfile::tempdir().unwrap();
+    let m = t.path().join("bad.toml");
+    std::fs::write(&m, "[fitter]\nhelpers = \"four\"\n").unwrap();
+    let out = run(&["run", m.to_str().unwrap(), "--out", t.path().join("o").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("fitter.helpers: expected an integer >= 0, found \"four\""), "{err}");
+    assert!(err.contains("bad.toml:2"), "names the file and line: {err}");
+    assert!(!t.path().join("o").exists(), "nothing is written");
+
+    std::fs::write(&m, "[generator.sampling]\nposes = 10\nseeed = 3\n").unwrap();
+    let out = run(&["run", m.to_str().unwrap(), "--out", t.path().join("o").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("generator.sampling.seeed: unknown key"), "{err}");
+    assert!(err.contains("bad.toml:3"), "{err}");
+}
+
+#[test]
+fn default_manifest_parses() {
+    // pipeline.toml at the root must stay valid (every key documented there exists).
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let m = root.join("pipeline.toml");
+    let out = run(&["run", m.to_str().unwrap(), "--stages", "nope"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("unknown stage `nope`"),
+        "the manifest parsed, then the stage name was refused: {err}"
+    );
+}
