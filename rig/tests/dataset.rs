@@ -321,3 +321,76 @@ fn writer_refuses_bad_input_and_foreign_directories() {
     assert!(foreign.join("notes.txt").exists());
     assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 1);
 }
+
+#[test]
+fn flipped_bytes_anywhere_never_panic() {
+    let (_t, dir, ds) = written(3);
+    for file in ["shapes.exr", "bind.glb", "poses.csv", "dataset.json"] {
+        let p = dir.join(file);
+        let orig = std::fs::read(&p).unwrap();
+        let n = orig.len();
+        let step = (n / 60).max(1);
+        let mut errors = 0;
+        for at in (0..n).step_by(step) {
+            let mut b = orig.clone();
+            b[at] ^= 0x5a;
+            std::fs::write(&p, &b).unwrap();
+            if file != "dataset.json" {
+                rehash(&dir, file);
+            }
+            let r = std::panic::catch_unwind(|| read_dataset(&dir));
+            match r {
+                Err(_) => panic!("{file}: byte {at} flipped: read_dataset panicked"),
+                Ok(Err(e)) => {
+                    errors += 1;
+                    assert!(
+                        e.to_string().contains(file) || e.to_string().contains("dataset.json"),
+                        "{file} byte {at}: {e}"
+                    )
+                }
+                // A byte of an EXR attribute's text or of JSON whitespace may change nothing
+                // that the dataset holds; the point here is that nothing panics.
+                Ok(Ok(_)) => {}
+            }
+        }
+        assert!(errors > 0, "{file}: no flipped byte was detected");
+        std::fs::write(&p, &orig).unwrap();
+        if file != "dataset.json" {
+            rehash(&dir, file);
+        }
+    }
+    assert_eq!(read_dataset(&dir).unwrap(), ds);
+}
+
+/// Writes and reads a dataset of the DragonLeg's size (6,750 examples x 663 vertices) and
+/// prints the times and sizes.
+#[test]
+#[ignore = "slow: 6,750-example dataset round trip (run in release)"]
+fn full_grid_dataset_round_trip_figures() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("big");
+    let mut ds = small_dataset(1);
+    // Grow the bind mesh to ~663 vertices: a denser cylinder.
+    ds.bind = cylinder(17, 39);
+    let (k, i) = (6750, ds.bind.vertex_count());
+    let d = ds.dof_count();
+    ds.poses = (0..k * d).map(|x| (x as f64 * 0.001).sin()).collect();
+    ds.offsets = (0..k * i * 3).map(|x| (x as f32 * 0.0137).sin() * 0.01).collect();
+    ds.roles =
+        (0..k).map(|x| if x % 10 == 0 { rig::Role::Test } else { rig::Role::Train }).collect();
+    ds.status = vec![rig::ExampleStatus::default(); k];
+    let t0 = std::time::Instant::now();
+    write_dataset(&dir, &ds).unwrap();
+    let tw = t0.elapsed();
+    let t1 = std::time::Instant::now();
+    let back = read_dataset(&dir).unwrap();
+    let tr = t1.elapsed();
+    assert_eq!(back, ds);
+    let size = std::fs::metadata(dir.join("shapes.exr")).unwrap().len();
+    println!(
+        "{k} examples x {i} vertices: write {:.2} s, read {:.2} s, shapes.exr {:.1} MB",
+        tw.as_secs_f64(),
+        tr.as_secs_f64(),
+        size as f64 / 1e6
+    );
+}

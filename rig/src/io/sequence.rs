@@ -116,7 +116,7 @@ mod tests {
         let s2 = read_sequence(&dir.path().join("rest.obj")).unwrap();
         assert_eq!(s, s2);
         // Wrong shape names the field.
-        write_npy_f32(&dir.path().join("frames.npy"), &[2, 3, 4], &vec![0.0; 24]).unwrap();
+        write_npy_f32(&dir.path().join("frames.npy"), &[2, 3, 4], &[0.0; 24]).unwrap();
         let e = read_sequence(dir.path()).unwrap_err().to_string();
         assert!(e.contains("frames.npy") && e.contains("shape"), "{e}");
         // NaN names the frame and vertex.
