@@ -335,3 +335,21 @@ fn four_helpers_halve_the_lbs_error_on_a_bulging_leg() {
     assert!(ev.rig.rmse <= 0.5 * l.rmse, "rig {} vs LBS {}", ev.rig.rmse, l.rmse);
     assert!(ev.rig.rmse <= 0.01 * h, "rig {} vs height {h}", ev.rig.rmse);
 }
+
+#[test]
+fn same_result_for_one_and_two_threads() {
+    let truth = known_rig();
+    let (ds, helper_t) = dataset_of(&truth, 5);
+    let fit = exact_fit(&truth, &ds, &helper_t);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let (rig, _) = build_controllers(&ds, &fit, &ControllerConfig::default()).unwrap();
+            let ev = evaluate(&rig, &ds, None).unwrap();
+            (rig, ev.vertex_errors)
+        })
+    };
+    let (a, b) = (run(1), run(2));
+    assert_eq!(a.0, b.0);
+    assert_eq!(a.1, b.1);
+}

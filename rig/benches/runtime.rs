@@ -103,6 +103,17 @@ fn bench(c: &mut Criterion) {
     c.bench_function("controller channels, 1 helper (11 terms)", |b| {
         b.iter(|| black_box(rig.controllers[0].channels(black_box(&pose))))
     });
+    let mut world = vec![Isometry3::identity(); rig.skeleton.joint_count()];
+    rig.skeleton.world_transforms(&pose, &mut world).unwrap();
+    let rest_local = ws.helper_rest_local()[0];
+    let bind_inv = rig.helpers[0].rest.inverse();
+    let wp = world[rig.helpers[0].parent];
+    c.bench_function("controller evaluation, 1 helper: channels + exp map + S_h", |b| {
+        b.iter(|| {
+            let ch = rig.controllers[0].channels(black_box(&pose));
+            black_box(wp * rig::runtime::helper_local(&rest_local, &ch) * bind_inv)
+        })
+    });
     c.bench_function(
         &format!("evaluate: FK + {} helpers (divide by {per})", rig.helpers.len()),
         |b| b.iter(|| rig.evaluate(black_box(&pose), &mut ws, &mut helpers).unwrap()),

@@ -10,6 +10,12 @@
 //! `L_h(theta) = T(t_h + dt) * R_h * exp([w]_x)`, i.e. translation offset in the parent joint's
 //! space and a rotation vector (log map) applied after the rest rotation; its world transform is
 //! `W_p(theta) L_h(theta)` and its skinning transform `W_p(theta) L_h(theta) B_h^-1`.
+//! The polynomial is `c(theta) = sum_t coefficients[t] * terms[t](theta)` over the stored terms
+//! (coefficients in original units: metres or radians per radian^n), fitted as a function of the
+//! pose by `fitter::controller` (the targets come from the fitted helper transforms through the
+//! log map: `w = log(R_h^-1 R)`, angle in `[0, pi]`). [`crate::runtime`] evaluates it without
+//! allocating ([`crate::runtime::helper_local`] / [`crate::runtime::helper_channels`] are the
+//! map and its inverse).
 use crate::error::ModelError;
 use crate::mesh::Mesh;
 use crate::skeleton::Skeleton;
