@@ -109,3 +109,47 @@ fn broken_glb_is_an_error() {
     assert!(e.contains("bind.glb"), "{e}");
     assert!(read_skinned(&dir.path().join("none.glb")).is_err());
 }
+
+/// Re-packs a GLB with an edited JSON chunk.
+fn repack(json: &serde_json::Value, bin: &[u8]) -> Vec<u8> {
+    let mut j = serde_json::to_vec(json).unwrap();
+    while j.len() % 4 != 0 {
+        j.push(b' ');
+    }
+    let total = 12 + 8 + j.len() + 8 + bin.len();
+    let mut out = Vec::new();
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(j.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&j);
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(bin);
+    out
+}
+
+#[test]
+fn out_of_range_accessors_and_views_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("bind.glb");
+    let ds = small_dataset(1);
+    write_bind_glb(&p, &ds.bind, &ds.skeleton, None).unwrap();
+    let g = rig::io::glb::read_glb(&p).unwrap();
+    let mut j = g.json.clone();
+    j["accessors"][0]["count"] = 100000.into();
+    std::fs::write(&p, repack(&j, &g.bin)).unwrap();
+    let e = read_skinned(&p).unwrap_err().to_string();
+    assert!(e.contains("accessors[0].count"), "{e}");
+    let mut j = g.json.clone();
+    j["bufferViews"][1]["byteOffset"] = 1_000_000.into();
+    std::fs::write(&p, repack(&j, &g.bin)).unwrap();
+    let e = read_skinned(&p).unwrap_err().to_string();
+    assert!(e.contains("bufferViews[1]"), "{e}");
+    let mut j = g.json.clone();
+    j["extras"]["helperbones"]["positions"][4] = 7.5.into();
+    std::fs::write(&p, repack(&j, &g.bin)).unwrap();
+    let e = read_skinned(&p).unwrap_err().to_string();
+    assert!(e.contains("extras.helperbones.positions") && e.contains("vertex 1"), "{e}");
+}

@@ -258,6 +258,60 @@ pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
         }
         buffers.push(data);
     }
+    // Byte ranges are checked here, so that the gltf crate's readers never slice out of range.
+    for view in doc.views() {
+        let have = buffers.get(view.buffer().index()).map_or(0, |b| b.len());
+        if view.offset().checked_add(view.length()).is_none_or(|e| e > have) {
+            return Err(err(
+                format!("bufferViews[{}]", view.index()),
+                format!(
+                    "[{}, +{}) runs past its buffer ({have} bytes)",
+                    view.offset(),
+                    view.length()
+                ),
+            ));
+        }
+    }
+    for acc in doc.accessors() {
+        if acc.sparse().is_some() {
+            return Err(err(
+                format!("accessors[{}].sparse", acc.index()),
+                "sparse accessors are not supported".into(),
+            ));
+        }
+        if let Some(view) = acc.view() {
+            let elem = acc.size();
+            let stride = view.stride().unwrap_or(elem).max(elem);
+            let need =
+                if acc.count() == 0 { 0 } else { acc.offset() + stride * (acc.count() - 1) + elem };
+            if need > view.length() {
+                return Err(err(
+                    format!("accessors[{}].count", acc.index()),
+                    format!(
+                        "{} elements need {need} bytes, bufferViews[{}] has {}",
+                        acc.count(),
+                        view.index(),
+                        view.length()
+                    ),
+                ));
+            }
+        }
+    }
+    // The gltf crate is third-party code fed untrusted bytes: a panic in it becomes an error.
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        read_document(path, &bytes, &gltf, &buffers)
+    }))
+    .unwrap_or_else(|_| Err(err("gltf".into(), "the glTF reader failed on malformed data".into())))
+}
+
+fn read_document(
+    path: &Path,
+    bytes: &[u8],
+    gltf: &gltf::Gltf,
+    buffers: &[Vec<u8>],
+) -> Result<SkinnedMesh, FormatError> {
+    let err = |field: String, msg: String| FormatError::field(path, field, msg);
+    let doc = &gltf.document;
     let get = |b: gltf::Buffer| buffers.get(b.index()).map(|v| v.as_slice());
 
     // Parents and world transforms of every node.
@@ -562,7 +616,7 @@ pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
     // helperbones' exact data, when present (GLB only).
     let mut exact = false;
     if bytes.starts_with(b"glTF") {
-        let glb = parse_glb(path, &bytes)?;
+        let glb = parse_glb(path, bytes)?;
         if let Some(hb) = glb.json.get("extras").and_then(|e| e.get("helperbones")) {
             let (pos, skel) = parse_exact(path, hb, &mesh, &skeleton)?;
             let mut m = mesh;
