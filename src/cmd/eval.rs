@@ -117,13 +117,20 @@ pub fn heatmap_image(
 ) -> anyhow::Result<Image> {
     let max = errors.iter().copied().fold(0.0, f64::max);
     let colours = heat_colours(errors, max);
-    let cfg = RenderConfig { width: 400, height: 400, ..Default::default() };
-    let views = [Vector3::z(), Vector3::x()]
+    let (lo, hi) = rig::mesh::bounds_of(positions.iter().copied());
+    let diag = (hi - lo).norm().max(1e-12);
+    let height = 400u32;
+    // Each view as wide as the mesh appears in it (ortho framing spans 1.05 x the diagonal).
+    let views = [(Vector3::z(), hi.x - lo.x), (Vector3::x(), hi.z - lo.z)]
         .iter()
-        .map(|d| {
-            render(positions, triangles, &colours, &Camera::framing(positions, *d, false), &cfg)
+        .map(|&(d, extent)| {
+            let width =
+                ((height as f64 * (extent / diag + 0.15) / 1.05).ceil() as u32).clamp(120, height);
+            let cfg = RenderConfig { width, height, ..Default::default() };
+            render(positions, triangles, &colours, &Camera::framing(positions, d, false), &cfg)
         })
         .collect::<Result<Vec<_>, _>>()?;
+    let cfg = RenderConfig::default();
     Ok(Image::hconcat(&views, cfg.background).with_colour_bar(12))
 }
 
