@@ -362,7 +362,14 @@ pub fn summary(record: &RunRecord, out: &Path) -> String {
         row(&format!("time: {}", st.name), t);
     }
     row("time: total", format!("{:.2} s", record.seconds));
-    let mut paths = vec![out.join(if record.stages.iter().any(|s| s.name == "fit") { "run.json" } else { "study-run.json" }).display().to_string()];
+    let mut paths = vec![out
+        .join(if record.stages.iter().any(|s| s.name == "fit") {
+            "run.json"
+        } else {
+            "study-run.json"
+        })
+        .display()
+        .to_string()];
     for st in &record.stages {
         paths.extend(
             st.outputs
@@ -382,11 +389,21 @@ pub fn summary(record: &RunRecord, out: &Path) -> String {
 /// The run's results as a Markdown table (for the README's "Results" section): the same rows as
 /// [`summary`], with the times the outputs took to make (also when this run reused them).
 pub fn markdown(record: &RunRecord) -> String {
-    let f = |stage: &str, key: &str| record.figures.get(stage).and_then(|s| s.get(key)).cloned().unwrap_or(serde_json::Value::Null);
-    let int = |v: serde_json::Value| v.as_u64().map(|x| x.to_string()).unwrap_or_else(|| "-".into());
+    let f = |stage: &str, key: &str| {
+        record
+            .figures
+            .get(stage)
+            .and_then(|s| s.get(key))
+            .cloned()
+            .unwrap_or(serde_json::Value::Null)
+    };
+    let int =
+        |v: serde_json::Value| v.as_u64().map(|x| x.to_string()).unwrap_or_else(|| "-".into());
     let height = f("eval", "height").as_f64();
     let metres = |v: Option<f64>| match (v, height) {
-        (Some(x), Some(h)) if h > 0.0 => format!("{:.2} mm ({:.3} % of the height)", x * 1e3, 100.0 * x / h),
+        (Some(x), Some(h)) if h > 0.0 => {
+            format!("{:.2} mm ({:.3} % of the height)", x * 1e3, 100.0 * x / h)
+        }
         (Some(x), _) => format!("{:.2} mm", x * 1e3),
         _ => "-".into(),
     };
@@ -395,11 +412,20 @@ pub fn markdown(record: &RunRecord) -> String {
     let mut row = |k: String, v: String| s.push_str(&format!("| {k} | {v} |\n"));
     row(
         "examples (train / validation / test)".into(),
-        format!("{} ({} / {} / {})", int(f("generate", "examples")), int(f("generate", "train")), int(f("generate", "validation")), int(f("generate", "test"))),
+        format!(
+            "{} ({} / {} / {})",
+            int(f("generate", "examples")),
+            int(f("generate", "train")),
+            int(f("generate", "validation")),
+            int(f("generate", "test"))
+        ),
     );
     row("vertices".into(), int(f("generate", "vertices")));
     row("height".into(), height.map(|h| format!("{h:.3} m")).unwrap_or_else(|| "-".into()));
-    row("helpers, influences per vertex".into(), format!("{helpers}, {}", int(f("fit", "influences"))));
+    row(
+        "helpers, influences per vertex".into(),
+        format!("{helpers}, {}", int(f("fit", "influences"))),
+    );
     row(format!("held-out RMSE, {helpers} helpers"), metres(f("eval", "rmse").as_f64()));
     row("held-out RMSE, LBS only (H = 0)".into(), metres(f("eval", "rmse_lbs").as_f64()));
     row(format!("held-out max error, {helpers} helpers"), metres(f("eval", "max_error").as_f64()));
@@ -407,7 +433,8 @@ pub fn markdown(record: &RunRecord) -> String {
     row("controller terms (non-zero, all helpers)".into(), int(f("controller", "nonzero_terms")));
     let nc = f("generate", "not_converged").as_u64();
     row("poses not converged".into(), nc.map(|x| x.to_string()).unwrap_or_else(|| "-".into()));
-    let times: Vec<String> = record.stages.iter().map(|st| format!("{} {:.1} s", st.name, st.made_seconds)).collect();
+    let times: Vec<String> =
+        record.stages.iter().map(|st| format!("{} {:.1} s", st.name, st.made_seconds)).collect();
     row(format!("wall time ({} threads)", record.threads), times.join(", "));
     s
 }

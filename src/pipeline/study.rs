@@ -7,7 +7,7 @@
 //! `h`) and scored on all of the dataset's test examples, the same fixed set for every cell.
 //!
 //! Writes `study.csv` (`examples,helpers,rmse,max_error,fit_seconds,nonzero_terms`, metres and
-//! seconds) and `study.png` / `study.svg`: held-out RMSE against examples on log axes, one line
+//! seconds) and `study.png` / `study.svg`: held-out RMSE against examples on a log axis, one line
 //! per helper count, drawn with the bundled DejaVu Sans (`data/fonts/`), so the plots do not
 //! depend on the machine's fonts.
 use super::cache::StageOutput;
@@ -171,7 +171,8 @@ const COLOURS: [RGBColor; 9] = [
     RGBColor(23, 190, 207),
 ];
 
-/// Draws held-out RMSE (mm) against examples, log-log, one line per helper count, into a PNG
+/// Draws held-out RMSE (mm, linear from 0) against examples (log axis), one line per helper
+/// count, into a PNG
 /// and an SVG. `height` (m) labels the right-hand axis note with the RMSE in % of the height.
 pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::Result<()> {
     register_bundled_font()?;
@@ -210,7 +211,8 @@ where
     let (ymin, ymax) =
         rows.iter().map(mm).fold((f64::INFINITY, 0.0f64), |(a, b), y| (a.min(y), b.max(y)));
     let (xlo, xhi) = (xmin / 1.3, xmax * 1.3);
-    let (ylo, yhi) = (ymin / 1.5, ymax * 1.5);
+    let _ = ymin;
+    let yhi = ymax * 1.6;
     let caption = if height > 0.0 {
         format!("Held-out RMSE vs training examples (mesh height {:.2} m)", height)
     } else {
@@ -221,16 +223,26 @@ where
         .margin(16)
         .x_label_area_size(48)
         .y_label_area_size(72)
-        .build_cartesian_2d((xlo..xhi).log_scale(), (ylo..yhi).log_scale())
+        .build_cartesian_2d((xlo..xhi).log_scale(), 0.0..yhi)
         .map_err(err)?;
     chart
         .configure_mesh()
         .x_desc("training examples (log)")
-        .y_desc("held-out RMSE (mm, log)")
+        .y_desc("held-out RMSE (mm)")
         .label_style(("sans-serif", 15))
         .axis_desc_style(("sans-serif", 17))
-        .x_label_formatter(&|x| format!("{}", x.round() as i64))
-        .y_label_formatter(&|y| format!("{y:.3}"))
+        .x_label_formatter(&|x| {
+            // Label 1, 2 and 5 times a power of ten only, so that labels never collide.
+            let n = x.round() as i64;
+            let lead = n.to_string().chars().next().unwrap_or('0');
+            let round = n.to_string().chars().skip(1).all(|c| c == '0');
+            if round && matches!(lead, '1' | '2' | '5') {
+                n.to_string()
+            } else {
+                String::new()
+            }
+        })
+        .y_label_formatter(&|y| format!("{y:.1}"))
         .draw()
         .map_err(err)?;
     let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
