@@ -131,6 +131,16 @@ fn export_hand_built_rig_end_to_end() {
         .unwrap();
     assert!(o.status.success());
     assert!(read_exported_glb(&dir.path().join("still.glb")).unwrap().clip_times.is_empty());
+    // The preview picture.
+    let png = dir.path().join("preview.png");
+    let o = bin().arg("export").arg(&rig_dir).arg("--preview").arg(&png).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    // HELPERBONES_EXPORT_PREVIEW=file.png keeps a copy (for the README).
+    if let Some(keep) = std::env::var_os("HELPERBONES_EXPORT_PREVIEW") {
+        std::fs::copy(&png, keep).unwrap();
+    }
 }
 
 #[test]

@@ -28,6 +28,10 @@ pub struct Args {
     /// Frames per second of the clip.
     #[arg(long, default_value_t = GltfExportConfig::default().fps)]
     pub fps: f64,
+    /// Write a PNG preview here: the bind pose and the clip's most bent frame side by side,
+    /// coloured by the helpers' share of each vertex's weight (dark blue 0, red the largest).
+    #[arg(long)]
+    pub preview: Option<PathBuf>,
 }
 
 /// `RIG` as given, or `RIG/rig.json` when it is a directory.
@@ -40,8 +44,12 @@ pub fn rig_path(rig: &Path) -> PathBuf {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.gltf.is_none() && args.maya.is_none() && args.sidecar.is_none() {
-        anyhow::bail!("nothing to export: give --gltf, --maya and/or --sidecar");
+    if args.gltf.is_none()
+        && args.maya.is_none()
+        && args.sidecar.is_none()
+        && args.preview.is_none()
+    {
+        anyhow::bail!("nothing to export: give --gltf, --maya, --sidecar and/or --preview");
     }
     let path = rig_path(&args.rig);
     let rig = rig::io::rig_file::read_rig(&path)?;
@@ -79,5 +87,55 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             rig.helpers.len()
         );
     }
+    if let Some(out) = &args.preview {
+        let frame = preview(&rig, args.clip_frames.max(2), out)?;
+        println!("{}: bind pose and clip frame {frame} (the most bent)", out.display());
+    }
     Ok(())
+}
+
+/// Renders the preview PNG; returns the frame shown.
+fn preview(rig: &rig::Rig, frames: usize, out: &Path) -> anyhow::Result<usize> {
+    use rig::render::{render, Camera, RenderConfig};
+    let d = rig.skeleton.dof_count();
+    let poses = gltf_export::range_of_motion(&rig.skeleton, frames);
+    let mut ws = rig::runtime::RigWorkspace::new(rig);
+    let mut pos = vec![nalgebra::Vector3::zeros(); rig.bind.vertex_count()];
+    let (mut best, mut best_move) = (0, -1.0);
+    for f in 0..frames {
+        rig.deform(&poses[f * d..(f + 1) * d], &mut ws, &mut pos)?;
+        let m =
+            pos.iter().zip(&rig.bind.positions).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+        if m > best_move {
+            (best, best_move) = (f, m);
+        }
+    }
+    rig.deform(&poses[best * d..(best + 1) * d], &mut ws, &mut pos)?;
+    let j = rig.skeleton.joint_count() as u32;
+    let share: Vec<f64> = (0..rig.bind.vertex_count())
+        .map(|i| rig.weights.vertex(i).filter(|s| s.0 >= j).map(|s| s.1).sum())
+        .collect();
+    let top = share.iter().cloned().fold(0.0, f64::max);
+    let colours = rig::render::heat_colours(&share, top);
+    // One scale for both pictures (framing both shapes), each centred on its own shape.
+    let mut both = rig.bind.positions.clone();
+    both.extend_from_slice(&pos);
+    let cam = Camera::framing(&both, nalgebra::Vector3::new(0.6, 0.25, 1.0), false);
+    let centred = |p: &[nalgebra::Vector3<f64>]| {
+        let (lo, hi) = rig::mesh::bounds_of(p.iter().copied());
+        let shift = (lo + hi) * 0.5 - cam.target;
+        Camera { eye: cam.eye + shift, target: cam.target + shift, ..cam }
+    };
+    let cfg = RenderConfig::default();
+    let a = render(
+        &rig.bind.positions,
+        &rig.bind.triangles,
+        &colours,
+        &centred(&rig.bind.positions),
+        &cfg,
+    )?;
+    let b = render(&pos, &rig.bind.triangles, &colours, &centred(&pos), &cfg)?;
+    let img = rig::render::Image::hconcat(&[a, b], cfg.background);
+    rig::io::png::write_rgb8(out, img.width, img.height, &img.rgb)?;
+    Ok(best)
 }
