@@ -6,6 +6,9 @@ need=()
 [ -e /usr/include/tetgen.h ] || need+=(libtet1.5-dev)
 command -v g++ >/dev/null || need+=(g++)
 command -v exrheader >/dev/null || need+=(openexr)
+# Node.js + npm: the Khronos glTF-Validator and three.js checks of the exported rig.
+command -v node >/dev/null || need+=(nodejs)
+command -v npm >/dev/null || need+=(npm)
 if [ ${#need[@]} -gt 0 ]; then
   SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
   echo "setup: installing ${need[*]}" >&2
@@ -16,3 +19,5 @@ if ! command -v cargo >/dev/null; then
   echo "setup: cargo not found: install Rust with rustup (https://rustup.rs) and rerun" >&2
   exit 1
 fi
+# The pinned npm packages of the glTF checks (scripts/js), installed once.
+bash "$(dirname "$0")/check-gltf.sh" install
