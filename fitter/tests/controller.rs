@@ -193,15 +193,38 @@ fn known_sparse_quadratic_is_recovered() {
     let truth = known_rig();
     let (ds, helper_t) = dataset_of(&truth, 7);
     let fit = exact_fit(&truth, &ds, &helper_t);
+    // With cross terms too: the support must still be exactly the true one.
+    let cfg = ControllerConfig { cross_terms: true, ..Default::default() };
+    let (rig, report) = build_controllers(&ds, &fit, &cfg).unwrap();
+    assert_eq!(report.features, 10);
+    check_support(&truth, &rig, &report, &feature_terms(3, true));
     let (rig, report) = build_controllers(&ds, &fit, &ControllerConfig::default()).unwrap();
     eprintln!("{}", serde_json::to_string_pretty(&report).unwrap());
     assert_eq!(report.selection_role, "validation");
-    let terms = feature_terms(3, false);
+    check_support(&truth, &rig, &report, &feature_terms(3, false));
+    // Held-out error of the rig that runs (controllers + refitted weights).
+    let lbs = lbs_baseline(&rig, &ds, &WeightConfig::default()).unwrap();
+    let ev = evaluate(&rig, &ds, Some(&lbs)).unwrap();
+    let height = ds.bind.height();
+    assert_eq!(ev.examples, ds.with_role(Role::Test));
+    assert!(ev.rig.rmse < 1e-4 * height, "held-out rmse {} (height {height})", ev.rig.rmse);
+    assert!(ev.rig.max_error >= ev.rig.p95_error && ev.rig.p95_error >= 0.0);
+    eprintln!("rig {:?}\nlbs {:?}", ev.rig, ev.lbs);
+    assert!(ev.lbs.unwrap().rmse > 10.0 * ev.rig.rmse, "{:?} vs {:?}", ev.lbs, ev.rig);
+}
+
+/// Every true term found, no other, coefficients within 1e-3 relative; counts reported.
+fn check_support(
+    truth: &Rig,
+    rig: &Rig,
+    report: &fitter::controller::ControllerReport,
+    terms: &[PolyTerm],
+) {
     for h in 0..truth.helpers.len() {
         let (want, got) = (&truth.controllers[h], &rig.controllers[h]);
         for a in 0..6 {
             let mut nonzeros = 0;
-            for &t in &terms {
+            for &t in terms {
                 let (w, g) = (coefficient(want, t, a), coefficient(got, t, a));
                 if t == PolyTerm::Constant {
                     assert!((w - g).abs() < 1e-6, "helper {h} channel {a}: constant {g} vs {w}");
@@ -216,15 +239,6 @@ fn known_sparse_quadratic_is_recovered() {
             assert_eq!(report.helpers[h].nonzeros[a], nonzeros, "helper {h} channel {a}");
         }
     }
-    // Held-out error of the rig that runs (controllers + refitted weights).
-    let lbs = lbs_baseline(&rig, &ds, &WeightConfig::default()).unwrap();
-    let ev = evaluate(&rig, &ds, Some(&lbs)).unwrap();
-    let height = ds.bind.height();
-    assert_eq!(ev.examples, ds.with_role(Role::Test));
-    assert!(ev.rig.rmse < 1e-4 * height, "held-out rmse {} (height {height})", ev.rig.rmse);
-    assert!(ev.rig.max_error >= ev.rig.p95_error && ev.rig.p95_error >= 0.0);
-    eprintln!("rig {:?}\nlbs {:?}", ev.rig, ev.lbs);
-    assert!(ev.lbs.unwrap().rmse > 10.0 * ev.rig.rmse, "{:?} vs {:?}", ev.lbs, ev.rig);
 }
 
 #[test]
