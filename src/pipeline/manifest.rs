@@ -166,7 +166,7 @@ fn span_of_path(table: &toml::de::DeTable<'_>, path: &[String]) -> Option<Range<
         (toml::de::DeValue::Table(t), Some(_)) => span_of_path(t, rest),
         (toml::de::DeValue::Array(a), Some(ix)) => {
             let n: usize = ix.trim_start_matches('[').trim_end_matches(']').parse().ok()?;
-            let e = a.iter().nth(n)?;
+            let e = a.get(n)?;
             match e.get_ref() {
                 toml::de::DeValue::Table(t) if rest.len() > 1 => {
                     span_of_path(t, &rest[1..]).or(Some(e.span()))
@@ -226,6 +226,15 @@ fn value_at(v: &toml::de::DeValue<'_>, span: &Range<usize>, out: &mut Vec<String
                     value_at(e.get_ref(), span, out);
                     return true;
                 }
+            }
+            // Elements of an array of tables may not span their bodies: search each.
+            for (n, e) in a.iter().enumerate() {
+                let before = out.len();
+                out.push(format!("[{n}]"));
+                if value_at(e.get_ref(), span, out) {
+                    return true;
+                }
+                out.truncate(before);
             }
             false
         }
@@ -357,6 +366,15 @@ mod tests {
         assert!(e.to_string().contains("unknown key"), "{e}");
         let e = err("[fitterr]\n");
         assert_eq!(e.key(), Some("fitterr"), "{e}");
+    }
+
+    #[test]
+    fn error_inside_an_array_of_tables_names_the_element() {
+        let text = "[[generator.dofs]]\njoint = \"knee\"\nchannel = \"rotateX\"\nlower = 0.0\nupper = 10.0\nsamples = 3\n\
+                    [[generator.dofs]]\njoint = \"hip\"\nchannel = \"rotateX\"\nlower = 0.0\nupper = 10.0\nsamples = -2\n";
+        let e = err(text);
+        assert_eq!(e.key(), Some("generator.dofs[1].samples"), "{e}");
+        assert!(e.to_string().starts_with("m.toml:12:"), "{e}");
     }
 
     #[test]
