@@ -1,0 +1,202 @@
+//! Configuration of `helperbones generate`: the asset description (surface, joints, bones,
+//! DOFs, muscles, materials) and the sampling, meshing and solver settings. One TOML file holds
+//! all of it; the built-in default is `data/dragonleg.toml`. Angles are degrees in the file.
+use serde::{Deserialize, Serialize};
+
+/// The default configuration file (the DragonLeg), compiled in.
+pub const DRAGONLEG_TOML: &str = include_str!("../../data/dragonleg.toml");
+
+/// Everything `generate` needs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeneratorConfig {
+    /// The procedural limb's surface. Default: the DragonLeg's.
+    pub surface: SurfaceDesc,
+    /// Joints in parent-first order. Default: pelvis, hip, knee, ankle, toe.
+    pub joints: Vec<JointDesc>,
+    /// Rigid bone capsules (their nodes follow the bone). Default: pelvis, thigh, shank, foot, toe.
+    pub bones: Vec<BoneDesc>,
+    /// The primary DOFs with limits and grid counts. Default: hip X/Y/Z, knee X, ankle X.
+    pub dofs: Vec<DofDesc>,
+    /// Virtual muscles. Default: 11.
+    pub muscles: Vec<MuscleDesc>,
+    /// Tissue materials. Default: see [`Materials`].
+    pub materials: Materials,
+    /// Pose sampling. Default: see [`Sampling`].
+    pub sampling: Sampling,
+    /// TetGen settings. Default: see [`Meshing`].
+    pub meshing: Meshing,
+    /// Quasi-static solver. Default: see [`SolverConfig`].
+    pub solver: SolverConfig,
+}
+
+impl Default for GeneratorConfig {
+    fn default() -> Self {
+        toml::from_str(DRAGONLEG_TOML).expect("data/dragonleg.toml parses (tested)")
+    }
+}
+
+/// A generalised cylinder along a filleted polyline, closed by two caps.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SurfaceDesc {
+    /// Control points of the centre line, top first (metres, Y up). Default: 6 points, 2.15 m tall.
+    pub path: Vec<[f64; 3]>,
+    /// Fillet radius at the interior control points (metres). Default: 0.25.
+    pub fillet: f64,
+    /// Radius profile: `[arc-length fraction, radius in metres]`, fractions ascending from 0 to 1.
+    /// Default: the DragonLeg's (0.21 m at the hip to 0.04 m at the toe tip).
+    pub radius: Vec<[f64; 2]>,
+    /// Rings along the centre line. Default: 37.
+    pub rings: usize,
+    /// Vertices per ring. Default: 18 (with 2 cap centres: 668 vertices).
+    pub ring_vertices: usize,
+    /// Nodes closer than this to the top (metres) are fixed to the root joint. Default: 0.06.
+    pub fixed_top: f64,
+}
+
+/// A joint of the primary skeleton. Its frame: X lateral (world X), Y along the bone from its
+/// first child back to the joint, Z = X x Y.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointDesc {
+    /// Unique name. Default: see the file.
+    pub name: String,
+    /// Parent joint's name; none for the root.
+    #[serde(default)]
+    pub parent: Option<String>,
+    /// World position in the bind pose (metres).
+    pub position: [f64; 3],
+}
+
+/// A rigid bone capsule between two joints, moving with `joint`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoneDesc {
+    /// Name, used by muscles. Default: see the file.
+    pub name: String,
+    /// Joint whose transform moves the bone (its segment starts there).
+    pub joint: String,
+    /// Joint where the segment ends.
+    pub to: String,
+    /// Capsule radius (metres).
+    pub radius: f64,
+    /// Part of the segment covered by the capsule, `[t0, t1]` in 0..1. Default: see the file.
+    pub span: [f64; 2],
+}
+
+/// A primary DOF: a rotation channel of a joint, limits in degrees, grid count.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DofDesc {
+    pub joint: String,
+    /// `rotateX`, `rotateY` or `rotateZ`.
+    pub channel: String,
+    /// Lower limit (degrees).
+    pub lower: f64,
+    /// Upper limit (degrees).
+    pub upper: f64,
+    /// Grid samples between the limits, inclusive (>= 1; 1 samples the midpoint).
+    pub samples: usize,
+}
+
+/// A point attached to a bone: on its axis at `t`, then `depth` metres out in the direction at
+/// `angle` degrees around the axis (0 lateral +X, 90 front, 180 medial, 270 back).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Attachment {
+    pub bone: String,
+    pub t: f64,
+    pub angle: f64,
+    pub depth: f64,
+}
+
+/// A spindle-shaped muscle between an origin and an insertion on different bones.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MuscleDesc {
+    pub name: String,
+    pub origin: Attachment,
+    pub insertion: Attachment,
+    /// Belly radius at the middle (metres); the spindle tapers to 0 at both ends.
+    pub radius: f64,
+}
+
+/// Young's modulus (Pa) and Poisson ratio of a region.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Material {
+    pub young: f64,
+    pub poisson: f64,
+}
+
+/// Tissue materials and the muscle model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Materials {
+    /// Elements within `near_bone_distance` of a bone capsule. Default: 200 kPa, 0.4.
+    pub near_bone: Material,
+    /// Muscle elements. Default: 60 kPa, 0.45.
+    pub muscle: Material,
+    /// Everything else. Default: 10 kPa, 0.45.
+    pub fat: Material,
+    /// Distance from a capsule's surface that counts as near bone (metres). Default: 0.02.
+    pub near_bone_distance: f64,
+    /// Muscles on or off. Default: true.
+    pub muscles_enabled: bool,
+    /// Contraction per unit shortening: `c = gain (1 - L/L0)`. Default: 2.0.
+    pub contraction_gain: f64,
+    /// Largest contraction `c` (the fibre's rest length becomes `1 - c`). Default: 0.5.
+    pub max_contraction: f64,
+}
+
+/// How poses are chosen.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sampling {
+    /// `"grid"` (the full grid of the DOFs' `samples`) or `"lhs"` (Latin hypercube of `poses`).
+    /// Default: "grid".
+    pub mode: String,
+    /// Number of training poses in `lhs` mode. Default: 64.
+    pub poses: usize,
+    /// Seed of the `lhs` training poses. Default: 1.
+    pub seed: u64,
+    /// Validation poses, as a fraction of the training count, drawn uniformly off the grid.
+    /// Default: 0.05.
+    pub validation_fraction: f64,
+    /// Test poses, as a fraction of the training count. Default: 0.05.
+    pub test_fraction: f64,
+    /// Seed of the validation and test poses (separate from `seed`). Default: 7.
+    pub holdout_seed: u64,
+    /// Poses per chunk: each chunk is solved by one worker along its path, warm-starting each
+    /// pose from the previous one. Fixed, so results do not depend on the thread count.
+    /// Default: 75.
+    pub chunk: usize,
+}
+
+/// TetGen settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Meshing {
+    /// TetGen switches (checked; `p` and `Y` are required). Default: "pYq1.414".
+    pub switches: String,
+    /// Spacing of the interior points seeded along each bone axis (metres). Default: 0.05.
+    pub bone_point_spacing: f64,
+}
+
+/// The quasi-static solve of each pose.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolverConfig {
+    /// Converged when `|f_free| <= tolerance * |f_ref|`, where `f_ref` is the elastic force on the
+    /// free nodes with the bones posed and the flesh left in the bind shape. Default: 1e-5.
+    pub tolerance: f64,
+    /// Iteration limit per pose. Default: 60.
+    pub max_iterations: u32,
+    /// Largest DOF change (degrees) between consecutive solves along a path; larger steps are
+    /// split into sub-steps (continuation). Default: 15.
+    pub max_step: f64,
+    /// Newton steps with the projected exact tangent instead of the warped-stiffness fixed
+    /// point. Default: false.
+    pub newton: bool,
+}

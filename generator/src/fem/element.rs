@@ -1,0 +1,323 @@
+//! One linear tetrahedron with co-rotational linear elasticity.
+//!
+//! Rest edges `Dm = [X1-X0, X2-X0, X3-X0]`, volume `V = det(Dm)/6`; `g1..g3` are the rows of
+//! `Dm^-1` and `g0 = -(g1+g2+g3)`, so the deformation gradient is `F = sum_a x_a g_a^T`.
+//! Lamé parameters `mu = E/(2(1+nu))`, `lambda = E nu/((1+nu)(1-2nu))`.
+//!
+//! With `R` the rotation of the polar decomposition `F = R S` and the small strain in the
+//! rotated frame `eps = sym(R^T F) - I`, the energy is
+//! `W = V (mu eps:eps + lambda/2 tr(eps)^2)`, the first Piola stress `P = R (2 mu eps + lambda
+//! tr(eps) I)` and the elastic force on node `a` is `f_a = -V P g_a` (equal to `-R K (R^T x - X)`
+//! of the element's linear stiffness `K`). For the exact polar `R`, `f = -dW/dx` (the rotation's
+//! derivative drops out because `R^T F` is symmetric).
+//!
+//! The warped stiffness used by the solver is `R K R^T`, with 3x3 blocks
+//! `K_ab = V [lambda h_a h_b^T + mu h_b h_a^T + mu (g_a . g_b) I]`, `h_a = R g_a`: the exact
+//! derivative `-df/dx` with `R` held fixed. (The full tangent adds a `dR/dx` term; the
+//! fixed-point iteration of [`crate::fem::solve`] omits it and iterates to the exact equilibrium.)
+//!
+//! The exact tangent (the Hessian of `W`) adds the rotation's derivative. With `S = R^T F`,
+//! `M = R^T dF`, `a = axial(M - M^T)` and `dR = R [w]x`, polar calculus gives
+//! `(tr(S) I - S) w = a`, and `dP = R [2 mu sym(M) + lambda tr(M) I] + R [B a]x` with
+//! `B = mu I + (lambda tr(eps) - 2 mu) (tr(S) I - S)^-1`. Since `a = sum_b [g_b]x R^T dx_b`, the
+//! extra blocks are `V C_a^T B C_b` with `C_a = [g_a]x R^T`. `B` shares the eigenvectors of `S`
+//! (eigenvalues `mu + (lambda tr(eps) - 2 mu) / (s_j + s_k)`); the projected tangent clamps them
+//! at 0, so it is positive semi-definite wherever the warped part is, and Newton's step is a
+//! descent direction.
+//!
+//! Muscles change an element's rest shape by a symmetric, volume-preserving `A` (an
+//! eigenstrain): `X' = A X`, so `g'_a = A^-1 g_a` and `V' = V`; every formula above then holds
+//! with `g'`.
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+/// Rest data of one element.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ElementRest {
+    /// Shape-function gradients `g_a`, shape `(4,)`.
+    pub g: [Vector3<f64>; 4],
+    /// Rest volume `V` (> 0).
+    pub volume: f64,
+    pub mu: f64,
+    pub lambda: f64,
+}
+
+/// Lamé parameters from Young's modulus and Poisson ratio.
+pub fn lame(young: f64, poisson: f64) -> (f64, f64) {
+    (young / (2.0 * (1.0 + poisson)), young * poisson / ((1.0 + poisson) * (1.0 - 2.0 * poisson)))
+}
+
+impl ElementRest {
+    /// Rest data of the tet `x` (positively oriented); `None` if degenerate or inverted.
+    pub fn new(x: &[Vector3<f64>; 4], young: f64, poisson: f64) -> Option<ElementRest> {
+        let dm = Matrix3::from_columns(&[x[1] - x[0], x[2] - x[0], x[3] - x[0]]);
+        let det = dm.determinant();
+        if !(det > 0.0) {
+            return None;
+        }
+        let inv = dm.try_inverse()?;
+        let g1 = inv.row(0).transpose();
+        let g2 = inv.row(1).transpose();
+        let g3 = inv.row(2).transpose();
+        let (mu, lambda) = lame(young, poisson);
+        Some(ElementRest { g: [-(g1 + g2 + g3), g1, g2, g3], volume: det / 6.0, mu, lambda })
+    }
+}
+
+/// `F = sum_a x_a g_a^T`.
+#[inline]
+pub fn deformation_gradient(g: &[Vector3<f64>; 4], x: &[Vector3<f64>; 4]) -> Matrix3<f64> {
+    x[0] * g[0].transpose() + x[1] * g[1].transpose() + x[2] * g[2].transpose() + x[3] * g[3].transpose()
+}
+
+/// Convergence threshold of the rotation extraction (the norm of its last axis-angle update).
+pub const ROT_EPS: f64 = 1e-11;
+
+/// Rotation of the polar decomposition of `F`. For `det F > 0`: Higham's scaled Newton
+/// iteration `X <- (g X + (g X)^-T) / 2`, `g = |det X|^(-1/3)` (quadratic convergence, exact
+/// polar). Near or past inversion: the rotation maximising `tr(R^T F)` found by the iteration of
+/// Mueller et al. 2016 warm-started from `guess` (robust, continuous along a path).
+#[inline]
+pub fn rotation(f: &Matrix3<f64>, guess: Rotation3<f64>) -> Rotation3<f64> {
+    let det = f.determinant();
+    let scale = f.norm();
+    if det > 1e-3 * scale * scale * scale {
+        let mut x = *f;
+        for _ in 0..30 {
+            let d = x.determinant();
+            let Some(inv) = x.try_inverse() else { break };
+            let g = d.abs().powf(-1.0 / 3.0);
+            let next = (x * g + inv.transpose() / g) * 0.5;
+            let delta = (next - x).norm();
+            x = next;
+            if delta < 1e-13 {
+                return Rotation3::from_matrix_unchecked(x);
+            }
+        }
+    }
+    Rotation3::from_matrix_eps(f, ROT_EPS, 100, guess)
+}
+
+/// Strain in the rotated frame, `sym(R^T F) - I`.
+#[inline]
+fn strain(f: &Matrix3<f64>, r: &Rotation3<f64>) -> Matrix3<f64> {
+    let rf = r.matrix().transpose() * f;
+    (rf + rf.transpose()) * 0.5 - Matrix3::identity()
+}
+
+/// Energy `W = V (mu eps:eps + lambda/2 tr(eps)^2)`.
+pub fn energy(e: &ElementRest, f: &Matrix3<f64>, r: &Rotation3<f64>) -> f64 {
+    let eps = strain(f, r);
+    e.volume * (e.mu * eps.norm_squared() + 0.5 * e.lambda * eps.trace().powi(2))
+}
+
+/// Elastic forces `f_a = -V P g_a` with gradients `g` (possibly muscle-modified).
+#[inline]
+pub fn forces(e: &ElementRest, g: &[Vector3<f64>; 4], f: &Matrix3<f64>, r: &Rotation3<f64>, out: &mut [Vector3<f64>; 4]) {
+    let eps = strain(f, r);
+    let stress = eps * (2.0 * e.mu) + Matrix3::identity() * (e.lambda * eps.trace());
+    let p = r.matrix() * stress * e.volume;
+    for a in 0..4 {
+        out[a] = -(p * g[a]);
+    }
+}
+
+/// Warped stiffness blocks `K_ab` (row node `a`, column node `b`), shape `(4, 4)` of 3x3.
+#[inline]
+pub fn stiffness(e: &ElementRest, g: &[Vector3<f64>; 4], r: &Rotation3<f64>, out: &mut [[Matrix3<f64>; 4]; 4]) {
+    let h = [r * g[0], r * g[1], r * g[2], r * g[3]];
+    for a in 0..4 {
+        for b in a..4 {
+            let k = (h[a] * h[b].transpose() * e.lambda + h[b] * h[a].transpose() * e.mu + Matrix3::identity() * (e.mu * g[a].dot(&g[b]))) * e.volume;
+            out[a][b] = k;
+            out[b][a] = k.transpose();
+        }
+    }
+}
+
+/// Tangent blocks `K_ab = d^2 W / dx_a dx_b` (exact for the exact polar `R`), or with `project`
+/// the positive semi-definite projection of the rotational part (see the module doc).
+pub fn tangent(e: &ElementRest, g: &[Vector3<f64>; 4], f: &Matrix3<f64>, r: &Rotation3<f64>, project: bool, out: &mut [[Matrix3<f64>; 4]; 4]) {
+    stiffness(e, g, r, out);
+    let rt = r.matrix().transpose();
+    let s = rt * f;
+    let s = (s + s.transpose()) * 0.5;
+    let c = e.lambda * (s.trace() - 3.0) - 2.0 * e.mu;
+    let eig = nalgebra::SymmetricEigen::new(s);
+    let sig = eig.eigenvalues;
+    let mut bd = Vector3::zeros();
+    for i in 0..3 {
+        let denom = sig[(i + 1) % 3] + sig[(i + 2) % 3];
+        let mut b = if denom > 1e-9 { e.mu + c / denom } else { 0.0 };
+        if project {
+            b = b.max(0.0);
+        }
+        bd[i] = b;
+    }
+    let q = eig.eigenvectors;
+    let bm = q * Matrix3::from_diagonal(&bd) * q.transpose() * e.volume;
+    let cm: [Matrix3<f64>; 4] = std::array::from_fn(|a| g[a].cross_matrix() * rt);
+    for a in 0..4 {
+        let left = cm[a].transpose() * bm;
+        for b in a..4 {
+            let k = left * cm[b];
+            out[a][b] += k;
+            if b != a {
+                out[b][a] += k.transpose();
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_tet(rng: &mut ChaCha8Rng) -> [Vector3<f64>; 4] {
+        loop {
+            let x: [Vector3<f64>; 4] = std::array::from_fn(|_| Vector3::new(rng.random::<f64>(), rng.random::<f64>(), rng.random::<f64>()));
+            let det = (x[1] - x[0]).dot(&(x[2] - x[0]).cross(&(x[3] - x[0])));
+            if det > 0.05 {
+                return x;
+            }
+        }
+    }
+
+    fn perturb(rng: &mut ChaCha8Rng, x: &[Vector3<f64>; 4], s: f64) -> [Vector3<f64>; 4] {
+        let rot = Rotation3::from_euler_angles(rng.random::<f64>() * 3.0, rng.random::<f64>() * 3.0, rng.random::<f64>() * 3.0);
+        std::array::from_fn(|a| rot * x[a] + Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5) * s)
+    }
+
+    fn exact_energy(e: &ElementRest, x: &[Vector3<f64>; 4]) -> f64 {
+        let f = deformation_gradient(&e.g, x);
+        energy(e, &f, &rotation(&f, Rotation3::identity()))
+    }
+
+    #[test]
+    fn force_is_minus_energy_gradient() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..20 {
+            let rest = random_tet(&mut rng);
+            let e = ElementRest::new(&rest, 1000.0, 0.4).unwrap();
+            let x = perturb(&mut rng, &rest, 0.3);
+            let f = deformation_gradient(&e.g, &x);
+            if f.determinant() < 0.2 {
+                continue;
+            }
+            let r = rotation(&f, Rotation3::identity());
+            let mut out = [Vector3::zeros(); 4];
+            forces(&e, &e.g, &f, &r, &mut out);
+            let h = 1e-6;
+            let scale = out.iter().map(|v| v.norm()).fold(0.0, f64::max);
+            for a in 0..4 {
+                for c in 0..3 {
+                    let mut xp = x;
+                    xp[a][c] += h;
+                    let mut xm = x;
+                    xm[a][c] -= h;
+                    let fd = -(exact_energy(&e, &xp) - exact_energy(&e, &xm)) / (2.0 * h);
+                    assert!((fd - out[a][c]).abs() <= 1e-5 * scale, "node {a} comp {c}: fd {fd} vs {}", out[a][c]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn stiffness_is_minus_force_gradient_at_fixed_rotation() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for _ in 0..20 {
+            let rest = random_tet(&mut rng);
+            let e = ElementRest::new(&rest, 1000.0, 0.45).unwrap();
+            let x = perturb(&mut rng, &rest, 0.3);
+            let r = rotation(&deformation_gradient(&e.g, &x), Rotation3::identity());
+            let mut k = [[Matrix3::zeros(); 4]; 4];
+            stiffness(&e, &e.g, &r, &mut k);
+            let h = 1e-6;
+            let scale = k.iter().flatten().map(|m| m.norm()).fold(0.0, f64::max);
+            for b in 0..4 {
+                for c in 0..3 {
+                    let force_at = |s: f64| {
+                        let mut xx = x;
+                        xx[b][c] += s;
+                        let mut out = [Vector3::zeros(); 4];
+                        forces(&e, &e.g, &deformation_gradient(&e.g, &xx), &r, &mut out);
+                        out
+                    };
+                    let (fp, fm) = (force_at(h), force_at(-h));
+                    for a in 0..4 {
+                        for i in 0..3 {
+                            let fd = -(fp[a][i] - fm[a][i]) / (2.0 * h);
+                            assert!((fd - k[a][b][(i, c)]).abs() <= 1e-6 * scale, "K[{a}{b}]({i},{c}) fd {fd} vs {}", k[a][b][(i, c)]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn exact_tangent_is_minus_force_gradient() {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut tested = 0;
+        while tested < 20 {
+            let rest = random_tet(&mut rng);
+            let e = ElementRest::new(&rest, 1000.0, 0.45).unwrap();
+            let x = perturb(&mut rng, &rest, 0.25);
+            let f0 = deformation_gradient(&e.g, &x);
+            if f0.determinant() < 0.3 {
+                continue;
+            }
+            tested += 1;
+            let r = rotation(&f0, Rotation3::identity());
+            let mut k = [[Matrix3::zeros(); 4]; 4];
+            tangent(&e, &e.g, &f0, &r, false, &mut k);
+            let h = 1e-6;
+            let scale = k.iter().flatten().map(|m| m.norm()).fold(0.0, f64::max);
+            for b in 0..4 {
+                for c in 0..3 {
+                    let force_at = |s: f64| {
+                        let mut xx = x;
+                        xx[b][c] += s;
+                        let f = deformation_gradient(&e.g, &xx);
+                        let mut out = [Vector3::zeros(); 4];
+                        forces(&e, &e.g, &f, &rotation(&f, r), &mut out);
+                        out
+                    };
+                    let (fp, fm) = (force_at(h), force_at(-h));
+                    for a in 0..4 {
+                        for i in 0..3 {
+                            let fd = -(fp[a][i] - fm[a][i]) / (2.0 * h);
+                            assert!((fd - k[a][b][(i, c)]).abs() <= 1e-5 * scale, "K[{a}{b}]({i},{c}) fd {fd} vs {}", k[a][b][(i, c)]);
+                        }
+                    }
+                }
+            }
+            // The projection only removes negative curvature: v^T K_proj v >= v^T K v.
+            let mut kp = [[Matrix3::zeros(); 4]; 4];
+            tangent(&e, &e.g, &f0, &r, true, &mut kp);
+            let v: [Vector3<f64>; 4] = std::array::from_fn(|_| Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5));
+            let quad = |m: &[[Matrix3<f64>; 4]; 4]| -> f64 { (0..4).map(|a| (0..4).map(|b| v[a].dot(&(m[a][b] * v[b]))).sum::<f64>()).sum() };
+            assert!(quad(&kp) >= quad(&k) - 1e-9 * scale);
+            assert!(quad(&kp) >= -1e-9 * scale);
+        }
+    }
+
+    #[test]
+    fn rigid_motion_gives_zero_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..20 {
+            let rest = random_tet(&mut rng);
+            let e = ElementRest::new(&rest, 1000.0, 0.45).unwrap();
+            let x = perturb(&mut rng, &rest, 0.0);
+            let f = deformation_gradient(&e.g, &x);
+            let r = rotation(&f, Rotation3::identity());
+            let mut out = [Vector3::zeros(); 4];
+            forces(&e, &e.g, &f, &r, &mut out);
+            for v in out {
+                assert!(v.norm() < 1e-9 * 1000.0, "{v}");
+            }
+            assert!(energy(&e, &f, &r).abs() < 1e-18 * 1000.0);
+        }
+    }
+}

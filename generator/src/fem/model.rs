@@ -1,0 +1,209 @@
+//! The FEM model of one tet mesh, set up once: element rest data and materials, Dirichlet
+//! nodes (inside bone capsules or in the fixed top slab), muscle membership, the sparsity
+//! pattern of the free-free stiffness (upper triangle, CSC), each element's scatter positions
+//! and the symbolic Cholesky factorisation (AMD ordering).
+use crate::asset::Asset;
+use crate::config::Materials;
+use crate::fem::element::ElementRest;
+use crate::tetgen::TetMesh;
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky};
+use faer::sparse::linalg::cholesky::SymmetricOrdering;
+use faer::sparse::SymbolicSparseColMatRef;
+use faer::Side;
+use nalgebra::Vector3;
+
+/// Sentinel for "no entry" / "not free".
+pub const NONE: u32 = u32::MAX;
+
+/// Tissue region of an element.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Region {
+    NearBone,
+    Muscle(u16),
+    Fat,
+}
+
+/// Why the model could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelSetupError {
+    #[error("element {element} is degenerate or inverted in the rest shape")]
+    DegenerateElement { element: usize },
+    #[error("no node is fixed: the bones contain no mesh nodes")]
+    NothingFixed,
+    #[error("no free node: every node is inside a bone")]
+    NothingFree,
+    #[error("symbolic factorisation failed: {0}")]
+    Symbolic(String),
+}
+
+/// The mesh model. Node `n` has rest position `rest[n]`; the first `surface_count` nodes are the
+/// surface vertices.
+#[derive(Debug)]
+pub struct FemModel {
+    /// Rest positions, shape `(N,)`.
+    pub rest: Vec<Vector3<f64>>,
+    /// Elements, shape `(T,)`.
+    pub tets: Vec<[u32; 4]>,
+    /// Rest data, shape `(T,)`.
+    pub elements: Vec<ElementRest>,
+    /// Region, shape `(T,)`.
+    pub region: Vec<Region>,
+    /// Joint that moves node `n` rigidly, or `None` for a free node; shape `(N,)`.
+    pub fixed_joint: Vec<Option<u16>>,
+    /// Free index of node `n` (its unknowns are `3 f .. 3 f + 3`), or [`NONE`]; shape `(N,)`.
+    pub free_index: Vec<u32>,
+    /// Number of free nodes `F`.
+    pub free_count: usize,
+    /// Surface vertices `I` (the first nodes).
+    pub surface_count: usize,
+    /// CSC pattern of the upper triangle of `K_FF` (`3F x 3F`).
+    pub col_ptr: Vec<usize>,
+    pub row_idx: Vec<usize>,
+    /// Per element, per block `(a, b)` and entry `(i, j)`: position in the value array or
+    /// [`NONE`]; shape `(T, 16 * 9)`, index `(a * 4 + b) * 9 + i * 3 + j`.
+    pub scatter: Vec<[u32; 144]>,
+    /// Symbolic Cholesky factorisation of the pattern.
+    pub symbolic: SymbolicCholesky<usize>,
+}
+
+impl FemModel {
+    /// Sets the model up from a tet mesh of `asset`'s surface.
+    pub fn new(mesh: &TetMesh, asset: &Asset, mat: &Materials) -> Result<FemModel, ModelSetupError> {
+        let rest = mesh.nodes.clone();
+        let tets = mesh.tets.clone();
+        let n = rest.len();
+        // Dirichlet nodes.
+        let mut fixed_joint = vec![None; n];
+        for (i, p) in rest.iter().enumerate() {
+            if p.y >= asset.fixed_above {
+                fixed_joint[i] = Some(asset.root as u16);
+                continue;
+            }
+            for c in &asset.capsules {
+                if c.axis_distance(p) <= c.radius * (1.0 + 1e-9) {
+                    fixed_joint[i] = Some(c.joint as u16);
+                    break;
+                }
+            }
+        }
+        // Only nodes used by some element count.
+        let mut used = vec![false; n];
+        for t in &tets {
+            for &v in t {
+                used[v as usize] = true;
+            }
+        }
+        let mut free_index = vec![NONE; n];
+        let mut free_count = 0usize;
+        for i in 0..n {
+            if fixed_joint[i].is_none() && used[i] {
+                free_index[i] = free_count as u32;
+                free_count += 1;
+            }
+        }
+        if fixed_joint.iter().all(|f| f.is_none()) {
+            return Err(ModelSetupError::NothingFixed);
+        }
+        if free_count == 0 {
+            return Err(ModelSetupError::NothingFree);
+        }
+        // Regions and rest data.
+        let mut elements = Vec::with_capacity(tets.len());
+        let mut region = Vec::with_capacity(tets.len());
+        for (e, t) in tets.iter().enumerate() {
+            let x = t.map(|v| rest[v as usize]);
+            let c = (x[0] + x[1] + x[2] + x[3]) / 4.0;
+            let near = asset.capsules.iter().any(|cap| cap.axis_distance(&c) <= cap.radius + mat.near_bone_distance);
+            let muscle = asset.muscles.iter().position(|m| m.contains(&c));
+            let (reg, m) = match (muscle, near) {
+                (_, true) => (Region::NearBone, mat.near_bone),
+                (Some(k), false) => (Region::Muscle(k as u16), mat.muscle),
+                (None, false) => (Region::Fat, mat.fat),
+            };
+            let rest_e = ElementRest::new(&x, m.young, m.poisson).ok_or(ModelSetupError::DegenerateElement { element: e })?;
+            elements.push(rest_e);
+            region.push(reg);
+        }
+        // Pattern: upper-triangle entries (row <= col) of the free-free blocks.
+        let dof = 3 * free_count;
+        let mut cols: Vec<Vec<usize>> = vec![Vec::new(); dof];
+        for t in &tets {
+            for &a in t {
+                for &b in t {
+                    let (fa, fb) = (free_index[a as usize], free_index[b as usize]);
+                    if fa == NONE || fb == NONE || fa > fb {
+                        continue;
+                    }
+                    for i in 0..3 {
+                        for j in 0..3 {
+                            let (r, c) = (3 * fa as usize + i, 3 * fb as usize + j);
+                            if r <= c {
+                                cols[c].push(r);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let mut col_ptr = Vec::with_capacity(dof + 1);
+        let mut row_idx = Vec::new();
+        col_ptr.push(0);
+        for c in cols.iter_mut() {
+            c.sort_unstable();
+            c.dedup();
+            row_idx.extend_from_slice(c);
+            col_ptr.push(row_idx.len());
+        }
+        let pos = |r: usize, c: usize| -> u32 {
+            let s = &row_idx[col_ptr[c]..col_ptr[c + 1]];
+            (col_ptr[c] + s.binary_search(&r).expect("entry is in the pattern")) as u32
+        };
+        let mut scatter = Vec::with_capacity(tets.len());
+        for t in &tets {
+            let mut s = [NONE; 144];
+            for a in 0..4 {
+                for b in 0..4 {
+                    let (fa, fb) = (free_index[t[a] as usize], free_index[t[b] as usize]);
+                    if fa == NONE || fb == NONE || fa > fb {
+                        continue;
+                    }
+                    for i in 0..3 {
+                        for j in 0..3 {
+                            let (r, c) = (3 * fa as usize + i, 3 * fb as usize + j);
+                            if r <= c {
+                                s[(a * 4 + b) * 9 + i * 3 + j] = pos(r, c);
+                            }
+                        }
+                    }
+                }
+            }
+            scatter.push(s);
+        }
+        let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &col_ptr, None, &row_idx);
+        let symbolic = factorize_symbolic_cholesky(sym, Side::Upper, SymmetricOrdering::Amd, Default::default())
+            .map_err(|e| ModelSetupError::Symbolic(format!("{e:?}")))?;
+        Ok(FemModel {
+            rest,
+            tets,
+            elements,
+            region,
+            fixed_joint,
+            free_index,
+            free_count,
+            surface_count: asset.surface.vertex_count(),
+            col_ptr,
+            row_idx,
+            scatter,
+            symbolic,
+        })
+    }
+
+    /// Number of nodes `N`.
+    pub fn node_count(&self) -> usize {
+        self.rest.len()
+    }
+    /// Non-zeros of the upper triangle of `K_FF`.
+    pub fn nnz(&self) -> usize {
+        self.row_idx.len()
+    }
+}

@@ -1,0 +1,246 @@
+//! Quasi-static equilibrium of one pose: the warped-stiffness fixed point.
+//!
+//! Nodes inside bones are set to `S_j X` (Dirichlet); on the free nodes `F` we seek
+//! `f_F(x) = 0`, where `f` sums the element forces of [`crate::fem::element`]. Each iteration
+//! takes the rotations `R_e` of the current `F_e`, assembles `K'_FF = sum_e R_e K_e R_e^T`
+//! (values only, into the fixed pattern; no allocation), factors it numerically (the symbolic
+//! factorisation is the model's) and steps `x_F += K'_FF^-1 f_F`. At a fixed point `f_F = 0`
+//! exactly, so the stopping test is on the true residual:
+//!
+//! `|f_F(x)| <= tolerance * |f_ref|`, with `f_ref` the force on the free nodes when the bones are
+//! posed and the flesh is left in its bind shape (a scale of this pose's forces). A pose with
+//! `f_ref = 0` (the bind pose) is the bind shape, exactly, with 0 iterations.
+//!
+//! With `newton`, the matrix is the projected exact tangent of [`crate::fem::element::tangent`]
+//! instead (a Newton step); measured on the DragonLeg's grid path it took about as many
+//! iterations (5.8 vs 4.9 per pose) at a higher cost per iteration, so the default is off.
+//!
+//! The workspace carries the previous pose's positions and rotations: consecutive poses along a
+//! path warm-start from each other.
+use crate::fem::element::{deformation_gradient, forces, rotation, stiffness, tangent};
+use crate::fem::model::{FemModel, Region, NONE};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Conj, MatMut, Par, Side};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Vector3};
+use rig::ExampleStatus;
+
+/// Per-worker scratch and warm-start state for one [`FemModel`].
+pub struct Workspace {
+    /// Current node positions, shape `(N,)`.
+    pub x: Vec<Vector3<f64>>,
+    /// Element rotations (warm start), shape `(T,)`.
+    rot: Vec<Rotation3<f64>>,
+    /// Muscle-modified gradients `g'`, shape `(T,)`.
+    gm: Vec<[Vector3<f64>; 4]>,
+    force: Vec<Vector3<f64>>,
+    values: Vec<f64>,
+    lvals: Vec<f64>,
+    rhs: Vec<f64>,
+    mem: MemBuffer,
+}
+
+impl std::fmt::Debug for Workspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Workspace").field("nodes", &self.x.len()).finish_non_exhaustive()
+    }
+}
+
+impl Workspace {
+    /// A workspace at the bind shape.
+    pub fn new(model: &FemModel) -> Workspace {
+        let par = Par::Seq;
+        let req = StackReq::any_of(&[
+            model.symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+            model.symbolic.solve_in_place_scratch::<f64>(1, par),
+        ]);
+        Workspace {
+            x: model.rest.clone(),
+            rot: vec![Rotation3::identity(); model.tets.len()],
+            gm: model.elements.iter().map(|e| e.g).collect(),
+            force: vec![Vector3::zeros(); model.rest.len()],
+            values: vec![0.0; model.nnz()],
+            lvals: vec![0.0; model.symbolic.len_val()],
+            rhs: vec![0.0; 3 * model.free_count],
+            mem: MemBuffer::new(req),
+        }
+    }
+
+    /// Back to the bind shape (a cold start).
+    pub fn reset(&mut self, model: &FemModel) {
+        self.x.copy_from_slice(&model.rest);
+        self.rot.fill(Rotation3::identity());
+    }
+}
+
+/// Solver settings of one solve.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SolveSettings {
+    pub tolerance: f64,
+    pub max_iterations: u32,
+    /// Newton with the projected exact tangent instead of the warped stiffness.
+    pub newton: bool,
+}
+
+fn tet_x(x: &[Vector3<f64>], t: &[u32; 4]) -> [Vector3<f64>; 4] {
+    [x[t[0] as usize], x[t[1] as usize], x[t[2] as usize], x[t[3] as usize]]
+}
+
+/// Elastic forces at `x` with fresh rotations (warm-started from `rot`, updated); returns the
+/// norm over the free nodes.
+fn force_pass(model: &FemModel, x: &[Vector3<f64>], gm: &[[Vector3<f64>; 4]], rot: &mut [Rotation3<f64>], force: &mut [Vector3<f64>]) -> f64 {
+    force.fill(Vector3::zeros());
+    let mut fe = [Vector3::zeros(); 4];
+    for (e, t) in model.tets.iter().enumerate() {
+        let xe = tet_x(x, t);
+        let f = deformation_gradient(&gm[e], &xe);
+        let r = rotation(&f, rot[e]);
+        rot[e] = r;
+        forces(&model.elements[e], &gm[e], &f, &r, &mut fe);
+        for a in 0..4 {
+            force[t[a] as usize] += fe[a];
+        }
+    }
+    let mut s = 0.0;
+    for (n, f) in force.iter().enumerate() {
+        if model.free_index[n] != NONE {
+            s += f.norm_squared();
+        }
+    }
+    s.sqrt()
+}
+
+/// Solves pose `bones` (`S_j`, shape `(J,)`) with muscle rest-shape inverses `a_inv` (shape
+/// `(M,)`, identity for a relaxed muscle). `ws.x` holds the warm start on entry and the
+/// equilibrium on exit. Allocates nothing.
+pub fn solve_pose(model: &FemModel, ws: &mut Workspace, bones: &[Isometry3<f64>], a_inv: &[Matrix3<f64>], settings: SolveSettings) -> ExampleStatus {
+    // Dirichlet nodes and muscle gradients.
+    for (n, fj) in model.fixed_joint.iter().enumerate() {
+        if let Some(j) = fj {
+            ws.x[n] = (bones[*j as usize] * Point3::from(model.rest[n])).coords;
+        }
+    }
+    for (e, reg) in model.region.iter().enumerate() {
+        let g = &model.elements[e].g;
+        ws.gm[e] = match reg {
+            Region::Muscle(k) => {
+                let a = &a_inv[*k as usize];
+                [a * g[0], a * g[1], a * g[2], a * g[3]]
+            }
+            _ => *g,
+        };
+    }
+    // Reference force: bones posed, flesh in the bind shape.
+    let f_ref = {
+        let mut s = 0.0;
+        let mut fe = [Vector3::zeros(); 4];
+        ws.force.fill(Vector3::zeros());
+        for (e, t) in model.tets.iter().enumerate() {
+            let xe: [Vector3<f64>; 4] = std::array::from_fn(|a| {
+                let n = t[a] as usize;
+                if model.free_index[n] == NONE {
+                    ws.x[n]
+                } else {
+                    model.rest[n]
+                }
+            });
+            let f = deformation_gradient(&ws.gm[e], &xe);
+            let r = rotation(&f, ws.rot[e]);
+            forces(&model.elements[e], &ws.gm[e], &f, &r, &mut fe);
+            for a in 0..4 {
+                ws.force[t[a] as usize] += fe[a];
+            }
+        }
+        for (n, f) in ws.force.iter().enumerate() {
+            if model.free_index[n] != NONE {
+                s += f.norm_squared();
+            }
+        }
+        s.sqrt()
+    };
+    if f_ref == 0.0 {
+        for n in 0..model.rest.len() {
+            if model.free_index[n] != NONE {
+                ws.x[n] = model.rest[n];
+            }
+        }
+        ws.rot.fill(Rotation3::identity());
+        return ExampleStatus { converged: true, residual: 0.0, iterations: 0, inverted: count_inverted(model, &ws.x) };
+    }
+    let dof = 3 * model.free_count;
+    let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &model.col_ptr, None, &model.row_idx);
+    let mut iterations = 0u32;
+    let mut k = [[Matrix3::zeros(); 4]; 4];
+    let (residual, converged) = loop {
+        let res = force_pass(model, &ws.x, &ws.gm, &mut ws.rot, &mut ws.force) / f_ref;
+        if !res.is_finite() {
+            break (res, false);
+        }
+        if res <= settings.tolerance {
+            break (res, true);
+        }
+        if iterations >= settings.max_iterations {
+            break (res, false);
+        }
+        // Assemble K'_FF.
+        ws.values.fill(0.0);
+        for (e, t) in model.tets.iter().enumerate() {
+            if settings.newton {
+                let f = deformation_gradient(&ws.gm[e], &tet_x(&ws.x, t));
+                tangent(&model.elements[e], &ws.gm[e], &f, &ws.rot[e], true, &mut k);
+            } else {
+                stiffness(&model.elements[e], &ws.gm[e], &ws.rot[e], &mut k);
+            }
+            let sc = &model.scatter[e];
+            for a in 0..4 {
+                for b in 0..4 {
+                    let base = (a * 4 + b) * 9;
+                    for i in 0..3 {
+                        for j in 0..3 {
+                            let p = sc[base + i * 3 + j];
+                            if p != NONE {
+                                ws.values[p as usize] += k[a][b][(i, j)];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for (n, f) in ws.force.iter().enumerate() {
+            let fi = model.free_index[n];
+            if fi != NONE {
+                let o = 3 * fi as usize;
+                ws.rhs[o] = f.x;
+                ws.rhs[o + 1] = f.y;
+                ws.rhs[o + 2] = f.z;
+            }
+        }
+        let a = SparseColMatRef::new(sym, &ws.values);
+        let stack = MemStack::new(&mut ws.mem);
+        let llt = match model.symbolic.factorize_numeric_llt(&mut ws.lvals, a, Side::Upper, LltRegularization::default(), Par::Seq, stack, Default::default()) {
+            Ok(l) => l,
+            Err(_) => break (res, false),
+        };
+        let stack = MemStack::new(&mut ws.mem);
+        llt.solve_in_place_with_conj(Conj::No, MatMut::from_column_major_slice_mut(&mut ws.rhs, dof, 1), Par::Seq, stack);
+        for (n, fi) in model.free_index.iter().enumerate() {
+            if *fi != NONE {
+                let o = 3 * *fi as usize;
+                ws.x[n] += Vector3::new(ws.rhs[o], ws.rhs[o + 1], ws.rhs[o + 2]);
+            }
+        }
+        iterations += 1;
+    };
+    ExampleStatus { converged, residual, iterations, inverted: count_inverted(model, &ws.x) }
+}
+
+/// Elements with `det F <= 0` at `x`.
+pub fn count_inverted(model: &FemModel, x: &[Vector3<f64>]) -> u32 {
+    model
+        .tets
+        .iter()
+        .enumerate()
+        .filter(|(e, t)| deformation_gradient(&model.elements[*e].g, &tet_x(x, t)).determinant() <= 0.0)
+        .count() as u32
+}

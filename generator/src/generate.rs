@@ -1,0 +1,337 @@
+//! Top level: configuration -> [`rig::Dataset`].
+//!
+//! 1. Build the asset (surface, skeleton, capsules, muscles) and mesh it with TetGen, seeding
+//!    interior points along the bones so every capsule holds nodes.
+//! 2. Set the FEM model up once (materials, Dirichlet nodes, pattern, symbolic factorisation).
+//! 3. Plan the poses: training poses (grid or Latin hypercube), validation and test poses off
+//!    the grid by their own seed; each set is walked along a path (serpentine for the grid,
+//!    nearest-neighbour otherwise) cut into fixed chunks.
+//! 4. Solve the chunks in parallel (rayon, results in order). Inside a chunk each pose
+//!    warm-starts from the previous one; a DOF step above `max_step` is split into sub-steps
+//!    (continuation), and the first pose of a chunk continues from the bind pose. The chunking
+//!    does not depend on the thread count, so neither does the output.
+use crate::asset::{build_asset, Asset, AssetError};
+use crate::config::GeneratorConfig;
+use crate::fem::model::{FemModel, ModelSetupError};
+use crate::fem::solve::{solve_pose, SolveSettings, Workspace};
+use crate::muscles::rest_shape_inverses;
+use crate::sampling;
+use crate::tetgen::{tetrahedralize, TetError, TetMesh};
+use nalgebra::{Isometry3, Matrix3, Vector3};
+use rayon::prelude::*;
+use rig::{Dataset, ExampleStatus, Provenance, Role};
+
+/// Why generation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    #[error(transparent)]
+    Asset(#[from] AssetError),
+    #[error("meshing the limb: {0}")]
+    Tet(#[from] TetError),
+    #[error("FEM set-up: {0}")]
+    Model(#[from] ModelSetupError),
+    #[error("config field {field}: {reason}")]
+    Config { field: String, reason: String },
+}
+
+/// The meshed, set-up limb: everything that is built once per mesh.
+#[derive(Debug)]
+pub struct Prepared {
+    pub asset: Asset,
+    pub tets: TetMesh,
+    pub model: FemModel,
+}
+
+/// Interior points along each capsule's axis (and a small ring around it), `spacing` apart.
+pub fn bone_points(asset: &Asset, spacing: f64) -> Vec<Vector3<f64>> {
+    let mut pts = Vec::new();
+    for c in &asset.capsules {
+        let axis = c.b - c.a;
+        let len = axis.norm();
+        let steps = ((len / spacing).ceil() as usize).max(1);
+        let dir = if len > 0.0 { axis / len } else { Vector3::y() };
+        let mut u = Vector3::x() - dir * dir.x;
+        if u.norm() < 1e-6 {
+            u = Vector3::z() - dir * dir.z;
+        }
+        let u = u.normalize();
+        let v = dir.cross(&u);
+        for s in 0..=steps {
+            let p = c.a + axis * (s as f64 / steps as f64);
+            pts.push(p);
+            if s % 2 == 0 {
+                for k in 0..3 {
+                    let phi = std::f64::consts::TAU * (k as f64 + 0.5 * (s / 2 % 2) as f64) / 3.0;
+                    pts.push(p + (u * phi.cos() + v * phi.sin()) * (0.6 * c.radius));
+                }
+            }
+            if len == 0.0 {
+                break;
+            }
+        }
+    }
+    pts
+}
+
+/// Builds, meshes and sets up the limb of `cfg`.
+pub fn prepare(cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
+    let asset = build_asset(cfg)?;
+    prepare_asset(asset, cfg)
+}
+
+/// Meshes and sets up a given asset (a procedural one or a user's mesh).
+pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
+    if !(cfg.meshing.bone_point_spacing > 0.0) {
+        return Err(GenerateError::Config { field: "meshing.bone_point_spacing".into(), reason: "must be positive".into() });
+    }
+    let interior = bone_points(&asset, cfg.meshing.bone_point_spacing);
+    let tets = tetrahedralize(&asset.surface.positions, &asset.surface.triangles, &interior, &cfg.meshing.switches)?;
+    let model = FemModel::new(&tets, &asset, &cfg.materials)?;
+    Ok(Prepared { asset, tets, model })
+}
+
+/// The poses to solve: `(K, D)` radians, roles, and the chunks (lists of pose indices in solve
+/// order).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    pub poses: Vec<f64>,
+    pub roles: Vec<Role>,
+    pub chunks: Vec<Vec<usize>>,
+}
+
+/// Plans the poses of `cfg` for `skeleton`; `lhs_poses` overrides the sampling with a Latin
+/// hypercube of that many training poses.
+pub fn plan(cfg: &GeneratorConfig, skeleton: &rig::Skeleton, lhs_poses: Option<usize>) -> Result<Plan, GenerateError> {
+    let s = &cfg.sampling;
+    let cerr = |field: &str, reason: &str| GenerateError::Config { field: field.into(), reason: reason.into() };
+    if s.chunk == 0 {
+        return Err(cerr("sampling.chunk", "must be >= 1"));
+    }
+    if !(0.0..=1.0).contains(&s.validation_fraction) || !(0.0..=1.0).contains(&s.test_fraction) {
+        return Err(cerr("sampling.validation_fraction", "fractions must be in 0..1"));
+    }
+    let limits: Vec<(f64, f64)> = skeleton.dofs.iter().map(|d| (d.lower, d.upper)).collect();
+    let counts: Vec<usize> = cfg.dofs.iter().map(|d| d.samples.max(1)).collect();
+    let grid_vals: Vec<Vec<f64>> = limits.iter().zip(&counts).map(|(&(lo, hi), &n)| sampling::grid_values(lo, hi, n)).collect();
+    let mode = if lhs_poses.is_some() { "lhs" } else { s.mode.as_str() };
+    let (train, train_path) = match mode {
+        "grid" => sampling::grid(&limits, &counts),
+        "lhs" => {
+            let n = lhs_poses.unwrap_or(s.poses);
+            if n == 0 {
+                return Err(cerr("sampling.poses", "must be >= 1"));
+            }
+            let p = sampling::latin_hypercube(&limits, n, s.seed);
+            let path = sampling::greedy_path(&p, &limits);
+            (p, path)
+        }
+        _ => return Err(cerr("sampling.mode", "must be \"grid\" or \"lhs\"")),
+    };
+    let d = limits.len();
+    let k_train = train.len() / d.max(1);
+    let n_val = (s.validation_fraction * k_train as f64).round() as usize;
+    let n_test = (s.test_fraction * k_train as f64).round() as usize;
+    let (val, test) = sampling::holdout(&limits, &grid_vals, n_val, n_test, s.holdout_seed);
+    let mut poses = train;
+    poses.extend_from_slice(&val);
+    poses.extend_from_slice(&test);
+    let mut roles = vec![Role::Train; k_train];
+    roles.extend(std::iter::repeat_n(Role::Validation, n_val));
+    roles.extend(std::iter::repeat_n(Role::Test, n_test));
+    let mut chunks = Vec::new();
+    let mut push_path = |path: Vec<usize>, offset: usize| {
+        for c in path.chunks(s.chunk) {
+            chunks.push(c.iter().map(|&k| k + offset).collect());
+        }
+    };
+    push_path(train_path, 0);
+    push_path(sampling::greedy_path(&val, &limits), k_train);
+    push_path(sampling::greedy_path(&test, &limits), k_train + n_val);
+    Ok(Plan { poses, roles, chunks })
+}
+
+/// Result of one pose: its surface offsets `(I, 3)` and status.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseResult {
+    pub pose: usize,
+    pub offsets: Vec<f32>,
+    pub status: ExampleStatus,
+}
+
+struct PoseSolver<'a> {
+    prep: &'a Prepared,
+    cfg: &'a GeneratorConfig,
+    rest_inv: Vec<Isometry3<f64>>,
+    bones: Vec<Isometry3<f64>>,
+    a_inv: Vec<Matrix3<f64>>,
+    ws: Workspace,
+    theta: Vec<f64>,
+    sub: Vec<f64>,
+    /// The solution before the current one and the DOF step between them (for extrapolation).
+    x_old: Vec<Vector3<f64>>,
+    dtheta_old: Vec<f64>,
+    has_old: bool,
+}
+
+impl<'a> PoseSolver<'a> {
+    fn new(prep: &'a Prepared, cfg: &'a GeneratorConfig) -> Self {
+        let sk = &prep.asset.skeleton;
+        PoseSolver {
+            prep,
+            cfg,
+            rest_inv: sk.rest_world_transforms().iter().map(|t| t.inverse()).collect(),
+            bones: vec![Isometry3::identity(); sk.joint_count()],
+            a_inv: vec![Matrix3::identity(); prep.asset.muscles.len()],
+            ws: Workspace::new(&prep.model),
+            theta: vec![0.0; sk.dof_count()],
+            sub: vec![0.0; sk.dof_count()],
+            x_old: prep.model.rest.clone(),
+            dtheta_old: vec![0.0; sk.dof_count()],
+            has_old: false,
+        }
+    }
+
+    fn solve_at(&mut self, pose: &[f64], tolerance: f64) -> ExampleStatus {
+        let sk = &self.prep.asset.skeleton;
+        sk.skinning_transforms(pose, &self.rest_inv, &mut self.bones).expect("pose length checked by the plan");
+        rest_shape_inverses(&self.prep.asset.muscles, &self.bones, &self.cfg.materials, &mut self.a_inv);
+        let settings = SolveSettings { tolerance, max_iterations: self.cfg.solver.max_iterations, newton: self.cfg.solver.newton };
+        solve_pose(&self.prep.model, &mut self.ws, &self.bones, &self.a_inv, settings)
+    }
+
+    /// From the current state (`theta`) to `target`, in sub-steps no larger than `max_step`.
+    fn walk_to(&mut self, target: &[f64], max_step: f64) -> ExampleStatus {
+        let span = self.theta.iter().zip(target).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let steps = ((span / max_step - 1e-9).ceil() as usize).max(1);
+        let tol = self.cfg.solver.tolerance;
+        let mut sub_iterations = 0;
+        let start = self.theta.clone();
+        for s in 1..steps {
+            let t = s as f64 / steps as f64;
+            let mut sub = std::mem::take(&mut self.sub);
+            for c in 0..sub.len() {
+                sub[c] = start[c] + (target[c] - start[c]) * t;
+            }
+            let st = self.solve_at(&sub, (tol * 100.0).min(1e-2));
+            self.sub = sub;
+            sub_iterations += st.iterations;
+            if !st.residual.is_finite() {
+                break;
+            }
+        }
+        // Warm start: extrapolate along the previous step when this one continues it.
+        let model = &self.prep.model;
+        let mut alpha = 0.0;
+        if steps == 1 && self.has_old {
+            let (mut dot, mut nn) = (0.0, 0.0);
+            for c in 0..target.len() {
+                dot += (target[c] - self.theta[c]) * self.dtheta_old[c];
+                nn += self.dtheta_old[c] * self.dtheta_old[c];
+            }
+            if nn > 0.0 {
+                alpha = (dot / nn).clamp(0.0, 1.0);
+            }
+        }
+        for n in 0..model.rest.len() {
+            let cur = self.ws.x[n];
+            if alpha > 0.0 && model.free_index[n] != crate::fem::model::NONE {
+                self.ws.x[n] += (cur - self.x_old[n]) * alpha;
+            }
+            self.x_old[n] = cur;
+        }
+        for c in 0..target.len() {
+            self.dtheta_old[c] = target[c] - self.theta[c];
+        }
+        self.has_old = steps == 1;
+        let mut st = self.solve_at(target, tol);
+        st.iterations += sub_iterations;
+        self.theta.copy_from_slice(target);
+        st
+    }
+
+    fn reset(&mut self) {
+        self.ws.reset(&self.prep.model);
+        self.theta.fill(0.0);
+        self.has_old = false;
+    }
+
+    fn offsets(&self) -> Vec<f32> {
+        let n = self.prep.model.surface_count;
+        let mut out = Vec::with_capacity(3 * n);
+        for i in 0..n {
+            let d = self.ws.x[i] - self.prep.model.rest[i];
+            out.extend_from_slice(&[d.x as f32, d.y as f32, d.z as f32]);
+        }
+        out
+    }
+}
+
+/// Solves one chunk (pose indices in solve order) from the bind pose. Deterministic.
+pub fn solve_chunk(prep: &Prepared, cfg: &GeneratorConfig, poses: &[f64], chunk: &[usize], progress: &(dyn Fn(u64) + Sync)) -> Vec<PoseResult> {
+    let d = prep.asset.skeleton.dof_count();
+    let max_step = cfg.solver.max_step.to_radians().max(1e-3);
+    let mut solver = PoseSolver::new(prep, cfg);
+    let mut out = Vec::with_capacity(chunk.len());
+    for &k in chunk {
+        let target = &poses[k * d..(k + 1) * d];
+        let mut st = solver.walk_to(target, max_step);
+        if !st.converged {
+            // Retry from the bind pose in finer steps.
+            let spent = st.iterations;
+            solver.reset();
+            let st2 = solver.walk_to(target, max_step / 3.0);
+            st = ExampleStatus { iterations: st2.iterations + spent, ..st2 };
+            if !st.residual.is_finite() {
+                let offsets = vec![0.0; 3 * prep.model.surface_count];
+                solver.reset();
+                out.push(PoseResult { pose: k, offsets, status: st });
+                progress(1);
+                continue;
+            }
+        }
+        out.push(PoseResult { pose: k, offsets: solver.offsets(), status: st });
+        progress(1);
+    }
+    out
+}
+
+/// Generates the dataset of `cfg` on the current rayon pool. `lhs_poses` overrides the sampling
+/// with a Latin hypercube of that many training poses. `progress(n)` is called as `n` more poses
+/// finish (from worker threads).
+pub fn generate(cfg: &GeneratorConfig, lhs_poses: Option<usize>, progress: &(dyn Fn(u64) + Sync)) -> Result<Dataset, GenerateError> {
+    let prep = prepare(cfg)?;
+    generate_prepared(&prep, cfg, lhs_poses, progress)
+}
+
+/// [`generate`] for an already prepared limb.
+pub fn generate_prepared(prep: &Prepared, cfg: &GeneratorConfig, lhs_poses: Option<usize>, progress: &(dyn Fn(u64) + Sync)) -> Result<Dataset, GenerateError> {
+    let plan = plan(cfg, &prep.asset.skeleton, lhs_poses)?;
+    let results: Vec<Vec<PoseResult>> = plan.chunks.par_iter().map(|c| solve_chunk(prep, cfg, &plan.poses, c, progress)).collect();
+    assemble(prep, cfg, plan, results)
+}
+
+/// The total number of poses `plan` would solve (for a progress bar).
+pub fn pose_count(cfg: &GeneratorConfig, skeleton: &rig::Skeleton, lhs_poses: Option<usize>) -> Result<usize, GenerateError> {
+    Ok(plan(cfg, skeleton, lhs_poses)?.roles.len())
+}
+
+fn assemble(prep: &Prepared, cfg: &GeneratorConfig, plan: Plan, results: Vec<Vec<PoseResult>>) -> Result<Dataset, GenerateError> {
+    let k = plan.roles.len();
+    let n = 3 * prep.model.surface_count;
+    let mut offsets = vec![0.0f32; k * n];
+    let mut status = vec![ExampleStatus::default(); k];
+    for r in results.into_iter().flatten() {
+        offsets[r.pose * n..(r.pose + 1) * n].copy_from_slice(&r.offsets);
+        status[r.pose] = r.status;
+    }
+    let generator = serde_json::to_value(cfg).unwrap_or(serde_json::Value::Null);
+    Ok(Dataset {
+        bind: prep.asset.surface.clone(),
+        skeleton: prep.asset.skeleton.clone(),
+        poses: plan.poses,
+        offsets,
+        roles: plan.roles,
+        status,
+        provenance: Provenance { generator, seed: cfg.sampling.seed, tool_version: rig::TOOL_VERSION.to_string() },
+    })
+}
