@@ -201,6 +201,14 @@ fn bad_key_exits_2_naming_the_dotted_key() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("generator.sampling.seeed: unknown key"), "{err}");
     assert!(err.contains("bad.toml:3"), "{err}");
+
+    // A value the stage would refuse is refused before any stage runs.
+    std::fs::write(&m, "[fitter]\ntolerance = -1.0\n").unwrap();
+    let out = run(&["run", m.to_str().unwrap(), "--out", t.path().join("o").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("fitter: invalid configuration: tolerance"), "{err}");
+    assert!(!t.path().join("o").exists(), "nothing ran");
 }
 
 #[test]

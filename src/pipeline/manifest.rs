@@ -40,7 +40,7 @@ pub enum ManifestError {
     #[error("{path}:{line}: {message}")]
     Syntax { path: PathBuf, line: usize, message: String },
     /// TOML, but a key is unknown or a value has the wrong type or range.
-    #[error("{path}:{line}: {key}: {message}")]
+    #[error("{path}{}: {key}: {message}", if *line > 0 { format!(":{line}") } else { String::new() })]
     Key { path: PathBuf, line: usize, key: String, message: String },
 }
 
@@ -49,7 +49,9 @@ impl Manifest {
     pub fn load(path: &Path) -> Result<Manifest, ManifestError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ManifestError::Io { path: path.into(), source })?;
-        Manifest::parse(&text, path)
+        let m = Manifest::parse(&text, path)?;
+        m.validate(path)?;
+        Ok(m)
     }
 
     /// Parses manifest text; `path` only names the file in errors. Each table is laid over the
@@ -70,6 +72,28 @@ impl Manifest {
                 }
             }
         })
+    }
+
+    /// Checks the values the stages would refuse (before any stage runs, so that a bad
+    /// `[fitter]` value is not found after a long generation).
+    pub fn validate(&self, path: &Path) -> Result<(), ManifestError> {
+        let bad = |key: &str, message: String| ManifestError::Key {
+            path: path.into(),
+            line: 0,
+            key: key.into(),
+            message,
+        };
+        self.fitter.validate().map_err(|e| bad("fitter", e.to_string()))?;
+        self.controller.validate().map_err(|e| bad("controller", e.to_string()))?;
+        generator::tetgen::validate_switches(&self.generator.meshing.switches)
+            .map_err(|e| bad("generator.meshing.switches", e.to_string()))?;
+        if self.study.examples.is_empty() || self.study.examples.contains(&0) {
+            return Err(bad("study.examples", "expected a non-empty list of integers >= 1".into()));
+        }
+        if self.study.helpers.is_empty() {
+            return Err(bad("study.helpers", "expected a non-empty list of integers >= 0".into()));
+        }
+        Ok(())
     }
 
     /// The manifest as JSON (every key, defaults filled in): what `run.json` records and what the
