@@ -42,9 +42,10 @@ impl WeightConfig {
 pub struct FitConfig {
     /// `H`: helper bones to insert. Default 4.
     pub helpers: usize,
-    /// Cap on the alternations (transforms, then weights) after each insertion and in the
-    /// final stage. Default 20.
+    /// Cap on the alternations (transforms, then weights) after the last insertion. Default 20.
     pub iterations: usize,
+    /// Cap on the alternations after each earlier insertion. Default 5.
+    pub insert_iterations: usize,
     /// A stage stops when the relative RMSE improvement of an iteration falls below this.
     /// Default 1e-3.
     pub tolerance: f64,
@@ -53,6 +54,10 @@ pub struct FitConfig {
     /// Seed-region size for meshes without triangles: the worst vertex and its nearest
     /// neighbours (with triangles the 1-ring is used). Default 6.
     pub seed_neighbours: usize,
+    /// A vertex considers helper `h` only within this many 1-ring steps (nearest-neighbour
+    /// steps without triangles) of the vertices `h` already influences or of its seed region;
+    /// the reach is renewed every iteration, so a helper's influence can spread. Default 2.
+    pub helper_reach: usize,
     /// After each alternation, try a step `beta` times as long along the transforms' update
     /// (weights re-solved, kept only if the error falls; `beta` doubles on success up to 64 and
     /// halves on failure down to 1.5). Default true.
@@ -66,9 +71,11 @@ impl Default for FitConfig {
         FitConfig {
             helpers: 4,
             iterations: 20,
+            insert_iterations: 5,
             tolerance: 1e-3,
             transform_sweeps: 5,
             seed_neighbours: 6,
+            helper_reach: 2,
             extrapolate: true,
             weights: WeightConfig::default(),
         }
@@ -101,10 +108,13 @@ pub struct DecomposeConfig {
     pub iterations: usize,
     /// Stop when the relative RMSE improvement of an iteration falls below this. Default 1e-5.
     pub tolerance: f64,
-    /// Gauss-Seidel sweeps over the bones per transform update. Default 5.
+    /// Gauss-Seidel sweeps over the bones per transform update. Default 2.
     pub transform_sweeps: usize,
-    /// Iterations of the rigid k-means initialisation per split. Default 8.
+    /// Iterations of the rigid k-means initialisation. Default 8.
     pub init_iterations: usize,
+    /// Extrapolated steps along the transforms' update, as [`FitConfig::extrapolate`]. With
+    /// every bone free plain alternation does as well per second. Default false.
+    pub extrapolate: bool,
     /// The weight solve.
     pub weights: WeightConfig,
 }
@@ -115,8 +125,9 @@ impl Default for DecomposeConfig {
             bones: 10,
             iterations: 30,
             tolerance: 1e-5,
-            transform_sweeps: 5,
+            transform_sweeps: 2,
             init_iterations: 8,
+            extrapolate: false,
             weights: WeightConfig::default(),
         }
     }

@@ -9,8 +9,42 @@
 use crate::transforms::T34;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
-/// The rotation `R` maximising `tr(R^T sigma)` with `det R = +1`.
+/// The rotation `R` maximising `tr(R^T sigma)` with `det R = +1`: the orthogonal polar factor
+/// of `sigma` by scaled Newton iteration when `det sigma` is clearly positive (then it is that
+/// rotation), else by SVD with the determinant guard.
 pub fn proper_rotation(sigma: &Matrix3<f64>) -> Matrix3<f64> {
+    let norm = sigma.norm();
+    if norm > 0.0 && norm.is_finite() {
+        let det = sigma.determinant();
+        if det > 1e-6 * norm * norm * norm {
+            if let Some(r) = polar_newton(&(sigma / norm)) {
+                return r;
+            }
+        }
+    }
+    proper_rotation_svd(sigma)
+}
+
+/// Scaled Newton iteration `X <- (g X + X^-T / g) / 2` for the orthogonal polar factor.
+fn polar_newton(a: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let mut x = *a;
+    for _ in 0..30 {
+        let inv = x.try_inverse()?;
+        let g = (inv.norm() / x.norm()).sqrt();
+        let next = (x * g + inv.transpose() / g) * 0.5;
+        let diff = (next - x).norm();
+        x = next;
+        if diff < 1e-10 {
+            // quadratic convergence: one more unscaled step polishes to rounding level
+            let inv = x.try_inverse()?;
+            return Some((x + inv.transpose()) * 0.5);
+        }
+    }
+    None
+}
+
+/// [`proper_rotation`] by SVD: `R = U diag(1, 1, det(U V^T)) V^T`.
+pub fn proper_rotation_svd(sigma: &Matrix3<f64>) -> Matrix3<f64> {
     let svd = sigma.svd(true, true);
     let (u, vt) = match (svd.u, svd.v_t) {
         (Some(u), Some(vt)) => (u, vt),
@@ -118,6 +152,28 @@ mod tests {
         let wt: Vec<_> = tg.iter().zip(&w).map(|(q, w)| q * *w).collect();
         let fit = fit_rigid(&pts, &wt, Some(&w));
         assert!((fit.to_homogeneous() - truth.to_homogeneous()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn newton_and_svd_agree() {
+        for s in 0..20 {
+            let f = s as f64;
+            let m = Matrix3::new(
+                1.0 + f.sin(),
+                0.3 * f.cos(),
+                0.2,
+                -0.4,
+                1.2 + 0.1 * f,
+                0.5 * f.sin(),
+                0.1,
+                -0.3,
+                0.9 + (2.0 * f).cos() * 0.5,
+            );
+            let a = proper_rotation(&m);
+            let b = proper_rotation_svd(&m);
+            assert!((a - b).norm() < 1e-12, "{s}: {}", (a - b).norm());
+            assert!((a.determinant() - 1.0).abs() < 1e-12);
+        }
     }
 
     #[test]

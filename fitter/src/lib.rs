@@ -34,7 +34,7 @@ pub mod weights;
 
 pub use config::{DecomposeConfig, FitConfig, WeightConfig};
 pub use data::{FitData, Sample};
-// pub use decompose::{decompose, Decomposition};
+pub use decompose::{decompose, Decomposition};
 pub use report::{FitReport, IterationReport};
 pub use ssdr::{fit_helpers, HelperFit};
 

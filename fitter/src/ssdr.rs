@@ -9,7 +9,7 @@
 //! Every step is a block minimisation (exact Procrustes per helper; per-vertex weights never
 //! worse than the previous ones), so the training RMSE does not rise; an iteration that would
 //! raise it through rounding is undone and ends the stage.
-use crate::config::FitConfig;
+use crate::config::{FitConfig, WeightConfig};
 use crate::data::{FitData, Sample};
 use crate::insertion::plan_insertion;
 use crate::report::{measure34, FitReport, IterationReport};
@@ -17,6 +17,7 @@ use crate::transforms::{extrapolate, from34, to34, update_transforms, T34};
 use crate::weights::{WeightSolution, WeightSystem};
 use crate::FitError;
 use nalgebra::Isometry3;
+use rayon::prelude::*;
 use rig::{HelperBone, Rig, SparseWeights};
 use std::time::Instant;
 
@@ -126,6 +127,8 @@ pub fn fit_helpers<S: Sample>(
 
     let mut helpers: Vec<HelperBone> = Vec::new();
     let mut taken = vec![false; iv];
+    let graph = neighbour_graph(data, &ring, cfg.seed_neighbours);
+    let mut seeds: Vec<Vec<usize>> = Vec::new();
     for h in 0..cfg.helpers {
         let ins = plan_insertion(
             data,
@@ -152,8 +155,10 @@ pub fn fit_helpers<S: Sample>(
         }
         t = t2;
         bones = nb;
+        seeds.push(ins.region.clone());
         sys.grow(bones);
-        sys.update_rhs(data, &t, &[bones - 1], false);
+        restrict_helpers(&mut sys, &sol.weights, jn, &graph, cfg.helper_reach, &seeds);
+        sys.update_rhs(data, &t, &(jn..bones).collect::<Vec<_>>(), false);
         sys.update_moments(&t, kn);
         let prev = sol.weights.clone();
         let new = sys.solve(data, &cfg.weights, Some(&prev), smooth_ring);
@@ -166,43 +171,33 @@ pub fn fit_helpers<S: Sample>(
 
         let free: Vec<bool> = (0..bones).map(|j| j >= jn).collect();
         let helper_cols: Vec<usize> = (jn..bones).collect();
-        let mut beta = 2.0;
-        for _ in 0..cfg.iterations {
-            let t_old = t.clone();
-            update_transforms(data, &sol.weights, &mut t, bones, &free, cfg.transform_sweeps);
-            sys.update_rhs(data, &t, &helper_cols, false);
-            sys.update_moments(&t, kn);
-            let new = sys.solve(data, &cfg.weights, Some(&sol.weights), smooth_ring);
-            check_finite(&new)?;
-            let before = sol.rmse;
-            if new.rmse > before {
-                // Rounding only: undo and end the stage.
-                t = t_old;
-                sys.update_rhs(data, &t, &helper_cols, false);
-                sys.update_moments(&t, kn);
-                break;
-            }
-            sol = new;
-            if cfg.extrapolate {
-                let saved = sys.clone();
-                let t_ext = extrapolate(&t_old, &t, beta, &free);
-                sys.update_rhs(data, &t_ext, &helper_cols, false);
-                sys.update_moments(&t_ext, kn);
-                let ext = sys.solve(data, &cfg.weights, Some(&sol.weights), smooth_ring);
-                if ext.rmse.is_finite() && ext.rmse < sol.rmse {
-                    t = t_ext;
-                    sol = ext;
-                    beta = (beta * 2.0).min(64.0);
-                } else {
-                    sys = saved;
-                    beta = (beta * 0.5).max(1.5);
-                }
-            }
-            push(&mut history, h + 1, "update", sol.rmse);
-            if before <= 0.0 || (before - sol.rmse) / before < cfg.tolerance {
-                break;
-            }
-        }
+        let cap = if h + 1 == cfg.helpers {
+            cfg.iterations
+        } else {
+            cfg.insert_iterations.min(cfg.iterations)
+        };
+        let params = AltParams {
+            iterations: cap,
+            tolerance: cfg.tolerance,
+            sweeps: cfg.transform_sweeps,
+            extrapolate: cfg.extrapolate,
+            weights: &cfg.weights,
+        };
+        let restrict = |sys: &mut WeightSystem, w: &SparseWeights| {
+            restrict_helpers(sys, w, jn, &graph, cfg.helper_reach, &seeds)
+        };
+        alternate(
+            data,
+            &mut sys,
+            &mut t,
+            &mut sol,
+            &free,
+            &helper_cols,
+            &params,
+            smooth_ring,
+            Some(&restrict),
+            &mut |rmse| push(&mut history, h + 1, "update", rmse),
+        )?;
     }
 
     let exact = measure34(data, &t, bones, &sol.weights);
@@ -234,6 +229,164 @@ pub fn fit_helpers<S: Sample>(
         history,
     };
     Ok(HelperFit { rig, helper_transforms, examples: data.examples.clone(), report })
+}
+
+/// Vertex adjacency for helper reach: the 1-rings, or (no triangles) the symmetric
+/// `neighbours`-nearest-neighbour graph at rest.
+pub(crate) fn neighbour_graph<S: Sample>(
+    data: &FitData<'_, S>,
+    ring: &[Vec<u32>],
+    neighbours: usize,
+) -> Vec<Vec<u32>> {
+    if !data.bind.triangles.is_empty() {
+        return ring.to_vec();
+    }
+    let u = &data.bind.positions;
+    let iv = u.len();
+    let near: Vec<Vec<u32>> = (0..iv)
+        .into_par_iter()
+        .map(|i| {
+            let mut d: Vec<(f64, u32)> = (0..iv)
+                .filter(|&j| j != i)
+                .map(|j| ((u[j] - u[i]).norm_squared(), j as u32))
+                .collect();
+            let n = neighbours.min(d.len());
+            if n > 0 && n < d.len() {
+                d.select_nth_unstable_by(n - 1, |a, b| {
+                    a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal)
+                });
+            }
+            let mut v: Vec<u32> = d[..n].iter().map(|x| x.1).collect();
+            v.sort_unstable();
+            v
+        })
+        .collect();
+    let mut g = near.clone();
+    for (i, list) in near.iter().enumerate() {
+        for &j in list {
+            g[j as usize].push(i as u32);
+        }
+    }
+    for l in &mut g {
+        l.sort_unstable();
+        l.dedup();
+    }
+    g
+}
+
+/// Restricts each helper's candidate vertices to its current support and seed region, grown
+/// by `reach` steps over `graph`; primaries stay candidates everywhere.
+pub(crate) fn restrict_helpers(
+    sys: &mut WeightSystem,
+    weights: &SparseWeights,
+    jn: usize,
+    graph: &[Vec<u32>],
+    reach: usize,
+    seeds: &[Vec<usize>],
+) {
+    let b = sys.bones;
+    let iv = sys.vertices;
+    let mut mark = vec![false; iv];
+    let mut next = vec![false; iv];
+    for (h, seed) in seeds.iter().enumerate() {
+        let a = jn + h;
+        if a >= b {
+            break;
+        }
+        mark.fill(false);
+        for i in 0..iv {
+            if weights.vertex(i).any(|(j, w)| j as usize == a && w > 0.0) {
+                mark[i] = true;
+            }
+        }
+        for &i in seed {
+            mark[i] = true;
+        }
+        for _ in 0..reach {
+            next.copy_from_slice(&mark);
+            for i in 0..iv {
+                if mark[i] {
+                    for &n in &graph[i] {
+                        next[n as usize] = true;
+                    }
+                }
+            }
+            std::mem::swap(&mut mark, &mut next);
+        }
+        for i in 0..iv {
+            sys.active[i * b + a] = mark[i];
+        }
+    }
+}
+
+/// Parameters of [`alternate`].
+pub(crate) struct AltParams<'c> {
+    pub iterations: usize,
+    pub tolerance: f64,
+    pub sweeps: usize,
+    pub extrapolate: bool,
+    pub weights: &'c WeightConfig,
+}
+
+/// Block coordinate descent: transforms of the `free` bones (columns `cols` of the weight
+/// system), then weights, with the extrapolated step of [`extrapolate`], until the relative
+/// improvement falls below the tolerance. `sys` and `sol` must match `t` on entry and do on
+/// exit; the RMSE never rises (a rounding rise undoes the iteration and stops).
+pub(crate) fn alternate<S: Sample>(
+    data: &FitData<'_, S>,
+    sys: &mut WeightSystem,
+    t: &mut Vec<T34>,
+    sol: &mut WeightSolution,
+    free: &[bool],
+    cols: &[usize],
+    p: &AltParams<'_>,
+    ring: Option<&[Vec<u32>]>,
+    restrict: Option<&dyn Fn(&mut WeightSystem, &SparseWeights)>,
+    on_iter: &mut dyn FnMut(f64),
+) -> Result<(), FitError> {
+    let bones = free.len();
+    let kn = data.example_count();
+    let mut beta = 2.0;
+    for _ in 0..p.iterations {
+        if let Some(r) = restrict {
+            r(sys, &sol.weights);
+        }
+        let t_old = t.clone();
+        update_transforms(data, &sol.weights, t, bones, free, p.sweeps);
+        sys.update_rhs(data, t, cols, false);
+        sys.update_moments(t, kn);
+        let new = sys.solve(data, p.weights, Some(&sol.weights), ring);
+        check_finite(&new)?;
+        let before = sol.rmse;
+        if new.rmse > before {
+            // Rounding only: undo and stop.
+            *t = t_old;
+            sys.update_rhs(data, t, cols, false);
+            sys.update_moments(t, kn);
+            break;
+        }
+        *sol = new;
+        if p.extrapolate {
+            let saved = sys.clone();
+            let t_ext = extrapolate(&t_old, t, beta, free);
+            sys.update_rhs(data, &t_ext, cols, false);
+            sys.update_moments(&t_ext, kn);
+            let ext = sys.solve(data, p.weights, Some(&sol.weights), ring);
+            if ext.rmse.is_finite() && ext.rmse < sol.rmse {
+                *t = t_ext;
+                *sol = ext;
+                beta = (beta * 2.0).min(64.0);
+            } else {
+                *sys = saved;
+                beta = (beta * 0.5).max(1.5);
+            }
+        }
+        on_iter(sol.rmse);
+        if before <= 0.0 || (before - sol.rmse) / before < p.tolerance {
+            break;
+        }
+    }
+    Ok(())
 }
 
 pub(crate) fn check_finite(sol: &WeightSolution) -> Result<(), FitError> {

@@ -125,6 +125,19 @@ pub fn update_transforms<S: Sample>(
     let kk = weights.influences;
     let iv = data.vertex_count();
     let absolute = data.absolute;
+    // Vertices that carry a free bone, and whether free bones share vertices at all (if not,
+    // one Gauss-Seidel sweep is exact).
+    let carriers: Vec<usize> = (0..iv)
+        .filter(|&i| {
+            (0..kk).any(|s| {
+                weights.weights[i * kk + s] != 0.0 && free[weights.bones[i * kk + s] as usize]
+            })
+        })
+        .collect();
+    let coupled = free_list
+        .iter()
+        .any(|&h| free_list.iter().any(|&l| l != h && wm[l * bones + h][15] != 0.0));
+    let sweeps = if coupled { sweeps } else { 1 };
     t.par_chunks_mut(bones).enumerate().for_each_init(
         || vec![[0.0f64; 12]; bones],
         |c, (k, tk)| {
@@ -133,18 +146,8 @@ pub fn update_transforms<S: Sample>(
                 *x = [0.0; 12];
             }
             let vals = data.example_values(k);
-            for i in 0..iv {
+            for &i in &carriers {
                 let base = i * kk;
-                let mut any = false;
-                for s in 0..kk {
-                    let j = weights.bones[base + s] as usize;
-                    if weights.weights[base + s] != 0.0 && free[j] {
-                        any = true;
-                    }
-                }
-                if !any {
-                    continue;
-                }
                 let sv = &vals[i * 3..i * 3 + 3];
                 let mut v = [sv[0].to_f64(), sv[1].to_f64(), sv[2].to_f64()];
                 if !absolute {

@@ -38,6 +38,10 @@ use rig::SparseWeights;
 
 /// Vertices per parallel chunk (fixed, so results never depend on the thread count).
 pub(crate) const VERTEX_CHUNK: usize = 64;
+/// Vertices per parallel block of the right-hand-side product.
+const RHS_CHUNK: usize = 256;
+/// Examples per block of the right-hand-side product.
+const EX_BLOCK: usize = 128;
 
 /// Output of a weight solve.
 #[derive(Clone, Debug, PartialEq)]
@@ -100,6 +104,9 @@ pub(crate) struct WeightSystem {
     pub norms: Vec<f64>,
     /// Number of examples the sums run over.
     pub examples: usize,
+    /// Whether bone `a` is a candidate of vertex `i`, shape `(I, B)`; inactive pairs have no
+    /// right-hand side and are left out of the vertex's solve. All true unless restricted.
+    pub active: Vec<bool>,
 }
 
 impl WeightSystem {
@@ -111,6 +118,7 @@ impl WeightSystem {
             rhs: vec![[0.0; 4]; vertices * bones],
             norms: vec![0.0; vertices],
             examples: 0,
+            active: vec![true; vertices * bones],
         }
     }
 
@@ -124,13 +132,22 @@ impl WeightSystem {
         for i in 0..self.vertices {
             rhs[i * bones..i * bones + old].copy_from_slice(&self.rhs[i * old..(i + 1) * old]);
         }
+        let mut active = vec![true; self.vertices * bones];
+        for i in 0..self.vertices {
+            active[i * bones..i * bones + old]
+                .copy_from_slice(&self.active[i * old..(i + 1) * old]);
+        }
         self.rhs = rhs;
+        self.active = active;
         self.bones = bones;
         self.moments = vec![[0.0; 16]; bones * bones];
     }
 
     /// Recomputes `N_ia` for the bones `cols` (and `c_i` if `norms`), streaming the examples
-    /// once. `t`: `(K, B)`.
+    /// once. `t`: `(K, B)`. As a matrix product `N = V Q` with `V` `(I, 3K)` the example
+    /// positions and `Q` `(3K, 4C)` the stacked transforms, blocked over vertices (in parallel)
+    /// and examples (in order), each block a single-threaded GEMM: the result does not depend
+    /// on the thread count. Inactive `(i, a)` pairs are set to zero.
     pub fn update_rhs<S: Sample>(
         &mut self,
         data: &FitData<'_, S>,
@@ -141,46 +158,96 @@ impl WeightSystem {
         let b = self.bones;
         let k_count = data.example_count();
         self.examples = k_count;
-        let u = &data.bind.positions;
-        let absolute = data.absolute;
-        self.rhs
-            .par_chunks_mut(VERTEX_CHUNK * b)
-            .zip(self.norms.par_chunks_mut(VERTEX_CHUNK))
-            .enumerate()
-            .for_each(|(c, (rhs, nrm))| {
-                let i0 = c * VERTEX_CHUNK;
-                let n = nrm.len();
-                for i in 0..n {
-                    for &a in cols {
-                        rhs[i * b + a] = [0.0; 4];
-                    }
-                    if norms {
-                        nrm[i] = 0.0;
+        let nc = cols.len();
+        if nc == 0 && !norms {
+            return;
+        }
+        let w4 = 4 * nc;
+        // Q: (3K, 4C), row 3k + r, column 4c + p = S_{cols[c] k}[r][p].
+        let mut q = vec![0.0f64; 3 * k_count * w4];
+        q.par_chunks_mut(3 * w4.max(1)).enumerate().for_each(|(k, rows)| {
+            for (c, &a) in cols.iter().enumerate() {
+                let m = &t[k * b + a];
+                for r in 0..3 {
+                    for p in 0..4 {
+                        rows[r * w4 + 4 * c + p] = m[r * 4 + p];
                     }
                 }
-                for kk in 0..k_count {
-                    let vals = data.example_values(kk);
-                    let tk = &t[kk * b..(kk + 1) * b];
-                    for i in 0..n {
-                        let gi = i0 + i;
-                        let s = &vals[gi * 3..gi * 3 + 3];
-                        let (mut x, mut y, mut z) = (s[0].to_f64(), s[1].to_f64(), s[2].to_f64());
-                        if !absolute {
-                            x += u[gi].x;
-                            y += u[gi].y;
-                            z += u[gi].z;
+            }
+        });
+        let u = &data.bind.positions;
+        let absolute = data.absolute;
+        let active = &self.active;
+        self.rhs
+            .par_chunks_mut(RHS_CHUNK * b)
+            .zip(self.norms.par_chunks_mut(RHS_CHUNK))
+            .enumerate()
+            .for_each(|(ch, (rhs, nrm))| {
+                let i0 = ch * RHS_CHUNK;
+                let n = nrm.len();
+                let mut acc = vec![0.0f64; n * w4];
+                let mut vb = vec![0.0f64; n * 3 * EX_BLOCK];
+                if norms {
+                    nrm.fill(0.0);
+                }
+                let mut k0 = 0;
+                while k0 < k_count {
+                    let k1 = (k0 + EX_BLOCK).min(k_count);
+                    let nb = k1 - k0;
+                    let row = 3 * nb;
+                    for kk in k0..k1 {
+                        let vals = data.example_values(kk);
+                        let col = 3 * (kk - k0);
+                        for i in 0..n {
+                            let gi = i0 + i;
+                            let s = &vals[gi * 3..gi * 3 + 3];
+                            let (mut x, mut y, mut z) =
+                                (s[0].to_f64(), s[1].to_f64(), s[2].to_f64());
+                            if !absolute {
+                                x += u[gi].x;
+                                y += u[gi].y;
+                                z += u[gi].z;
+                            }
+                            if norms {
+                                nrm[i] += x * x + y * y + z * z;
+                            }
+                            let o = &mut vb[i * row + col..i * row + col + 3];
+                            o[0] = x;
+                            o[1] = y;
+                            o[2] = z;
                         }
-                        if norms {
-                            nrm[i] += x * x + y * y + z * z;
+                    }
+                    if nc > 0 {
+                        // SAFETY: the pointers and strides describe the live buffers `vb` (n x row),
+                        // `q` rows 3 k0 .. 3 k1 (row x w4) and `acc` (n x w4), all row-major.
+                        unsafe {
+                            matrixmultiply::dgemm(
+                                n,
+                                row,
+                                w4,
+                                1.0,
+                                vb.as_ptr(),
+                                row as isize,
+                                1,
+                                q.as_ptr().add(3 * k0 * w4),
+                                w4 as isize,
+                                1,
+                                1.0,
+                                acc.as_mut_ptr(),
+                                w4 as isize,
+                                1,
+                            );
                         }
-                        let row = &mut rhs[i * b..(i + 1) * b];
-                        for &a in cols {
-                            let m = &tk[a];
-                            let r = &mut row[a];
-                            r[0] += m[0] * x + m[4] * y + m[8] * z;
-                            r[1] += m[1] * x + m[5] * y + m[9] * z;
-                            r[2] += m[2] * x + m[6] * y + m[10] * z;
-                            r[3] += m[3] * x + m[7] * y + m[11] * z;
+                    }
+                    k0 = k1;
+                }
+                for i in 0..n {
+                    for (c, &a) in cols.iter().enumerate() {
+                        let r = &mut rhs[i * b + a];
+                        if active[(i0 + i) * b + a] {
+                            r.copy_from_slice(&acc[i * w4 + 4 * c..i * w4 + 4 * c + 4]);
+                        } else {
+                            *r = [0.0; 4];
                         }
                     }
                 }
@@ -309,7 +376,7 @@ impl WeightSystem {
                             }
                         }
                     }
-                    solve_vertex(&mut ws, kk, prev.zip(prevw));
+                    solve_vertex(&mut ws, kk, prev.zip(prevw), &self.active[i * b..(i + 1) * b]);
                     // Output: sorted by weight, largest first.
                     ws.order.clear();
                     ws.order.extend((0..b).filter(|&a| ws.best[a] > 0.0));
@@ -414,7 +481,12 @@ fn objective(g: &[f64], b: &[f64], n: usize, w: &[f64]) -> f64 {
 
 /// Chooses the best `<= k`-sparse simplex weights of one vertex into `ws.best`, using the
 /// Gram `ws.g`/`ws.b` (or the smoothed `ws.gs`/`ws.bs` when `ws.smooth`).
-pub(crate) fn solve_vertex(ws: &mut Workspace, k: usize, prev: Option<(&[u32], &[f64])>) {
+pub(crate) fn solve_vertex(
+    ws: &mut Workspace,
+    k: usize,
+    prev: Option<(&[u32], &[f64])>,
+    active: &[bool],
+) {
     let n = ws.n;
     let smooth = std::mem::replace(&mut ws.smooth, false);
     let (g, b) = if smooth {
@@ -426,7 +498,7 @@ pub(crate) fn solve_vertex(ws: &mut Workspace, k: usize, prev: Option<(&[u32], &
     ws.best.fill(0.0);
     // 1. exact solution over all bones.
     ws.set.clear();
-    ws.set.extend(0..n);
+    ws.set.extend((0..n).filter(|&a| active[a]));
     let f_all = simplex_qp(&g, &b, n, ws);
     let nnz = ws.w.iter().filter(|&&x| x > 0.0).count();
     if nnz <= k {
@@ -729,7 +801,7 @@ mod tests {
                 }
             }
             let mut ws = ws_with(&g, &b);
-            solve_vertex(&mut ws, 3, None);
+            solve_vertex(&mut ws, 3, None, &[true; 3]);
             let f = objective(&g, &b, 3, &ws.best);
             let steps = 400;
             let mut fmin = f64::INFINITY;
@@ -755,7 +827,7 @@ mod tests {
         let g = [2.0, 0.5, 0.1, 0.5, 2.0, 0.2, 0.1, 0.2, 2.0];
         let b = [1.0, 1.2, 0.9];
         let mut ws = ws_with(&g, &b);
-        solve_vertex(&mut ws, 1, None);
+        solve_vertex(&mut ws, 1, None, &[true; 3]);
         let nnz = ws.best.iter().filter(|&&x| x > 0.0).count();
         assert_eq!(nnz, 1);
         let f = objective(&g, &b, 3, &ws.best);
