@@ -574,10 +574,15 @@ impl<'a> Selector<'a> {
             None => {
                 // Common path index: the best total error.
                 let longest = lens.iter().copied().max().unwrap_or(1);
+                let errs: Vec<f64> = (0..longest)
+                    .into_par_iter()
+                    .map(|idx| {
+                        let c: Vec<usize> = lens.iter().map(|&l| idx.min(l - 1)).collect();
+                        self.sse(&self.positions(weights, &self.helper_matrices(&c)))
+                    })
+                    .collect();
                 let mut best = (f64::INFINITY, 0);
-                for idx in 0..longest {
-                    let c: Vec<usize> = lens.iter().map(|&l| idx.min(l - 1)).collect();
-                    let e = self.sse(&self.positions(weights, &self.helper_matrices(&c)));
+                for (idx, &e) in errs.iter().enumerate() {
                     if e < best.0 {
                         best = (e, idx);
                     }
@@ -606,26 +611,37 @@ impl<'a> Selector<'a> {
                 }
                 for a in 0..6 {
                     let slot = h * 6 + a;
-                    let mut errs = Vec::with_capacity(lens[slot]);
-                    let mut trial = choice.clone();
-                    for idx in 0..lens[slot] {
-                        if idx > 0 && self.values[slot][idx] == self.values[slot][idx - 1] {
-                            let e = errs[idx - 1];
-                            errs.push(e);
-                            continue;
-                        }
-                        trial[slot] = idx;
-                        let mut e = 0.0;
-                        for k in 0..self.examples {
-                            let m = self.helper_matrix(h, k, &self.channels(&trial, h, k));
-                            let old = &helper_m[k * hn + h];
-                            for &(i, w) in &verts[h] {
-                                let u = &self.bind[i];
-                                let p = pos[k * iv + i] + (m.apply(u) - old.apply(u)) * w;
-                                e += (p - self.target[k * iv + i]).norm_squared();
+                    // Each candidate's error in parallel (each sum in a fixed order), then
+                    // repeats of the previous candidate copy its error.
+                    let (pos_ref, helper_ref, verts_h) = (&pos, &helper_m, &verts[h]);
+                    let mut errs: Vec<f64> = (0..lens[slot])
+                        .into_par_iter()
+                        .map(|idx| {
+                            if idx > 0 && self.values[slot][idx] == self.values[slot][idx - 1] {
+                                return f64::NAN;
                             }
+                            let mut trial_ch = [0.0; 6];
+                            let mut e = 0.0;
+                            for k in 0..self.examples {
+                                for (b, t) in trial_ch.iter_mut().enumerate() {
+                                    let c = if b == a { idx } else { choice[h * 6 + b] };
+                                    *t = self.values[h * 6 + b][c][k];
+                                }
+                                let m = self.helper_matrix(h, k, &trial_ch);
+                                let old = &helper_ref[k * hn + h];
+                                for &(i, w) in verts_h {
+                                    let u = &self.bind[i];
+                                    let p = pos_ref[k * iv + i] + (m.apply(u) - old.apply(u)) * w;
+                                    e += (p - self.target[k * iv + i]).norm_squared();
+                                }
+                            }
+                            e
+                        })
+                        .collect();
+                    for idx in 1..errs.len() {
+                        if errs[idx].is_nan() {
+                            errs[idx] = errs[idx - 1];
                         }
-                        errs.push(e);
                     }
                     let min = errs.iter().copied().fold(f64::INFINITY, f64::min);
                     let limit = min * (1.0 + cfg.selection_tolerance);
