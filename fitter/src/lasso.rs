@@ -106,22 +106,91 @@ pub fn lambda_sequence(
     out
 }
 
+/// The covariance form of a problem: `G = Z^T Z / N` (shape `(P, P)`), `c = Z^T y / N`
+/// (shape `(P,)`) and `sd(y)`. A coordinate update then costs `O(P)` instead of `O(N)`
+/// (glmnet's "covariance updates"), which pays when `N >> P` (thousands of poses, tens of terms).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Gram {
+    pub width: usize,
+    pub g: Vec<f64>,
+    pub c: Vec<f64>,
+    pub y_sd: f64,
+}
+
+impl Gram {
+    /// `G`, `c` and `sd(y)` of `design` and the centred target `y`, shape `(N,)`.
+    pub fn new(design: &Design, y: &[f64]) -> Gram {
+        let p = design.width();
+        let n = design.rows.max(1) as f64;
+        let mut g = vec![0.0; p * p];
+        for a in 0..p {
+            for b in 0..=a {
+                let v = dot(design.column(a), design.column(b)) / n;
+                g[a * p + b] = v;
+                g[b * p + a] = v;
+            }
+        }
+        let c = (0..p).map(|a| dot(design.column(a), y) / n).collect();
+        let y_sd = (y.iter().map(|v| v * v).sum::<f64>() / n).sqrt();
+        Gram { width: p, g, c, y_sd }
+    }
+}
+
+/// Coordinate descent in covariance form at `lambda` from `beta` (warm start) and its gradient
+/// `grad = c - G beta` (both shape `(P,)`, updated in place); the same updates and stopping test
+/// as [`coordinate_descent`]. Returns the sweeps taken. Allocates nothing.
+pub fn coordinate_descent_gram(
+    gram: &Gram,
+    lambda: f64,
+    beta: &mut [f64],
+    grad: &mut [f64],
+    cfg: &LassoConfig,
+) -> usize {
+    let p = gram.width;
+    let stop = cfg.tolerance * gram.y_sd.max(1e-300);
+    for sweep in 1..=cfg.max_sweeps {
+        let mut moved = 0.0f64;
+        for c in 0..p {
+            let nc = gram.g[c * p + c];
+            if nc == 0.0 {
+                beta[c] = 0.0;
+                continue;
+            }
+            let rho = beta[c] * nc + grad[c];
+            let new = soft_threshold(rho, lambda) / nc;
+            let delta = new - beta[c];
+            if delta != 0.0 {
+                let row = &gram.g[c * p..(c + 1) * p];
+                for (gr, &gv) in grad.iter_mut().zip(row) {
+                    *gr -= gv * delta;
+                }
+                beta[c] = new;
+                moved = moved.max(delta.abs() * nc.sqrt());
+            }
+        }
+        if moved <= stop {
+            return sweep;
+        }
+    }
+    cfg.max_sweeps
+}
+
 /// Solves the LASSO for every `lambda` in `lambdas` (largest first), each warm-started from the
-/// previous solution. `y`: the centred target, shape `(N,)`.
+/// previous solution (covariance form, [`coordinate_descent_gram`]). `y`: the centred target,
+/// shape `(N,)`.
 pub fn lasso_path(
     design: &Design,
     y: &[f64],
     lambdas: &[f64],
     cfg: &LassoConfig,
 ) -> Vec<PathPoint> {
-    let n = design.rows.max(1) as f64;
-    let y_sd = (y.iter().map(|v| v * v).sum::<f64>() / n).sqrt();
+    let gram = Gram::new(design, y);
     let mut beta = vec![0.0; design.width()];
-    let mut residual = y.to_vec();
+    let mut grad = gram.c.clone();
     lambdas
         .iter()
         .map(|&lambda| {
-            let sweeps = coordinate_descent(design, lambda, y_sd, &mut beta, &mut residual, cfg);
+            let sweeps = coordinate_descent_gram(&gram, lambda, &mut beta, &mut grad, cfg);
             PathPoint { lambda, beta: beta.clone(), sweeps }
         })
         .collect()
@@ -206,6 +275,29 @@ mod tests {
         let m = y.iter().sum::<f64>() / 80.0;
         y.iter_mut().for_each(|v| *v -= m);
         (d, y)
+    }
+
+    #[test]
+    fn residual_and_covariance_forms_agree() {
+        let (d, y) = problem(3);
+        let lm = lambda_max(&d, &y);
+        let cfg = LassoConfig::default();
+        for lam in [0.5 * lm, 0.05 * lm, 0.0] {
+            let n = d.rows as f64;
+            let sd = (y.iter().map(|v| v * v).sum::<f64>() / n).sqrt();
+            let (mut b1, mut r) = (vec![0.0; d.width()], y.clone());
+            coordinate_descent(&d, lam, sd, &mut b1, &mut r, &cfg);
+            let b2 = &lasso_path(&d, &y, &[lam], &cfg)[0].beta;
+            for c in 0..d.width() {
+                assert!(
+                    (b1[c] - b2[c]).abs() < 1e-7 * (1.0 + b1[c].abs()),
+                    "{lam} {c}: {} vs {}",
+                    b1[c],
+                    b2[c]
+                );
+                assert_eq!(b1[c] == 0.0, b2[c] == 0.0, "{lam} {c}: {} vs {}", b1[c], b2[c]);
+            }
+        }
     }
 
     #[test]
