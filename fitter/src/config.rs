@@ -49,7 +49,8 @@ pub struct FitConfig {
     /// A stage stops when the relative RMSE improvement of an iteration falls below this.
     /// Default 1e-3.
     pub tolerance: f64,
-    /// Gauss-Seidel sweeps over the helpers per transform update. Default 5.
+    /// Gauss-Seidel sweeps over the helpers per transform update (one when no two helpers
+    /// share a vertex). Default 2.
     pub transform_sweeps: usize,
     /// Seed-region size for meshes without triangles: the worst vertex and its nearest
     /// neighbours (with triangles the 1-ring is used). Default 6.
@@ -73,7 +74,7 @@ impl Default for FitConfig {
             iterations: 20,
             insert_iterations: 5,
             tolerance: 1e-3,
-            transform_sweeps: 5,
+            transform_sweeps: 2,
             seed_neighbours: 6,
             helper_reach: 2,
             extrapolate: true,

@@ -127,13 +127,17 @@ pub fn robust_region_fit<S: Sample>(data: &FitData<'_, S>, region: &[usize]) -> 
         return fit_region(data, region, &all);
     }
     let u = &data.bind.positions;
-    let residuals = |t: &[T34]| -> Vec<f64> {
+    // Triples are scored on at most 256 evenly spaced examples; the final fit uses all.
+    let step = data.example_count().div_ceil(256).max(1);
+    let sub: Vec<usize> = (0..data.example_count()).step_by(step).collect();
+    let residuals = |t: &[T34], ks: &[usize]| -> Vec<f64> {
         region
             .iter()
             .map(|&i| {
-                (0..data.example_count())
-                    .map(|k| {
-                        (crate::transforms::apply(&t[k], &u[i]) - data.position(k, i))
+                ks.iter()
+                    .enumerate()
+                    .map(|(s, &k)| {
+                        (crate::transforms::apply(&t[s], &u[i]) - data.position(k, i))
                             .norm_squared()
                     })
                     .sum::<f64>()
@@ -155,8 +159,8 @@ pub fn robust_region_fit<S: Sample>(data: &FitData<'_, S>, region: &[usize]) -> 
                 c[a] = 1.0;
                 c[b] = 1.0;
                 c[d] = 1.0;
-                let t = fit_region(data, region, &c);
-                let e = residuals(&t);
+                let t = fit_region_on(data, region, &c, &sub);
+                let e = residuals(&t, &sub);
                 let med = median(&e);
                 if best.as_ref().is_none_or(|(bm, _)| med < *bm) {
                     best = Some((med, e));
@@ -171,6 +175,17 @@ pub fn robust_region_fit<S: Sample>(data: &FitData<'_, S>, region: &[usize]) -> 
 
 /// Kabsch fit of the region per example with importance `c` per region vertex.
 fn fit_region<S: Sample>(data: &FitData<'_, S>, region: &[usize], c: &[f64]) -> Vec<T34> {
+    let all: Vec<usize> = (0..data.example_count()).collect();
+    fit_region_on(data, region, c, &all)
+}
+
+/// [`fit_region`] on the examples `ks` only (result indexed like `ks`).
+fn fit_region_on<S: Sample>(
+    data: &FitData<'_, S>,
+    region: &[usize],
+    c: &[f64],
+    ks: &[usize],
+) -> Vec<T34> {
     let u = &data.bind.positions;
     let mut m = [0.0; 16];
     for (&i, &ci) in region.iter().zip(c) {
@@ -181,9 +196,8 @@ fn fit_region<S: Sample>(data: &FitData<'_, S>, region: &[usize], c: &[f64]) -> 
             }
         }
     }
-    (0..data.example_count())
-        .into_par_iter()
-        .map(|k| {
+    ks.par_iter()
+        .map(|&k| {
             let mut a = [0.0; 12];
             for (&i, &ci) in region.iter().zip(c) {
                 let v = data.position(k, i);

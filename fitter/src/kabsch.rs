@@ -68,6 +68,73 @@ pub fn proper_rotation_svd(sigma: &Matrix3<f64>) -> Matrix3<f64> {
     u2 * vt
 }
 
+/// [`rigid_from_moments`] warm-started from the rotation of `prev`: the rotation maximising
+/// `tr(R^T Sigma)` by the iteration of Mueller et al. 2016 ("A robust method to extract the
+/// rotational part of deformations"), `R <- exp(w) R` with
+/// `w = sum_c r_c x s_c / (|sum_c r_c . s_c| + eps)` over the columns `r_c` of `R` and `s_c` of
+/// `Sigma`, until `|w| < 1e-15` (at most 64 steps). Proper rotations only; rank-deficient
+/// `Sigma` (a planar region) is handled like any other. Falls back to the SVD if it stalls.
+pub fn rigid_from_moments_warm(a: &[f64; 12], m: &[f64; 16], prev: &T34) -> Option<T34> {
+    let mass = m[15];
+    if !(mass > 1e-300) {
+        return None;
+    }
+    let p = Vector3::new(m[3], m[7], m[11]) / mass;
+    let a1 = Vector3::new(a[3], a[7], a[11]);
+    let q = a1 / mass;
+    let mut sigma = Matrix3::zeros();
+    for r in 0..3 {
+        for c in 0..3 {
+            sigma[(r, c)] = a[r * 4 + c] - a1[r] * p[c];
+        }
+    }
+    let mut rot = Matrix3::new(
+        prev[0], prev[1], prev[2], prev[4], prev[5], prev[6], prev[8], prev[9], prev[10],
+    );
+    let scale = sigma.norm();
+    let mut ok = scale == 0.0;
+    if scale > 0.0 && scale.is_finite() {
+        let s = sigma / scale;
+        let mut quat = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rot));
+        for _ in 0..64 {
+            let rm = quat.to_rotation_matrix();
+            let r = rm.matrix();
+            let mut num = Vector3::zeros();
+            let mut den = 0.0;
+            for c in 0..3 {
+                let rc = r.column(c).into_owned();
+                let sc = s.column(c).into_owned();
+                num += rc.cross(&sc);
+                den += rc.dot(&sc);
+            }
+            let w = num / (den.abs() + 1e-12);
+            let angle = w.norm();
+            if angle < 1e-15 {
+                ok = den > 0.0;
+                break;
+            }
+            quat = UnitQuaternion::from_scaled_axis(w) * quat;
+        }
+        rot = *quat.to_rotation_matrix().matrix();
+    }
+    if !ok {
+        rot = proper_rotation(&sigma);
+    }
+    let t = q - rot * p;
+    let mut out = [0.0; 12];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[r * 4 + c] = rot[(r, c)];
+        }
+        out[r * 4 + 3] = t[r];
+    }
+    if out.iter().all(|x| x.is_finite()) {
+        Some(out)
+    } else {
+        None
+    }
+}
+
 /// The rigid fit from the moment sums `a` = `sum w q u~^T` (3x4, row-major) and
 /// `m` = `sum w^2 u~ u~^T` (4x4, row-major). `None` when `sum w^2` is (near) zero.
 pub fn rigid_from_moments(a: &[f64; 12], m: &[f64; 16]) -> Option<T34> {
@@ -152,6 +219,37 @@ mod tests {
         let wt: Vec<_> = tg.iter().zip(&w).map(|(q, w)| q * *w).collect();
         let fit = fit_rigid(&pts, &wt, Some(&w));
         assert!((fit.to_homogeneous() - truth.to_homogeneous()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn warm_start_agrees_with_svd() {
+        let truth = Isometry3::new(Vector3::new(0.3, -1.0, 2.0), Vector3::new(1.4, -0.9, 1.3));
+        let pts: Vec<_> = (0..7)
+            .map(|i| Vector3::new((i as f64).sin(), (i as f64 * 1.7).cos(), i as f64 * 0.1))
+            .collect();
+        let mut a = [0.0; 12];
+        let mut m = [0.0; 16];
+        for p in &pts {
+            let q = truth.transform_vector(p)
+                + truth.translation.vector
+                + Vector3::new(0.01 * p.x, -0.02 * p.y, 0.0);
+            let ut = [p.x, p.y, p.z, 1.0];
+            for r in 0..3 {
+                for c in 0..4 {
+                    a[r * 4 + c] += q[r] * ut[c];
+                }
+            }
+            for r in 0..4 {
+                for c in 0..4 {
+                    m[r * 4 + c] += ut[r] * ut[c];
+                }
+            }
+        }
+        let cold = rigid_from_moments(&a, &m).unwrap();
+        let id = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let warm = rigid_from_moments_warm(&a, &m, &id).unwrap();
+        let d: f64 = cold.iter().zip(&warm).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(d < 1e-12, "{d}");
     }
 
     #[test]
