@@ -1,5 +1,7 @@
 //! Fits helper bones to a synthetic dataset of a named size and prints one row.
-//! `cargo run --release -p fitter --example fit_synthetic -- dragonleg|miranda|small [HELPERS] [THREADS]`
+//! `cargo run --release -p fitter --example fit_synthetic -- dragonleg|miranda|small [HELPERS] [THREADS] [--write DIR]`
+//! With `--write DIR` the dataset is written as a dataset directory (for `helperbones fit`)
+//! instead of fitted.
 use fitter::synthetic::{make, SyntheticSpec};
 use fitter::{fit_helpers, FitConfig, FitData, IterationReport};
 use std::time::Instant;
@@ -23,6 +25,13 @@ fn main() {
         let t0 = Instant::now();
         let ds = make::<f32>(&spec).into_dataset();
         let gen = t0.elapsed().as_secs_f64();
+        if let Some(p) = args.iter().position(|a| a == "--write") {
+            let dir = std::path::PathBuf::from(args.get(p + 1).expect("--write DIR"));
+            std::fs::create_dir_all(&dir).expect("create dir");
+            rig::io::dataset_dir::write_dataset(&dir, &ds).expect("write dataset");
+            println!("wrote {}", dir.display());
+            return;
+        }
         let data = FitData::from_dataset(&ds).expect("valid synthetic data");
         let cfg = FitConfig { helpers, ..FitConfig::default() };
         let t1 = Instant::now();
