@@ -233,7 +233,9 @@ fn joint_frame(joint: Vector3<f64>, child: Vector3<f64>) -> UnitQuaternion<f64> 
     }
     let x = x.normalize();
     let z = x.cross(&y);
-    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z])))
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(
+        &[x, y, z],
+    )))
 }
 
 /// Builds the skeleton (joint frames from the bind positions) and DOFs (degrees to radians).
@@ -248,7 +250,12 @@ pub fn build_skeleton(cfg: &GeneratorConfig) -> Result<Skeleton, AssetError> {
             None => None,
             Some(name) => match cfg.joints[..j].iter().position(|x| &x.name == name) {
                 Some(p) => Some(p),
-                None => return Err(bad(format!("joints[{j}].parent"), format!("`{name}` is not an earlier joint"))),
+                None => {
+                    return Err(bad(
+                        format!("joints[{j}].parent"),
+                        format!("`{name}` is not an earlier joint"),
+                    ))
+                }
             },
         };
         parents.push(p);
@@ -267,26 +274,42 @@ pub fn build_skeleton(cfg: &GeneratorConfig) -> Result<Skeleton, AssetError> {
         .map(|j| {
             let (t, o) = match parents[j] {
                 None => (pos[j], frames[j]),
-                Some(p) => (frames[p].inverse() * (pos[j] - pos[p]), frames[p].inverse() * frames[j]),
+                Some(p) => {
+                    (frames[p].inverse() * (pos[j] - pos[p]), frames[p].inverse() * frames[j])
+                }
             };
-            Joint { name: cfg.joints[j].name.clone(), parent: parents[j], translation: t, orient: o }
+            Joint {
+                name: cfg.joints[j].name.clone(),
+                parent: parents[j],
+                translation: t,
+                orient: o,
+            }
         })
         .collect();
     let mut dofs = Vec::new();
     for (d, dd) in cfg.dofs.iter().enumerate() {
-        let joint = cfg
-            .joints
-            .iter()
-            .position(|j| j.name == dd.joint)
-            .ok_or_else(|| bad(format!("dofs[{d}].joint"), format!("no joint `{}`", dd.joint)))?;
-        let channel = Channel::parse(&dd.channel).ok_or_else(|| bad(format!("dofs[{d}].channel"), format!("`{}` is not rotateX/Y/Z", dd.channel)))?;
+        let joint =
+            cfg.joints.iter().position(|j| j.name == dd.joint).ok_or_else(|| {
+                bad(format!("dofs[{d}].joint"), format!("no joint `{}`", dd.joint))
+            })?;
+        let channel = Channel::parse(&dd.channel).ok_or_else(|| {
+            bad(format!("dofs[{d}].channel"), format!("`{}` is not rotateX/Y/Z", dd.channel))
+        })?;
         if !(dd.lower <= dd.upper) || dd.lower.abs() > 360.0 || dd.upper.abs() > 360.0 {
-            return Err(bad(format!("dofs[{d}]"), format!("limits [{}, {}] degrees are not an interval", dd.lower, dd.upper)));
+            return Err(bad(
+                format!("dofs[{d}]"),
+                format!("limits [{}, {}] degrees are not an interval", dd.lower, dd.upper),
+            ));
         }
         if dd.samples == 0 {
             return Err(bad(format!("dofs[{d}].samples"), "must be >= 1"));
         }
-        dofs.push(Dof { joint, channel, lower: dd.lower.to_radians(), upper: dd.upper.to_radians() });
+        dofs.push(Dof {
+            joint,
+            channel,
+            lower: dd.lower.to_radians(),
+            upper: dd.upper.to_radians(),
+        });
     }
     let sk = Skeleton { joints, dofs };
     sk.validate().map_err(|e| bad("joints", e.to_string()))?;
@@ -303,13 +326,21 @@ pub fn build_asset(cfg: &GeneratorConfig) -> Result<Asset, AssetError> {
     let surface = build_surface(cfg)?;
     let skeleton = build_skeleton(cfg)?;
     let rest = skeleton.rest_world_transforms();
-    let joint_of = |name: &str, field: String| skeleton.joint_index(name).ok_or_else(|| bad(field, format!("no joint `{name}`")));
+    let joint_of = |name: &str, field: String| {
+        skeleton.joint_index(name).ok_or_else(|| bad(field, format!("no joint `{name}`")))
+    };
     let mut capsules = Vec::new();
     for (b, bd) in cfg.bones.iter().enumerate() {
         let j = joint_of(&bd.joint, format!("bones[{b}].joint"))?;
         let to = joint_of(&bd.to, format!("bones[{b}].to"))?;
-        if !(bd.radius > 0.0) || !(0.0..=1.0).contains(&bd.span[0]) || !(bd.span[0]..=1.0).contains(&bd.span[1]) {
-            return Err(bad(format!("bones[{b}]"), "radius must be positive and span 0 <= t0 <= t1 <= 1"));
+        if !(bd.radius > 0.0)
+            || !(0.0..=1.0).contains(&bd.span[0])
+            || !(bd.span[0]..=1.0).contains(&bd.span[1])
+        {
+            return Err(bad(
+                format!("bones[{b}]"),
+                "radius must be positive and span 0 <= t0 <= t1 <= 1",
+            ));
         }
         let (pa, pb) = (rest[j].translation.vector, rest[to].translation.vector);
         capsules.push(Capsule {
@@ -323,7 +354,10 @@ pub fn build_asset(cfg: &GeneratorConfig) -> Result<Asset, AssetError> {
         });
     }
     let attach = |a: &Attachment, field: String| -> Result<(usize, Vector3<f64>), AssetError> {
-        let cap = capsules.iter().find(|c| c.name == a.bone).ok_or_else(|| bad(field.clone(), format!("no bone `{}`", a.bone)))?;
+        let cap = capsules
+            .iter()
+            .find(|c| c.name == a.bone)
+            .ok_or_else(|| bad(field.clone(), format!("no bone `{}`", a.bone)))?;
         let axis = cap.seg_b - cap.seg_a;
         if axis.norm() == 0.0 {
             return Err(bad(field, format!("bone `{}` has zero length", a.bone)));
@@ -345,13 +379,30 @@ pub fn build_asset(cfg: &GeneratorConfig) -> Result<Asset, AssetError> {
         let (oj, o) = attach(&md.origin, format!("muscles[{m}].origin"))?;
         let (ij, i) = attach(&md.insertion, format!("muscles[{m}].insertion"))?;
         if !(md.radius > 0.0) || (i - o).norm() == 0.0 {
-            return Err(bad(format!("muscles[{m}]"), "radius must be positive and origin != insertion"));
+            return Err(bad(
+                format!("muscles[{m}]"),
+                "radius must be positive and origin != insertion",
+            ));
         }
-        muscles.push(Muscle { name: md.name.clone(), origin_joint: oj, origin: o, insertion_joint: ij, insertion: i, radius: md.radius });
+        muscles.push(Muscle {
+            name: md.name.clone(),
+            origin_joint: oj,
+            origin: o,
+            insertion_joint: ij,
+            insertion: i,
+            radius: md.radius,
+        });
     }
     let top = surface.bounds().1.y;
     let root = skeleton.joints.iter().position(|j| j.parent.is_none()).unwrap_or(0);
-    Ok(Asset { surface, skeleton, capsules, muscles, root, fixed_above: top - cfg.surface.fixed_top })
+    Ok(Asset {
+        surface,
+        skeleton,
+        capsules,
+        muscles,
+        root,
+        fixed_above: top - cfg.surface.fixed_top,
+    })
 }
 
 /// Rest-pose world transform helper re-exported for tests.
@@ -401,7 +452,9 @@ mod tests {
 /// degenerate. Returns the merged mesh.
 pub fn merge_coincident(mesh: &Mesh, tol: f64) -> Mesh {
     let cell = tol.max(1e-300);
-    let key = |p: &Vector3<f64>| ((p.x / cell).round() as i64, (p.y / cell).round() as i64, (p.z / cell).round() as i64);
+    let key = |p: &Vector3<f64>| {
+        ((p.x / cell).round() as i64, (p.y / cell).round() as i64, (p.z / cell).round() as i64)
+    };
     let mut map: std::collections::HashMap<(i64, i64, i64), u32> = std::collections::HashMap::new();
     let mut positions = Vec::new();
     let mut remap = Vec::with_capacity(mesh.positions.len());
@@ -425,12 +478,20 @@ pub fn merge_coincident(mesh: &Mesh, tol: f64) -> Mesh {
 /// closed and manifold (else an error, before any meshing), bone capsules along each joint's
 /// segment to its first child (radius a third of the flesh around it), DOFs and muscles from
 /// `cfg` (matched by joint and bone names; a bone is named after its joint).
-pub fn from_skinned(mesh: &Mesh, skeleton: &Skeleton, cfg: &GeneratorConfig, source: &str) -> Result<Asset, AssetError> {
+pub fn from_skinned(
+    mesh: &Mesh,
+    skeleton: &Skeleton,
+    cfg: &GeneratorConfig,
+    source: &str,
+) -> Result<Asset, AssetError> {
     let diag = mesh.diagonal();
     let mut surface = merge_coincident(mesh, 1e-7 * diag.max(1e-12));
-    surface
-        .check_closed_manifold()
-        .map_err(|e| bad(format!("{source}: mesh"), format!("is not watertight ({e}); the FEM needs a closed, manifold surface")))?;
+    surface.check_closed_manifold().map_err(|e| {
+        bad(
+            format!("{source}: mesh"),
+            format!("is not watertight ({e}); the FEM needs a closed, manifold surface"),
+        )
+    })?;
     if surface.volume() < 0.0 {
         for t in &mut surface.triangles {
             t.swap(1, 2);
@@ -441,9 +502,14 @@ pub fn from_skinned(mesh: &Mesh, skeleton: &Skeleton, cfg: &GeneratorConfig, sou
     for (d, dd) in cfg.dofs.iter().enumerate() {
         let joint = sk.joint_index(&dd.joint).ok_or_else(|| {
             let names: Vec<_> = sk.joints.iter().map(|j| j.name.as_str()).collect();
-            bad(format!("dofs[{d}].joint"), format!("no joint `{}` in {source} (joints: {})", dd.joint, names.join(", ")))
+            bad(
+                format!("dofs[{d}].joint"),
+                format!("no joint `{}` in {source} (joints: {})", dd.joint, names.join(", ")),
+            )
         })?;
-        let channel = Channel::parse(&dd.channel).ok_or_else(|| bad(format!("dofs[{d}].channel"), format!("`{}` is not rotateX/Y/Z", dd.channel)))?;
+        let channel = Channel::parse(&dd.channel).ok_or_else(|| {
+            bad(format!("dofs[{d}].channel"), format!("`{}` is not rotateX/Y/Z", dd.channel))
+        })?;
         if !(dd.lower <= dd.upper) || dd.samples == 0 {
             return Err(bad(format!("dofs[{d}]"), "limits must be an interval and samples >= 1"));
         }
@@ -453,22 +519,53 @@ pub fn from_skinned(mesh: &Mesh, skeleton: &Skeleton, cfg: &GeneratorConfig, sou
     let rest = sk.rest_world_transforms();
     let mut capsules = Vec::new();
     for j in 0..sk.joint_count() {
-        let Some(c) = (j + 1..sk.joint_count()).find(|&c| sk.joints[c].parent == Some(j)) else { continue };
-        let (pa, pb) = (rest[j].translation.vector, rest[c].translation.vector);
+        let pa = rest[j].translation.vector;
+        let pb = match (j + 1..sk.joint_count()).find(|&c| sk.joints[c].parent == Some(j)) {
+            Some(c) => rest[c].translation.vector,
+            None => {
+                // A leaf: continue the parent's direction, no further than the flesh reaches.
+                let Some(p) = sk.joints[j].parent else { continue };
+                let dir = pa - rest[p].translation.vector;
+                if dir.norm() < 1e-9 * diag {
+                    continue;
+                }
+                let u = dir.normalize();
+                let reach = surface.positions.iter().map(|v| (v - pa).dot(&u)).fold(0.0, f64::max);
+                pa + u * dir.norm().min(reach)
+            }
+        };
         if (pb - pa).norm() < 1e-9 * diag {
             continue;
         }
         let (a, b) = (pa + (pb - pa) * 0.15, pa + (pb - pa) * 0.85);
-        let flesh = surface.positions.iter().map(|p| segment_distance(p, &a, &b).0).fold(f64::INFINITY, f64::min);
-        capsules.push(Capsule { name: sk.joints[j].name.clone(), joint: j, a, b, radius: flesh / 3.0, seg_a: pa, seg_b: pb });
+        let flesh = surface
+            .positions
+            .iter()
+            .map(|p| segment_distance(p, &a, &b).0)
+            .fold(f64::INFINITY, f64::min);
+        capsules.push(Capsule {
+            name: sk.joints[j].name.clone(),
+            joint: j,
+            a,
+            b,
+            radius: flesh / 3.0,
+            seg_a: pa,
+            seg_b: pb,
+        });
     }
     if capsules.is_empty() {
-        return Err(bad(format!("{source}: skeleton"), "no joint has a child: nothing to attach the flesh to"));
+        return Err(bad(
+            format!("{source}: skeleton"),
+            "no joint has a child: nothing to attach the flesh to",
+        ));
     }
     let mut muscles = Vec::new();
     for (m, md) in cfg.muscles.iter().enumerate() {
         let find = |a: &Attachment, field: String| -> Result<(usize, Vector3<f64>), AssetError> {
-            let cap = capsules.iter().find(|c| c.name == a.bone).ok_or_else(|| bad(field, format!("no bone `{}` in {source}", a.bone)))?;
+            let cap = capsules
+                .iter()
+                .find(|c| c.name == a.bone)
+                .ok_or_else(|| bad(field, format!("no bone `{}` in {source}", a.bone)))?;
             let axis = cap.seg_b - cap.seg_a;
             let y = axis.normalize();
             let mut x = Vector3::x() - y * y.x;
@@ -482,7 +579,14 @@ pub fn from_skinned(mesh: &Mesh, skeleton: &Skeleton, cfg: &GeneratorConfig, sou
         };
         let (oj, o) = find(&md.origin, format!("muscles[{m}].origin"))?;
         let (ij, i) = find(&md.insertion, format!("muscles[{m}].insertion"))?;
-        muscles.push(Muscle { name: md.name.clone(), origin_joint: oj, origin: o, insertion_joint: ij, insertion: i, radius: md.radius });
+        muscles.push(Muscle {
+            name: md.name.clone(),
+            origin_joint: oj,
+            origin: o,
+            insertion_joint: ij,
+            insertion: i,
+            radius: md.radius,
+        });
     }
     let root = sk.joints.iter().position(|j| j.parent.is_none()).unwrap_or(0);
     Ok(Asset { surface, skeleton: sk, capsules, muscles, root, fixed_above: f64::INFINITY })

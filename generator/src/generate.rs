@@ -82,10 +82,18 @@ pub fn prepare(cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
 /// Meshes and sets up a given asset (a procedural one or a user's mesh).
 pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
     if !(cfg.meshing.bone_point_spacing > 0.0) {
-        return Err(GenerateError::Config { field: "meshing.bone_point_spacing".into(), reason: "must be positive".into() });
+        return Err(GenerateError::Config {
+            field: "meshing.bone_point_spacing".into(),
+            reason: "must be positive".into(),
+        });
     }
     let interior = bone_points(&asset, cfg.meshing.bone_point_spacing);
-    let tets = tetrahedralize(&asset.surface.positions, &asset.surface.triangles, &interior, &cfg.meshing.switches)?;
+    let tets = tetrahedralize(
+        &asset.surface.positions,
+        &asset.surface.triangles,
+        &interior,
+        &cfg.meshing.switches,
+    )?;
     let model = FemModel::new(&tets, &asset, &cfg.materials)?;
     Ok(Prepared { asset, tets, model })
 }
@@ -101,9 +109,16 @@ pub struct Plan {
 
 /// Plans the poses of `cfg` for `skeleton`; `lhs_poses` overrides the sampling with a Latin
 /// hypercube of that many training poses.
-pub fn plan(cfg: &GeneratorConfig, skeleton: &rig::Skeleton, lhs_poses: Option<usize>) -> Result<Plan, GenerateError> {
+pub fn plan(
+    cfg: &GeneratorConfig,
+    skeleton: &rig::Skeleton,
+    lhs_poses: Option<usize>,
+) -> Result<Plan, GenerateError> {
     let s = &cfg.sampling;
-    let cerr = |field: &str, reason: &str| GenerateError::Config { field: field.into(), reason: reason.into() };
+    let cerr = |field: &str, reason: &str| GenerateError::Config {
+        field: field.into(),
+        reason: reason.into(),
+    };
     if s.chunk == 0 {
         return Err(cerr("sampling.chunk", "must be >= 1"));
     }
@@ -112,7 +127,11 @@ pub fn plan(cfg: &GeneratorConfig, skeleton: &rig::Skeleton, lhs_poses: Option<u
     }
     let limits: Vec<(f64, f64)> = skeleton.dofs.iter().map(|d| (d.lower, d.upper)).collect();
     let counts: Vec<usize> = cfg.dofs.iter().map(|d| d.samples.max(1)).collect();
-    let grid_vals: Vec<Vec<f64>> = limits.iter().zip(&counts).map(|(&(lo, hi), &n)| sampling::grid_values(lo, hi, n)).collect();
+    let grid_vals: Vec<Vec<f64>> = limits
+        .iter()
+        .zip(&counts)
+        .map(|(&(lo, hi), &n)| sampling::grid_values(lo, hi, n))
+        .collect();
     let mode = if lhs_poses.is_some() { "lhs" } else { s.mode.as_str() };
     let (train, train_path) = match mode {
         "grid" => sampling::grid(&limits, &counts),
@@ -193,9 +212,19 @@ impl<'a> PoseSolver<'a> {
 
     fn solve_at(&mut self, pose: &[f64], tolerance: f64) -> ExampleStatus {
         let sk = &self.prep.asset.skeleton;
-        sk.skinning_transforms(pose, &self.rest_inv, &mut self.bones).expect("pose length checked by the plan");
-        rest_shape_inverses(&self.prep.asset.muscles, &self.bones, &self.cfg.materials, &mut self.a_inv);
-        let settings = SolveSettings { tolerance, max_iterations: self.cfg.solver.max_iterations, newton: self.cfg.solver.newton };
+        sk.skinning_transforms(pose, &self.rest_inv, &mut self.bones)
+            .expect("pose length checked by the plan");
+        rest_shape_inverses(
+            &self.prep.asset.muscles,
+            &self.bones,
+            &self.cfg.materials,
+            &mut self.a_inv,
+        );
+        let settings = SolveSettings {
+            tolerance,
+            max_iterations: self.cfg.solver.max_iterations,
+            newton: self.cfg.solver.newton,
+        };
         solve_pose(&self.prep.model, &mut self.ws, &self.bones, &self.a_inv, settings)
     }
 
@@ -267,7 +296,13 @@ impl<'a> PoseSolver<'a> {
 }
 
 /// Solves one chunk (pose indices in solve order) from the bind pose. Deterministic.
-pub fn solve_chunk(prep: &Prepared, cfg: &GeneratorConfig, poses: &[f64], chunk: &[usize], progress: &(dyn Fn(u64) + Sync)) -> Vec<PoseResult> {
+pub fn solve_chunk(
+    prep: &Prepared,
+    cfg: &GeneratorConfig,
+    poses: &[f64],
+    chunk: &[usize],
+    progress: &(dyn Fn(u64) + Sync),
+) -> Vec<PoseResult> {
     let d = prep.asset.skeleton.dof_count();
     let max_step = cfg.solver.max_step.to_radians().max(1e-3);
     let mut solver = PoseSolver::new(prep, cfg);
@@ -298,24 +333,43 @@ pub fn solve_chunk(prep: &Prepared, cfg: &GeneratorConfig, poses: &[f64], chunk:
 /// Generates the dataset of `cfg` on the current rayon pool. `lhs_poses` overrides the sampling
 /// with a Latin hypercube of that many training poses. `progress(n)` is called as `n` more poses
 /// finish (from worker threads).
-pub fn generate(cfg: &GeneratorConfig, lhs_poses: Option<usize>, progress: &(dyn Fn(u64) + Sync)) -> Result<Dataset, GenerateError> {
+pub fn generate(
+    cfg: &GeneratorConfig,
+    lhs_poses: Option<usize>,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<Dataset, GenerateError> {
     let prep = prepare(cfg)?;
     generate_prepared(&prep, cfg, lhs_poses, progress)
 }
 
 /// [`generate`] for an already prepared limb.
-pub fn generate_prepared(prep: &Prepared, cfg: &GeneratorConfig, lhs_poses: Option<usize>, progress: &(dyn Fn(u64) + Sync)) -> Result<Dataset, GenerateError> {
+pub fn generate_prepared(
+    prep: &Prepared,
+    cfg: &GeneratorConfig,
+    lhs_poses: Option<usize>,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<Dataset, GenerateError> {
     let plan = plan(cfg, &prep.asset.skeleton, lhs_poses)?;
-    let results: Vec<Vec<PoseResult>> = plan.chunks.par_iter().map(|c| solve_chunk(prep, cfg, &plan.poses, c, progress)).collect();
+    let results: Vec<Vec<PoseResult>> =
+        plan.chunks.par_iter().map(|c| solve_chunk(prep, cfg, &plan.poses, c, progress)).collect();
     assemble(prep, cfg, plan, results)
 }
 
 /// The total number of poses `plan` would solve (for a progress bar).
-pub fn pose_count(cfg: &GeneratorConfig, skeleton: &rig::Skeleton, lhs_poses: Option<usize>) -> Result<usize, GenerateError> {
+pub fn pose_count(
+    cfg: &GeneratorConfig,
+    skeleton: &rig::Skeleton,
+    lhs_poses: Option<usize>,
+) -> Result<usize, GenerateError> {
     Ok(plan(cfg, skeleton, lhs_poses)?.roles.len())
 }
 
-fn assemble(prep: &Prepared, cfg: &GeneratorConfig, plan: Plan, results: Vec<Vec<PoseResult>>) -> Result<Dataset, GenerateError> {
+fn assemble(
+    prep: &Prepared,
+    cfg: &GeneratorConfig,
+    plan: Plan,
+    results: Vec<Vec<PoseResult>>,
+) -> Result<Dataset, GenerateError> {
     let k = plan.roles.len();
     let n = 3 * prep.model.surface_count;
     let mut offsets = vec![0.0f32; k * n];
@@ -332,6 +386,10 @@ fn assemble(prep: &Prepared, cfg: &GeneratorConfig, plan: Plan, results: Vec<Vec
         offsets,
         roles: plan.roles,
         status,
-        provenance: Provenance { generator, seed: cfg.sampling.seed, tool_version: rig::TOOL_VERSION.to_string() },
+        provenance: Provenance {
+            generator,
+            seed: cfg.sampling.seed,
+            tool_version: rig::TOOL_VERSION.to_string(),
+        },
     })
 }

@@ -22,7 +22,12 @@ pub fn contraction(m: &Muscle, bones: &[Isometry3<f64>], mat: &Materials) -> f64
 }
 
 /// `A^-1` of every muscle, shape `(M,)`, into `out`.
-pub fn rest_shape_inverses(muscles: &[Muscle], bones: &[Isometry3<f64>], mat: &Materials, out: &mut [Matrix3<f64>]) {
+pub fn rest_shape_inverses(
+    muscles: &[Muscle],
+    bones: &[Isometry3<f64>],
+    mat: &Materials,
+    out: &mut [Matrix3<f64>],
+) {
     for (m, o) in muscles.iter().zip(out.iter_mut()) {
         let c = contraction(m, bones, mat);
         if c == 0.0 {
@@ -43,7 +48,14 @@ mod tests {
 
     #[test]
     fn inverse_stretch_keeps_volume_and_shortens_fibre() {
-        let m = Muscle { name: "m".into(), origin_joint: 0, origin: Vector3::zeros(), insertion_joint: 1, insertion: Vector3::new(0.0, -1.0, 0.0), radius: 0.1 };
+        let m = Muscle {
+            name: "m".into(),
+            origin_joint: 0,
+            origin: Vector3::zeros(),
+            insertion_joint: 1,
+            insertion: Vector3::new(0.0, -1.0, 0.0),
+            radius: 0.1,
+        };
         let mat = crate::config::GeneratorConfig::default().materials;
         // Insertion moved up by 0.2: 20 % shorter.
         let bones = [Isometry3::identity(), Isometry3::translation(0.0, 0.2, 0.0)];

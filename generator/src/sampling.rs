@@ -35,7 +35,8 @@ pub fn lexicographic_index(digits: &[usize], counts: &[usize]) -> usize {
 /// consecutive poses differ by the smallest steps.
 pub fn grid(limits: &[(f64, f64)], counts: &[usize]) -> (Vec<f64>, Vec<usize>) {
     let d = limits.len();
-    let values: Vec<Vec<f64>> = limits.iter().zip(counts).map(|(&(lo, hi), &n)| grid_values(lo, hi, n)).collect();
+    let values: Vec<Vec<f64>> =
+        limits.iter().zip(counts).map(|(&(lo, hi), &n)| grid_values(lo, hi, n)).collect();
     let total: usize = counts.iter().product();
     let mut poses = vec![0.0; total * d];
     let mut digits = vec![0usize; d];
@@ -49,7 +50,13 @@ pub fn grid(limits: &[(f64, f64)], counts: &[usize]) -> (Vec<f64>, Vec<usize>) {
             poses[k * d + c] = values[c][digits[c]];
         }
     }
-    let step = |c: usize| if counts[c] > 1 { (limits[c].1 - limits[c].0) / (counts[c] - 1) as f64 } else { 0.0 };
+    let step = |c: usize| {
+        if counts[c] > 1 {
+            (limits[c].1 - limits[c].0) / (counts[c] - 1) as f64
+        } else {
+            0.0
+        }
+    };
     let mut order: Vec<usize> = (0..d).collect();
     order.sort_by(|&a, &b| step(b).total_cmp(&step(a)).then(a.cmp(&b)));
     let ordered_counts: Vec<usize> = order.iter().map(|&c| counts[c]).collect();
@@ -87,7 +94,12 @@ pub fn latin_hypercube(limits: &[(f64, f64)], n: usize, seed: u64) -> Vec<f64> {
 
 /// `n` poses uniform within `limits`, seeded, none of them a grid pose (`grid`: per DOF the
 /// grid values; a draw equal to a grid pose in every DOF is drawn again). Shape `(n, D)`.
-pub fn off_grid(limits: &[(f64, f64)], grid: &[Vec<f64>], n: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
+pub fn off_grid(
+    limits: &[(f64, f64)],
+    grid: &[Vec<f64>],
+    n: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<f64> {
     let d = limits.len();
     let mut poses = Vec::with_capacity(n * d);
     let mut p = vec![0.0; d];
@@ -104,7 +116,13 @@ pub fn off_grid(limits: &[(f64, f64)], grid: &[Vec<f64>], n: usize, rng: &mut Ch
 }
 
 /// Validation and test poses, shape `(n_val, D)` and `(n_test, D)`, from `seed`.
-pub fn holdout(limits: &[(f64, f64)], grid: &[Vec<f64>], n_val: usize, n_test: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
+pub fn holdout(
+    limits: &[(f64, f64)],
+    grid: &[Vec<f64>],
+    n_val: usize,
+    n_test: usize,
+    seed: u64,
+) -> (Vec<f64>, Vec<f64>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let v = off_grid(limits, grid, n_val, &mut rng);
     let t = off_grid(limits, grid, n_test, &mut rng);
@@ -119,14 +137,21 @@ pub fn greedy_path(poses: &[f64], limits: &[(f64, f64)]) -> Vec<usize> {
         return (0..poses.len()).collect();
     }
     let n = poses.len() / d;
-    let scale: Vec<f64> = limits.iter().map(|&(lo, hi)| if hi > lo { 1.0 / (hi - lo) } else { 0.0 }).collect();
-    let dist = |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).zip(&scale).map(|((x, y), s)| ((x - y) * s).powi(2)).sum() };
+    let scale: Vec<f64> =
+        limits.iter().map(|&(lo, hi)| if hi > lo { 1.0 / (hi - lo) } else { 0.0 }).collect();
+    let dist = |a: &[f64], b: &[f64]| -> f64 {
+        a.iter().zip(b).zip(&scale).map(|((x, y), s)| ((x - y) * s).powi(2)).sum()
+    };
     let zero = vec![0.0; d];
     let mut left: Vec<usize> = (0..n).collect();
     let mut path = Vec::with_capacity(n);
     let mut cur: &[f64] = &zero;
     while !left.is_empty() {
-        let (best, _) = left.iter().enumerate().map(|(i, &k)| (i, dist(cur, &poses[k * d..(k + 1) * d]))).fold((0, f64::INFINITY), |acc, x| if x.1 < acc.1 { x } else { acc });
+        let (best, _) = left
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| (i, dist(cur, &poses[k * d..(k + 1) * d])))
+            .fold((0, f64::INFINITY), |acc, x| if x.1 < acc.1 { x } else { acc });
         let k = left.swap_remove(best);
         path.push(k);
         cur = &poses[k * d..(k + 1) * d];
@@ -164,7 +189,11 @@ mod tests {
         let limits = [(-1.0, 1.0), (0.0, 2.0)];
         let p = latin_hypercube(&limits, 10, 3);
         for c in 0..2 {
-            let mut strata: Vec<usize> = (0..10).map(|k| ((p[k * 2 + c] - limits[c].0) / (limits[c].1 - limits[c].0) * 10.0) as usize).collect();
+            let mut strata: Vec<usize> = (0..10)
+                .map(|k| {
+                    ((p[k * 2 + c] - limits[c].0) / (limits[c].1 - limits[c].0) * 10.0) as usize
+                })
+                .collect();
             strata.sort_unstable();
             assert_eq!(strata, (0..10).collect::<Vec<_>>());
         }

@@ -12,7 +12,9 @@ use std::sync::Mutex;
 pub enum TetError {
     #[error("TetGen switches {switches:?}: {reason}")]
     BadSwitches { switches: String, reason: String },
-    #[error("surface triangle {triangle}: vertex index {index} is out of range ({vertices} vertices)")]
+    #[error(
+        "surface triangle {triangle}: vertex index {index} is out of range ({vertices} vertices)"
+    )]
     BadIndex { triangle: usize, index: u32, vertices: usize },
     #[error("surface is not a closed manifold: {0}")]
     NotClosed(String),
@@ -43,8 +45,19 @@ struct HbTetResult {
 }
 
 extern "C" {
-    fn hb_tetrahedralize(sw: *const c_char, points: *const f64, np: c_int, tris: *const c_int, nt: c_int) -> *mut HbTetResult;
-    fn hb_tet_self_intersections(points: *const f64, np: c_int, tris: *const c_int, nt: c_int) -> c_int;
+    fn hb_tetrahedralize(
+        sw: *const c_char,
+        points: *const f64,
+        np: c_int,
+        tris: *const c_int,
+        nt: c_int,
+    ) -> *mut HbTetResult;
+    fn hb_tet_self_intersections(
+        points: *const f64,
+        np: c_int,
+        tris: *const c_int,
+        nt: c_int,
+    ) -> c_int;
     fn hb_tet_code(r: *const HbTetResult) -> c_int;
     fn hb_tet_message(r: *const HbTetResult) -> *const c_char;
     fn hb_tet_npoints(r: *const HbTetResult) -> c_int;
@@ -78,7 +91,9 @@ pub fn validate_switches(switches: &str) -> Result<(), TetError> {
         }
         i += 1;
         let start = i;
-        while i < chars.len() && (chars[i].is_ascii_digit() || matches!(chars[i], '.' | '/' | 'e' | '-')) {
+        while i < chars.len()
+            && (chars[i].is_ascii_digit() || matches!(chars[i], '.' | '/' | 'e' | '-'))
+        {
             i += 1;
         }
         if i > start {
@@ -121,9 +136,19 @@ pub fn self_intersections(points: &[Vector3<f64>], tris: &[[u32; 3]]) -> Result<
     let _guard = TETGEN.lock().unwrap_or_else(|e| e.into_inner());
     // SAFETY: the buffers hold 3*np doubles and 3*nt ints; the shim copies them and catches
     // every exception.
-    let n = unsafe { hb_tet_self_intersections(p.as_ptr(), points.len() as c_int, t.as_ptr(), tris.len() as c_int) };
+    let n = unsafe {
+        hb_tet_self_intersections(
+            p.as_ptr(),
+            points.len() as c_int,
+            t.as_ptr(),
+            tris.len() as c_int,
+        )
+    };
     if n < 0 {
-        return Err(TetError::Failed { code: -n, message: "self-intersection check failed".into() });
+        return Err(TetError::Failed {
+            code: -n,
+            message: "self-intersection check failed".into(),
+        });
     }
     Ok(n as usize)
 }
@@ -148,11 +173,20 @@ pub fn tetrahedralize(
     let mut all = surface.to_vec();
     all.extend_from_slice(interior);
     let (p, t) = to_c(&all, triangles)?;
-    let sw = CString::new(switches).map_err(|_| TetError::BadSwitches { switches: switches.into(), reason: "contains NUL".into() })?;
+    let sw = CString::new(switches).map_err(|_| TetError::BadSwitches {
+        switches: switches.into(),
+        reason: "contains NUL".into(),
+    })?;
     let _guard = TETGEN.lock().unwrap_or_else(|e| e.into_inner());
     // SAFETY: as above; the result is read and then freed exactly once.
     unsafe {
-        let r = hb_tetrahedralize(sw.as_ptr(), p.as_ptr(), all.len() as c_int, t.as_ptr(), triangles.len() as c_int);
+        let r = hb_tetrahedralize(
+            sw.as_ptr(),
+            p.as_ptr(),
+            all.len() as c_int,
+            t.as_ptr(),
+            triangles.len() as c_int,
+        );
         if r.is_null() {
             return Err(TetError::Failed { code: 1, message: "out of memory".into() });
         }
@@ -166,7 +200,8 @@ pub fn tetrahedralize(
         let nt = hb_tet_ntets(r) as usize;
         let pts = std::slice::from_raw_parts(hb_tet_points(r), 3 * np);
         let tts = std::slice::from_raw_parts(hb_tet_tets(r), 4 * nt);
-        let nodes: Vec<Vector3<f64>> = pts.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+        let nodes: Vec<Vector3<f64>> =
+            pts.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
         let raw: Vec<[i32; 4]> = tts.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
         hb_tet_free(r);
         drop(_guard);
@@ -184,7 +219,10 @@ pub fn tetrahedralize(
         let mut tets = Vec::with_capacity(nt);
         for (e, t) in raw.iter().enumerate() {
             if t.iter().any(|&v| v < 0 || v as usize >= nodes.len()) {
-                return Err(TetError::Failed { code: 102, message: format!("element {e} has an out-of-range node") });
+                return Err(TetError::Failed {
+                    code: 102,
+                    message: format!("element {e} has an out-of-range node"),
+                });
             }
             let mut t = t.map(|v| v as u32);
             let x = |k: usize| nodes[t[k] as usize];
@@ -203,9 +241,12 @@ mod tests {
     use super::*;
 
     fn cube() -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
-        let p: Vec<_> = (0..8).map(|i| Vector3::new((i & 1) as f64, ((i >> 1) & 1) as f64, ((i >> 2) & 1) as f64)).collect();
+        let p: Vec<_> = (0..8)
+            .map(|i| Vector3::new((i & 1) as f64, ((i >> 1) & 1) as f64, ((i >> 2) & 1) as f64))
+            .collect();
         // Outward-facing triangles of the unit cube.
-        let quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+        let quads =
+            [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
         let mut t = Vec::new();
         for q in quads {
             t.push([q[0], q[1], q[2]]);

@@ -66,7 +66,10 @@ impl ElementRest {
 /// `F = sum_a x_a g_a^T`.
 #[inline]
 pub fn deformation_gradient(g: &[Vector3<f64>; 4], x: &[Vector3<f64>; 4]) -> Matrix3<f64> {
-    x[0] * g[0].transpose() + x[1] * g[1].transpose() + x[2] * g[2].transpose() + x[3] * g[3].transpose()
+    x[0] * g[0].transpose()
+        + x[1] * g[1].transpose()
+        + x[2] * g[2].transpose()
+        + x[3] * g[3].transpose()
 }
 
 /// Convergence threshold of the rotation extraction (the norm of its last axis-angle update).
@@ -112,7 +115,13 @@ pub fn energy(e: &ElementRest, f: &Matrix3<f64>, r: &Rotation3<f64>) -> f64 {
 
 /// Elastic forces `f_a = -V P g_a` with gradients `g` (possibly muscle-modified).
 #[inline]
-pub fn forces(e: &ElementRest, g: &[Vector3<f64>; 4], f: &Matrix3<f64>, r: &Rotation3<f64>, out: &mut [Vector3<f64>; 4]) {
+pub fn forces(
+    e: &ElementRest,
+    g: &[Vector3<f64>; 4],
+    f: &Matrix3<f64>,
+    r: &Rotation3<f64>,
+    out: &mut [Vector3<f64>; 4],
+) {
     let eps = strain(f, r);
     let stress = eps * (2.0 * e.mu) + Matrix3::identity() * (e.lambda * eps.trace());
     let p = r.matrix() * stress * e.volume;
@@ -123,11 +132,19 @@ pub fn forces(e: &ElementRest, g: &[Vector3<f64>; 4], f: &Matrix3<f64>, r: &Rota
 
 /// Warped stiffness blocks `K_ab` (row node `a`, column node `b`), shape `(4, 4)` of 3x3.
 #[inline]
-pub fn stiffness(e: &ElementRest, g: &[Vector3<f64>; 4], r: &Rotation3<f64>, out: &mut [[Matrix3<f64>; 4]; 4]) {
+pub fn stiffness(
+    e: &ElementRest,
+    g: &[Vector3<f64>; 4],
+    r: &Rotation3<f64>,
+    out: &mut [[Matrix3<f64>; 4]; 4],
+) {
     let h = [r * g[0], r * g[1], r * g[2], r * g[3]];
     for a in 0..4 {
         for b in a..4 {
-            let k = (h[a] * h[b].transpose() * e.lambda + h[b] * h[a].transpose() * e.mu + Matrix3::identity() * (e.mu * g[a].dot(&g[b]))) * e.volume;
+            let k = (h[a] * h[b].transpose() * e.lambda
+                + h[b] * h[a].transpose() * e.mu
+                + Matrix3::identity() * (e.mu * g[a].dot(&g[b])))
+                * e.volume;
             out[a][b] = k;
             out[b][a] = k.transpose();
         }
@@ -136,7 +153,14 @@ pub fn stiffness(e: &ElementRest, g: &[Vector3<f64>; 4], r: &Rotation3<f64>, out
 
 /// Tangent blocks `K_ab = d^2 W / dx_a dx_b` (exact for the exact polar `R`), or with `project`
 /// the positive semi-definite projection of the rotational part (see the module doc).
-pub fn tangent(e: &ElementRest, g: &[Vector3<f64>; 4], f: &Matrix3<f64>, r: &Rotation3<f64>, project: bool, out: &mut [[Matrix3<f64>; 4]; 4]) {
+pub fn tangent(
+    e: &ElementRest,
+    g: &[Vector3<f64>; 4],
+    f: &Matrix3<f64>,
+    r: &Rotation3<f64>,
+    project: bool,
+    out: &mut [[Matrix3<f64>; 4]; 4],
+) {
     stiffness(e, g, r, out);
     let rt = r.matrix().transpose();
     let s = rt * f;
@@ -176,7 +200,9 @@ mod tests {
 
     fn random_tet(rng: &mut ChaCha8Rng) -> [Vector3<f64>; 4] {
         loop {
-            let x: [Vector3<f64>; 4] = std::array::from_fn(|_| Vector3::new(rng.random::<f64>(), rng.random::<f64>(), rng.random::<f64>()));
+            let x: [Vector3<f64>; 4] = std::array::from_fn(|_| {
+                Vector3::new(rng.random::<f64>(), rng.random::<f64>(), rng.random::<f64>())
+            });
             let det = (x[1] - x[0]).dot(&(x[2] - x[0]).cross(&(x[3] - x[0])));
             if det > 0.05 {
                 return x;
@@ -185,8 +211,19 @@ mod tests {
     }
 
     fn perturb(rng: &mut ChaCha8Rng, x: &[Vector3<f64>; 4], s: f64) -> [Vector3<f64>; 4] {
-        let rot = Rotation3::from_euler_angles(rng.random::<f64>() * 3.0, rng.random::<f64>() * 3.0, rng.random::<f64>() * 3.0);
-        std::array::from_fn(|a| rot * x[a] + Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5) * s)
+        let rot = Rotation3::from_euler_angles(
+            rng.random::<f64>() * 3.0,
+            rng.random::<f64>() * 3.0,
+            rng.random::<f64>() * 3.0,
+        );
+        std::array::from_fn(|a| {
+            rot * x[a]
+                + Vector3::new(
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                ) * s
+        })
     }
 
     fn exact_energy(e: &ElementRest, x: &[Vector3<f64>; 4]) -> f64 {
@@ -217,7 +254,11 @@ mod tests {
                     let mut xm = x;
                     xm[a][c] -= h;
                     let fd = -(exact_energy(&e, &xp) - exact_energy(&e, &xm)) / (2.0 * h);
-                    assert!((fd - out[a][c]).abs() <= 1e-5 * scale, "node {a} comp {c}: fd {fd} vs {}", out[a][c]);
+                    assert!(
+                        (fd - out[a][c]).abs() <= 1e-5 * scale,
+                        "node {a} comp {c}: fd {fd} vs {}",
+                        out[a][c]
+                    );
                 }
             }
         }
@@ -248,7 +289,11 @@ mod tests {
                     for a in 0..4 {
                         for i in 0..3 {
                             let fd = -(fp[a][i] - fm[a][i]) / (2.0 * h);
-                            assert!((fd - k[a][b][(i, c)]).abs() <= 1e-6 * scale, "K[{a}{b}]({i},{c}) fd {fd} vs {}", k[a][b][(i, c)]);
+                            assert!(
+                                (fd - k[a][b][(i, c)]).abs() <= 1e-6 * scale,
+                                "K[{a}{b}]({i},{c}) fd {fd} vs {}",
+                                k[a][b][(i, c)]
+                            );
                         }
                     }
                 }
@@ -288,7 +333,11 @@ mod tests {
                     for a in 0..4 {
                         for i in 0..3 {
                             let fd = -(fp[a][i] - fm[a][i]) / (2.0 * h);
-                            assert!((fd - k[a][b][(i, c)]).abs() <= 1e-5 * scale, "K[{a}{b}]({i},{c}) fd {fd} vs {}", k[a][b][(i, c)]);
+                            assert!(
+                                (fd - k[a][b][(i, c)]).abs() <= 1e-5 * scale,
+                                "K[{a}{b}]({i},{c}) fd {fd} vs {}",
+                                k[a][b][(i, c)]
+                            );
                         }
                     }
                 }
@@ -296,8 +345,16 @@ mod tests {
             // The projection only removes negative curvature: v^T K_proj v >= v^T K v.
             let mut kp = [[Matrix3::zeros(); 4]; 4];
             tangent(&e, &e.g, &f0, &r, true, &mut kp);
-            let v: [Vector3<f64>; 4] = std::array::from_fn(|_| Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5));
-            let quad = |m: &[[Matrix3<f64>; 4]; 4]| -> f64 { (0..4).map(|a| (0..4).map(|b| v[a].dot(&(m[a][b] * v[b]))).sum::<f64>()).sum() };
+            let v: [Vector3<f64>; 4] = std::array::from_fn(|_| {
+                Vector3::new(
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                )
+            });
+            let quad = |m: &[[Matrix3<f64>; 4]; 4]| -> f64 {
+                (0..4).map(|a| (0..4).map(|b| v[a].dot(&(m[a][b] * v[b]))).sum::<f64>()).sum()
+            };
             assert!(quad(&kp) >= quad(&k) - 1e-9 * scale);
             assert!(quad(&kp) >= -1e-9 * scale);
         }

@@ -6,8 +6,8 @@ use crate::asset::Asset;
 use crate::config::Materials;
 use crate::fem::element::ElementRest;
 use crate::tetgen::TetMesh;
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky};
 use faer::sparse::linalg::cholesky::SymmetricOrdering;
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky};
 use faer::sparse::SymbolicSparseColMatRef;
 use faer::Side;
 use nalgebra::Vector3;
@@ -64,11 +64,18 @@ pub struct FemModel {
     pub scatter: Vec<[u32; 144]>,
     /// Symbolic Cholesky factorisation of the pattern.
     pub symbolic: SymbolicCholesky<usize>,
+    /// Force scale of a unit strain, `sqrt(sum_e (V_e (2 mu_e + lambda_e) max_a |g_a|)^2)`: forces
+    /// below `1e-12` of it are round-off.
+    pub force_scale: f64,
 }
 
 impl FemModel {
     /// Sets the model up from a tet mesh of `asset`'s surface.
-    pub fn new(mesh: &TetMesh, asset: &Asset, mat: &Materials) -> Result<FemModel, ModelSetupError> {
+    pub fn new(
+        mesh: &TetMesh,
+        asset: &Asset,
+        mat: &Materials,
+    ) -> Result<FemModel, ModelSetupError> {
         let rest = mesh.nodes.clone();
         let tets = mesh.tets.clone();
         let n = rest.len();
@@ -113,14 +120,18 @@ impl FemModel {
         for (e, t) in tets.iter().enumerate() {
             let x = t.map(|v| rest[v as usize]);
             let c = (x[0] + x[1] + x[2] + x[3]) / 4.0;
-            let near = asset.capsules.iter().any(|cap| cap.axis_distance(&c) <= cap.radius + mat.near_bone_distance);
+            let near = asset
+                .capsules
+                .iter()
+                .any(|cap| cap.axis_distance(&c) <= cap.radius + mat.near_bone_distance);
             let muscle = asset.muscles.iter().position(|m| m.contains(&c));
             let (reg, m) = match (muscle, near) {
                 (_, true) => (Region::NearBone, mat.near_bone),
                 (Some(k), false) => (Region::Muscle(k as u16), mat.muscle),
                 (None, false) => (Region::Fat, mat.fat),
             };
-            let rest_e = ElementRest::new(&x, m.young, m.poisson).ok_or(ModelSetupError::DegenerateElement { element: e })?;
+            let rest_e = ElementRest::new(&x, m.young, m.poisson)
+                .ok_or(ModelSetupError::DegenerateElement { element: e })?;
             elements.push(rest_e);
             region.push(reg);
         }
@@ -180,9 +191,20 @@ impl FemModel {
             scatter.push(s);
         }
         let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &col_ptr, None, &row_idx);
-        let symbolic = factorize_symbolic_cholesky(sym, Side::Upper, SymmetricOrdering::Amd, Default::default())
-            .map_err(|e| ModelSetupError::Symbolic(format!("{e:?}")))?;
+        let symbolic = factorize_symbolic_cholesky(
+            sym,
+            Side::Upper,
+            SymmetricOrdering::Amd,
+            Default::default(),
+        )
+        .map_err(|e| ModelSetupError::Symbolic(format!("{e:?}")))?;
+        let force_scale = elements
+            .iter()
+            .map(|e| (e.volume * (2.0 * e.mu + e.lambda) * e.g.iter().map(|g| g.norm()).fold(0.0, f64::max)).powi(2))
+            .sum::<f64>()
+            .sqrt();
         Ok(FemModel {
+            force_scale,
             rest,
             tets,
             elements,

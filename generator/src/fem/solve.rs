@@ -89,7 +89,13 @@ fn tet_x(x: &[Vector3<f64>], t: &[u32; 4]) -> [Vector3<f64>; 4] {
 
 /// Elastic forces at `x` with fresh rotations (warm-started from `rot`, updated); returns the
 /// norm over the free nodes.
-fn force_pass(model: &FemModel, x: &[Vector3<f64>], gm: &[[Vector3<f64>; 4]], rot: &mut [Rotation3<f64>], force: &mut [Vector3<f64>]) -> f64 {
+fn force_pass(
+    model: &FemModel,
+    x: &[Vector3<f64>],
+    gm: &[[Vector3<f64>; 4]],
+    rot: &mut [Rotation3<f64>],
+    force: &mut [Vector3<f64>],
+) -> f64 {
     force.fill(Vector3::zeros());
     let mut fe = [Vector3::zeros(); 4];
     for (e, t) in model.tets.iter().enumerate() {
@@ -114,11 +120,20 @@ fn force_pass(model: &FemModel, x: &[Vector3<f64>], gm: &[[Vector3<f64>; 4]], ro
 /// Solves pose `bones` (`S_j`, shape `(J,)`) with muscle rest-shape inverses `a_inv` (shape
 /// `(M,)`, identity for a relaxed muscle). `ws.x` holds the warm start on entry and the
 /// equilibrium on exit. Allocates nothing.
-pub fn solve_pose(model: &FemModel, ws: &mut Workspace, bones: &[Isometry3<f64>], a_inv: &[Matrix3<f64>], settings: SolveSettings) -> ExampleStatus {
+pub fn solve_pose(
+    model: &FemModel,
+    ws: &mut Workspace,
+    bones: &[Isometry3<f64>],
+    a_inv: &[Matrix3<f64>],
+    settings: SolveSettings,
+) -> ExampleStatus {
     // Dirichlet nodes and muscle gradients.
     for (n, fj) in model.fixed_joint.iter().enumerate() {
         if let Some(j) = fj {
-            ws.x[n] = (bones[*j as usize] * Point3::from(model.rest[n])).coords;
+            let b = &bones[*j as usize];
+            // A bone at rest (to round-off) keeps its nodes exactly at rest.
+            let at_rest = b.rotation.angle() < 1e-14 && b.translation.vector.amax() < 1e-14 * (1.0 + model.rest[n].amax());
+            ws.x[n] = if at_rest { model.rest[n] } else { (b * Point3::from(model.rest[n])).coords };
         }
     }
     for (e, reg) in model.region.iter().enumerate() {
@@ -159,14 +174,19 @@ pub fn solve_pose(model: &FemModel, ws: &mut Workspace, bones: &[Isometry3<f64>]
         }
         s.sqrt()
     };
-    if f_ref == 0.0 {
+    if f_ref <= 1e-12 * model.force_scale {
         for n in 0..model.rest.len() {
             if model.free_index[n] != NONE {
                 ws.x[n] = model.rest[n];
             }
         }
         ws.rot.fill(Rotation3::identity());
-        return ExampleStatus { converged: true, residual: 0.0, iterations: 0, inverted: count_inverted(model, &ws.x) };
+        return ExampleStatus {
+            converged: true,
+            residual: 0.0,
+            iterations: 0,
+            inverted: count_inverted(model, &ws.x),
+        };
     }
     let dof = 3 * model.free_count;
     let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &model.col_ptr, None, &model.row_idx);
@@ -218,12 +238,25 @@ pub fn solve_pose(model: &FemModel, ws: &mut Workspace, bones: &[Isometry3<f64>]
         }
         let a = SparseColMatRef::new(sym, &ws.values);
         let stack = MemStack::new(&mut ws.mem);
-        let llt = match model.symbolic.factorize_numeric_llt(&mut ws.lvals, a, Side::Upper, LltRegularization::default(), Par::Seq, stack, Default::default()) {
+        let llt = match model.symbolic.factorize_numeric_llt(
+            &mut ws.lvals,
+            a,
+            Side::Upper,
+            LltRegularization::default(),
+            Par::Seq,
+            stack,
+            Default::default(),
+        ) {
             Ok(l) => l,
             Err(_) => break (res, false),
         };
         let stack = MemStack::new(&mut ws.mem);
-        llt.solve_in_place_with_conj(Conj::No, MatMut::from_column_major_slice_mut(&mut ws.rhs, dof, 1), Par::Seq, stack);
+        llt.solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(&mut ws.rhs, dof, 1),
+            Par::Seq,
+            stack,
+        );
         for (n, fi) in model.free_index.iter().enumerate() {
             if *fi != NONE {
                 let o = 3 * *fi as usize;
@@ -241,6 +274,8 @@ pub fn count_inverted(model: &FemModel, x: &[Vector3<f64>]) -> u32 {
         .tets
         .iter()
         .enumerate()
-        .filter(|(e, t)| deformation_gradient(&model.elements[*e].g, &tet_x(x, t)).determinant() <= 0.0)
+        .filter(|(e, t)| {
+            deformation_gradient(&model.elements[*e].g, &tet_x(x, t)).determinant() <= 0.0
+        })
         .count() as u32
 }

@@ -1,0 +1,140 @@
+//! Physics checks of the generator on a coarse DragonLeg: bind pose exact, a stiff limb with
+//! muscles off follows its bones, a flexed knee bulges the thigh, determinism.
+use generator::asset::segment_distance;
+use generator::config::GeneratorConfig;
+use generator::fem::solve::{solve_pose, SolveSettings, Workspace};
+use generator::generate::{prepare, Prepared};
+use generator::muscles::rest_shape_inverses;
+use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+
+fn coarse() -> GeneratorConfig {
+    let mut cfg = GeneratorConfig::default();
+    cfg.surface.rings = 19;
+    cfg.surface.ring_vertices = 12;
+    cfg.meshing.bone_point_spacing = 0.08;
+    cfg
+}
+
+/// Solves `pose` from the bind shape in sub-steps; returns all node positions.
+fn solve(
+    prep: &Prepared,
+    cfg: &GeneratorConfig,
+    pose: &[f64],
+) -> (Vec<Vector3<f64>>, rig::ExampleStatus) {
+    let sk = &prep.asset.skeleton;
+    let rest_inv: Vec<_> = sk.rest_world_transforms().iter().map(|t| t.inverse()).collect();
+    let mut bones = vec![Isometry3::identity(); sk.joint_count()];
+    let mut a_inv = vec![Matrix3::identity(); prep.asset.muscles.len()];
+    let mut ws = Workspace::new(&prep.model);
+    let steps = 6;
+    let mut st = rig::ExampleStatus::default();
+    for s in 1..=steps {
+        let p: Vec<f64> = pose.iter().map(|v| v * s as f64 / steps as f64).collect();
+        sk.skinning_transforms(&p, &rest_inv, &mut bones).unwrap();
+        rest_shape_inverses(&prep.asset.muscles, &bones, &cfg.materials, &mut a_inv);
+        let settings =
+            SolveSettings { tolerance: cfg.solver.tolerance, max_iterations: 100, newton: false };
+        st = solve_pose(&prep.model, &mut ws, &bones, &a_inv, settings);
+    }
+    (ws.x.clone(), st)
+}
+
+#[test]
+fn bind_pose_reproduces_the_bind_shape_exactly() {
+    let cfg = coarse();
+    let prep = prepare(&cfg).unwrap();
+    // From a perturbed warm start, too.
+    let sk = &prep.asset.skeleton;
+    let bones = vec![Isometry3::identity(); sk.joint_count()];
+    let a_inv = vec![Matrix3::identity(); prep.asset.muscles.len()];
+    let mut ws = Workspace::new(&prep.model);
+    for x in ws.x.iter_mut() {
+        x.x += 0.01;
+    }
+    let st = solve_pose(
+        &prep.model,
+        &mut ws,
+        &bones,
+        &a_inv,
+        SolveSettings { tolerance: 1e-5, max_iterations: 50, newton: false },
+    );
+    assert!(st.converged);
+    assert_eq!(st.inverted, 0);
+    assert_eq!(ws.x, prep.model.rest, "bind pose must give the bind shape bit for bit");
+    assert_eq!(&prep.model.rest[..prep.model.surface_count], &prep.asset.surface.positions[..]);
+}
+
+#[test]
+fn stiff_limb_with_muscles_off_follows_its_bones() {
+    let mut cfg = coarse();
+    cfg.materials.muscles_enabled = false;
+    let prep = prepare(&cfg).unwrap();
+    let knee = 3;
+    let mut pose = vec![0.0; 5];
+    pose[knee] = 60f64.to_radians();
+    let (x, st) = solve(&prep, &cfg, &pose);
+    assert!(st.converged, "{st:?}");
+    let bones = prep.asset.skeleton.skinning_transforms_vec(&pose).unwrap();
+    // Surface vertices around the middle of the shank and of the foot move with their bone.
+    let mut worst: f64 = 0.0;
+    let mut count = 0;
+    for name in ["shank", "foot"] {
+        let cap = prep.asset.capsules.iter().find(|c| c.name == name).unwrap();
+        for i in 0..prep.model.surface_count {
+            let u = prep.model.rest[i];
+            let (_, t) = segment_distance(&u, &cap.seg_a, &cap.seg_b);
+            let nearest = prep
+                .asset
+                .capsules
+                .iter()
+                .map(|c| c.axis_distance(&u))
+                .fold(f64::INFINITY, f64::min);
+            if (0.35..0.65).contains(&t) && cap.axis_distance(&u) <= nearest + 1e-12 {
+                let rigid = (bones[cap.joint] * Point3::from(u)).coords;
+                let moved = (rigid - u).norm();
+                worst = worst.max((x[i] - rigid).norm() / moved.max(1e-9));
+                count += 1;
+            }
+        }
+    }
+    assert!(count > 10, "{count} vertices tested");
+    assert!(worst < 0.05, "worst deviation from rigid, relative to the displacement: {worst}");
+}
+
+fn thigh_radius(prep: &Prepared, x: &[Vector3<f64>], pose: &[f64]) -> f64 {
+    let cap = prep.asset.capsules.iter().find(|c| c.name == "thigh").unwrap();
+    let bones = prep.asset.skeleton.skinning_transforms_vec(pose).unwrap();
+    let inv = bones[cap.joint].inverse();
+    let (mut sum, mut n) = (0.0, 0);
+    for i in 0..prep.model.surface_count {
+        let (_, t) = segment_distance(&prep.model.rest[i], &cap.seg_a, &cap.seg_b);
+        if (0.3..0.7).contains(&t) {
+            let local = (inv * Point3::from(x[i])).coords;
+            sum += segment_distance(&local, &cap.seg_a, &cap.seg_b).0;
+            n += 1;
+        }
+    }
+    assert!(n > 10);
+    sum / n as f64
+}
+
+#[test]
+fn flexed_knee_bulges_the_thigh() {
+    let cfg = coarse();
+    let prep = prepare(&cfg).unwrap();
+    let mut pose = vec![0.0; 5];
+    pose[3] = 70f64.to_radians();
+    let bind = thigh_radius(&prep, &prep.model.rest, &vec![0.0; 5]);
+    let (x_on, st) = solve(&prep, &cfg, &pose);
+    assert!(st.converged, "{st:?}");
+    let on = thigh_radius(&prep, &x_on, &pose);
+    let mut off_cfg = cfg.clone();
+    off_cfg.materials.muscles_enabled = false;
+    let prep_off = prepare(&off_cfg).unwrap();
+    let (x_off, st) = solve(&prep_off, &off_cfg, &pose);
+    assert!(st.converged, "{st:?}");
+    let off = thigh_radius(&prep_off, &x_off, &pose);
+    eprintln!("mean thigh radius: bind {bind:.5}, flexed muscles on {on:.5}, off {off:.5}");
+    assert!(on > bind * 1.01, "the muscles should bulge the thigh: bind {bind}, flexed {on}");
+    assert!(on - off > 0.005 * bind, "the bulge comes from the muscles: on {on}, off {off}");
+}
