@@ -155,6 +155,10 @@ pub struct ControllerReport {
     pub train_rmse_free_helpers: f64,
     /// (select, refit) rounds kept after the first.
     pub alternations_kept: usize,
+    /// Wall seconds: LASSO paths, selection (all rounds), weight refits (all rounds), total.
+    pub seconds_paths: f64,
+    pub seconds_selection: f64,
+    pub seconds_refit: f64,
     pub seconds: f64,
 }
 
@@ -242,8 +246,11 @@ pub fn build_controllers_with<S: Sample>(
     let train_poses = pose_rows(train);
     let design = Design::new(terms.clone(), &train_poses, dn);
     let jobs: Vec<(usize, usize)> = (0..hn).flat_map(|h| (0..6).map(move |a| (h, a))).collect();
+    let t_paths = Instant::now();
     let candidates: Vec<Vec<Candidate>> =
         jobs.par_iter().map(|&(h, a)| channel_candidates(&design, &targets[h][a], cfg)).collect();
+    let seconds_paths = t_paths.elapsed().as_secs_f64();
+    let (mut seconds_selection, mut seconds_refit) = (0.0, 0.0);
 
     // 4. Selection on the validation (or training) examples.
     let (sel_data, sel_role) = match validation {
@@ -254,7 +261,9 @@ pub fn build_controllers_with<S: Sample>(
     let selector =
         Selector::new(rig0, sel_data, &sel_poses, &terms, &rest, &rest_local, &candidates);
     let mut weights = rig0.weights.clone();
+    let t_sel = Instant::now();
     let mut choice = selector.select(&weights, None, cfg);
+    seconds_selection += t_sel.elapsed().as_secs_f64();
     let before_refit = selector.rmse(&weights, &choice);
     let mut best_rmse = before_refit;
     let mut kept = 0;
@@ -276,18 +285,22 @@ pub fn build_controllers_with<S: Sample>(
 
     // 5. Weight refit, then alternations.
     if cfg.refit_weights && hn > 0 {
-        let refit =
+        let mut refit =
             |choice: &[usize], previous: &SparseWeights| -> Result<SparseWeights, FitError> {
+                let t = Instant::now();
                 let rig = make_rig(choice, previous);
                 let transforms =
                     predicted_bone_transforms(&rig, train, &train_poses, &rest, &rest_local);
                 let sol = solve_weights(train, &transforms, jn + hn, &cfg.weights, Some(previous))?;
+                seconds_refit += t.elapsed().as_secs_f64();
                 Ok(sol.weights)
             };
         weights = refit(&choice, &weights)?;
         best_rmse = selector.rmse(&weights, &choice);
         for _ in 0..cfg.alternations {
+            let t_sel = Instant::now();
             let c2 = selector.select(&weights, Some(&choice), cfg);
+            seconds_selection += t_sel.elapsed().as_secs_f64();
             let w2 = refit(&c2, &weights)?;
             let r2 = selector.rmse(&w2, &c2);
             if r2 < best_rmse {
@@ -346,6 +359,9 @@ pub fn build_controllers_with<S: Sample>(
         train_rmse,
         train_rmse_free_helpers: train_rmse_free,
         alternations_kept: kept,
+        seconds_paths,
+        seconds_selection,
+        seconds_refit,
         seconds: start.elapsed().as_secs_f64(),
     };
     Ok((rig, report))
@@ -434,6 +450,17 @@ fn predicted_bone_transforms<S: Sample>(
         }
     }
     out
+}
+
+/// Moments of one helper's vertices in one example (see [`Selector::select`]).
+#[derive(Clone, Copy, Default)]
+struct Moments {
+    e0: f64,
+    p: nalgebra::Matrix3<f64>,
+    q: Vector3<f64>,
+    s_uu: nalgebra::Matrix3<f64>,
+    a: Vector3<f64>,
+    s: f64,
 }
 
 /// Vertex-error bookkeeping on the selection examples.
@@ -611,9 +638,30 @@ impl<'a> Selector<'a> {
                 }
                 for a in 0..6 {
                     let slot = h * 6 + a;
-                    // Each candidate's error in parallel (each sum in a fixed order), then
-                    // repeats of the previous candidate copy its error.
-                    let (pos_ref, helper_ref, verts_h) = (&pos, &helper_m, &verts[h]);
+                    // Moments of the helper's vertices per example: with the residual
+                    // r_i = p_i - v_i and a candidate matrix m = old + (dR, dt), the squared
+                    // error over the helper's vertices is
+                    // e0 + 2 (dR : P + q . dt) + (dR S) : dR + 2 dt . (dR a) + s |dt|^2, with
+                    // e0 = sum |r|^2, P = sum w r u^T, q = sum w r, S = sum w^2 u u^T,
+                    // a = sum w^2 u, s = sum w^2 (all small terms: no cancellation).
+                    let moments: Vec<Moments> = (0..self.examples)
+                        .into_par_iter()
+                        .map(|k| {
+                            let mut m = Moments::default();
+                            for &(i, w) in &verts[h] {
+                                let u = &self.bind[i];
+                                let r = pos[k * iv + i] - self.target[k * iv + i];
+                                m.e0 += r.norm_squared();
+                                m.p += (r * w) * u.transpose();
+                                m.q += r * w;
+                                m.s_uu += (u * (w * w)) * u.transpose();
+                                m.a += u * (w * w);
+                                m.s += w * w;
+                            }
+                            m
+                        })
+                        .collect();
+                    let helper_ref = &helper_m;
                     let mut errs: Vec<f64> = (0..lens[slot])
                         .into_par_iter()
                         .map(|idx| {
@@ -622,18 +670,20 @@ impl<'a> Selector<'a> {
                             }
                             let mut trial_ch = [0.0; 6];
                             let mut e = 0.0;
-                            for k in 0..self.examples {
+                            for (k, mo) in moments.iter().enumerate() {
                                 for (b, t) in trial_ch.iter_mut().enumerate() {
                                     let c = if b == a { idx } else { choice[h * 6 + b] };
                                     *t = self.values[h * 6 + b][c][k];
                                 }
                                 let m = self.helper_matrix(h, k, &trial_ch);
                                 let old = &helper_ref[k * hn + h];
-                                for &(i, w) in verts_h {
-                                    let u = &self.bind[i];
-                                    let p = pos_ref[k * iv + i] + (m.apply(u) - old.apply(u)) * w;
-                                    e += (p - self.target[k * iv + i]).norm_squared();
-                                }
+                                let dr = m.rotation - old.rotation;
+                                let dt = m.translation - old.translation;
+                                let lin = dr.component_mul(&mo.p).sum() + mo.q.dot(&dt);
+                                let quad = (dr * mo.s_uu).component_mul(&dr).sum()
+                                    + 2.0 * dt.dot(&(dr * mo.a))
+                                    + mo.s * dt.norm_squared();
+                                e += mo.e0 + 2.0 * lin + quad;
                             }
                             e
                         })

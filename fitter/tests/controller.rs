@@ -325,6 +325,10 @@ fn four_helpers_halve_the_lbs_error_on_a_bulging_leg() {
         "fit {t_fit:.1} s, controllers {:.1} s, train rmse {:.3e} (free helpers {:.3e})",
         report.seconds, report.train_rmse, report.train_rmse_free_helpers
     );
+    eprintln!(
+        "controller seconds: paths {:.2}, selection {:.2}, weight refits {:.2}; alternations kept {}",
+        report.seconds_paths, report.seconds_selection, report.seconds_refit, report.alternations_kept
+    );
     for hr in &report.helpers {
         eprintln!(
             "  {} nonzeros {:?} (of {} terms per channel)",
