@@ -155,10 +155,15 @@ pub struct ControllerReport {
     pub train_rmse_free_helpers: f64,
     /// (select, refit) rounds kept after the first.
     pub alternations_kept: usize,
-    /// Wall seconds: LASSO paths, selection (all rounds), weight refits (all rounds), total.
+    /// Wall seconds of the LASSO paths, the selection (all rounds) and the weight refits (all
+    /// rounds); not serialised, so that reports stay reproducible once `seconds` is zeroed.
+    #[serde(skip)]
     pub seconds_paths: f64,
+    #[serde(skip)]
     pub seconds_selection: f64,
+    #[serde(skip)]
     pub seconds_refit: f64,
+    /// Wall seconds of the whole stage.
     pub seconds: f64,
 }
 

@@ -8,7 +8,8 @@
 //! residual `r = y - Z beta` kept up to date. `lambda_max = max_c |z_c . y| / N` is the smallest
 //! `lambda` at which `beta = 0`; `lambda = 0` is ordinary least squares.
 //! [`lasso_path`] solves a geometric sequence of `lambda` from `lambda_max` down, each
-//! warm-started from the previous solution.
+//! warm-started from the previous solution, with the same updates in covariance form ([`Gram`]:
+//! `O(P)` per update instead of `O(N)`).
 use crate::features::Design;
 use serde::{Deserialize, Serialize};
 
