@@ -7,7 +7,7 @@
 //! `h`) and scored on all of the dataset's test examples, the same fixed set for every cell.
 //!
 //! Writes `study.csv` (`examples,helpers,rmse,max_error,fit_seconds,nonzero_terms`, metres and
-//! seconds) and `study.png` / `study.svg`: held-out RMSE against examples on a log axis, one line
+//! seconds), `study.md` (held-out RMSE in mm, sizes x helper counts) and `study.png` / `study.svg`: held-out RMSE against examples on a log axis, one line
 //! per helper count, drawn with the bundled DejaVu Sans (`data/fonts/`), so the plots do not
 //! depend on the machine's fonts.
 use super::cache::StageOutput;
@@ -114,6 +114,7 @@ pub fn study_stage(
         }
     }
     write_atomic(&out.join("study.csv"), csv(&rows).as_bytes())?;
+    write_atomic(&out.join("study.md"), markdown(&rows).as_bytes())?;
     plot(&rows, &out.join("study.png"), &out.join("study.svg"), ds.bind.height())?;
     let figures = serde_json::json!({
         "cells": rows.len(),
@@ -140,6 +141,35 @@ pub fn csv(rows: &[StudyRow]) -> String {
             r.score.fit_seconds,
             r.score.nonzero_terms
         ));
+    }
+    s
+}
+
+/// Held-out RMSE (mm) as a Markdown table: one row per training-set size, one column per
+/// helper count.
+pub fn markdown(rows: &[StudyRow]) -> String {
+    let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
+    helpers.sort_unstable();
+    helpers.dedup();
+    let mut sizes: Vec<usize> = rows.iter().map(|r| r.examples).collect();
+    sizes.sort_unstable();
+    sizes.dedup();
+    let mut s = String::from("| training examples |");
+    for h in &helpers {
+        s.push_str(&format!(" H = {h} |"));
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(helpers.len()));
+    s.push('\n');
+    for n in &sizes {
+        s.push_str(&format!("| {n} |"));
+        for h in &helpers {
+            match rows.iter().find(|r| r.examples == *n && r.helpers == *h) {
+                Some(r) => s.push_str(&format!(" {:.2} |", r.score.rmse * 1e3)),
+                None => s.push_str(" - |"),
+            }
+        }
+        s.push('\n');
     }
     s
 }
@@ -325,5 +355,9 @@ mod tests {
         let csv = csv(&rows);
         assert_eq!(csv.lines().count(), rows.len() + 1);
         assert!(csv.starts_with("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms\n"));
+        let md = markdown(&rows);
+        assert_eq!(md.lines().count(), 2 + 4, "header, rule, one row per size");
+        assert!(md.starts_with("| training examples | H = 0 | H = 1 | H = 2 |"), "{md}");
+        assert!(md.contains("| 50 | 10.00 | 5.00 | 3.33 |"), "{md}");
     }
 }
