@@ -448,14 +448,15 @@ mod tests {
     }
 }
 
-/// Merges vertices closer than `tol` (the first occurrence wins), drops triangles that become
-/// degenerate. Returns the merged mesh.
-pub fn merge_coincident(mesh: &Mesh, tol: f64) -> Mesh {
-    let cell = tol.max(1e-300);
+/// Merges coincident vertices (bit-identical positions; the first occurrence wins) and drops
+/// triangles that become degenerate. Vertices that are merely close stay apart: a seam that is
+/// not exactly closed is a hole.
+pub fn merge_coincident(mesh: &Mesh) -> Mesh {
     let key = |p: &Vector3<f64>| {
-        ((p.x / cell).round() as i64, (p.y / cell).round() as i64, (p.z / cell).round() as i64)
+        let z = |v: f64| if v == 0.0 { 0u64 } else { v.to_bits() };
+        (z(p.x), z(p.y), z(p.z))
     };
-    let mut map: std::collections::HashMap<(i64, i64, i64), u32> = std::collections::HashMap::new();
+    let mut map: std::collections::HashMap<(u64, u64, u64), u32> = std::collections::HashMap::new();
     let mut positions = Vec::new();
     let mut remap = Vec::with_capacity(mesh.positions.len());
     for p in &mesh.positions {
@@ -485,13 +486,24 @@ pub fn from_skinned(
     source: &str,
 ) -> Result<Asset, AssetError> {
     let diag = mesh.diagonal();
-    let mut surface = merge_coincident(mesh, 1e-7 * diag.max(1e-12));
+    let mut surface = merge_coincident(mesh);
     surface.check_closed_manifold().map_err(|e| {
         bad(
             format!("{source}: mesh"),
             format!("is not watertight ({e}); the FEM needs a closed, manifold surface"),
         )
     })?;
+    let crossing = crate::tetgen::self_intersections(&surface.positions, &surface.triangles)
+        .map_err(|e| {
+            bad(format!("{source}: mesh"), format!("self-intersection check failed: {e}"))
+        })?;
+    if crossing > 0 {
+        let (_, shells) = surface.components();
+        return Err(bad(
+            format!("{source}: mesh"),
+            format!("is not watertight: its {shells} shell(s) intersect each other or themselves ({crossing} triangles); the FEM needs one closed, non-intersecting surface"),
+        ));
+    }
     if surface.volume() < 0.0 {
         for t in &mut surface.triangles {
             t.swap(1, 2);

@@ -26,10 +26,12 @@ use rig::{Dataset, ExampleStatus, Provenance, Role};
 pub enum GenerateError {
     #[error(transparent)]
     Asset(#[from] AssetError),
-    #[error("meshing the limb: {0}")]
+    #[error("meshing the limb")]
     Tet(#[from] TetError),
-    #[error("FEM set-up: {0}")]
+    #[error("FEM set-up")]
     Model(#[from] ModelSetupError),
+    #[error("bone `{bone}` leaves the surface: its axis point ({x:.4}, {y:.4}, {z:.4}) is outside the mesh")]
+    BoneOutside { bone: String, x: f64, y: f64, z: f64 },
     #[error("config field {field}: {reason}")]
     Config { field: String, reason: String },
 }
@@ -73,6 +75,22 @@ pub fn bone_points(asset: &Asset, spacing: f64) -> Vec<Vector3<f64>> {
     pts
 }
 
+/// Generalised winding number of the closed surface `mesh` at `p` (1 inside, 0 outside), by
+/// the solid angles of its triangles (Van Oosterom and Strackee).
+pub fn winding_number(mesh: &rig::Mesh, p: &Vector3<f64>) -> f64 {
+    let mut sum = 0.0;
+    for t in &mesh.triangles {
+        let a = mesh.positions[t[0] as usize] - p;
+        let b = mesh.positions[t[1] as usize] - p;
+        let c = mesh.positions[t[2] as usize] - p;
+        let (la, lb, lc) = (a.norm(), b.norm(), c.norm());
+        let num = a.dot(&b.cross(&c));
+        let den = la * lb * lc + a.dot(&b) * lc + b.dot(&c) * la + c.dot(&a) * lb;
+        sum += 2.0 * num.atan2(den);
+    }
+    sum / (4.0 * std::f64::consts::PI)
+}
+
 /// Builds, meshes and sets up the limb of `cfg`.
 pub fn prepare(cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
     let asset = build_asset(cfg)?;
@@ -88,6 +106,18 @@ pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, Ge
         });
     }
     let interior = bone_points(&asset, cfg.meshing.bone_point_spacing);
+    // Every seeded point must be inside the surface (winding number 1), else TetGen drops it.
+    for p in &interior {
+        if winding_number(&asset.surface, p) < 0.5 {
+            let bone = asset
+                .capsules
+                .iter()
+                .min_by(|a, b| a.axis_distance(p).total_cmp(&b.axis_distance(p)))
+                .map(|c| c.name.clone())
+                .unwrap_or_default();
+            return Err(GenerateError::BoneOutside { bone, x: p.x, y: p.y, z: p.z });
+        }
+    }
     let tets = tetrahedralize(
         &asset.surface.positions,
         &asset.surface.triangles,
