@@ -177,7 +177,7 @@ pub fn build_surface(cfg: &GeneratorConfig) -> Result<Mesh, AssetError> {
         let seg = cum[k] - cum[k - 1];
         let t = if seg > 0.0 { (l - cum[k - 1]) / seg } else { 0.0 };
         let p = line[k - 1] + (line[k] - line[k - 1]) * t;
-        let k0 = k.saturating_sub(3).max(0);
+        let k0 = k.saturating_sub(3);
         let k1 = (k + 2).min(line.len() - 1);
         (p, (line[k1] - line[k0]).normalize())
     };

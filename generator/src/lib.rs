@@ -2,6 +2,9 @@
 //!
 //! [`generate::generate`] turns a [`config::GeneratorConfig`] into a [`rig::Dataset`]; the
 //! kernels do no I/O and report progress through a callback.
+// `!(x > 0.0)` is used on purpose: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod asset;
 pub mod config;
 pub mod fem;
