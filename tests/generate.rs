@@ -52,11 +52,12 @@ fn reduced_run_writes_a_dataset_identical_for_one_and_two_threads() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         dirs.push(out);
     }
-    // The poses file bit for bit, and every decoded value (offsets, poses, statuses) exactly.
-    // (The EXR container's header attribute order is the VAT writer's business.)
-    let a = std::fs::read(dirs[0].join("poses.csv")).unwrap();
-    let b = std::fs::read(dirs[1].join("poses.csv")).unwrap();
-    assert!(a == b, "poses.csv differs between --threads 1 and 2");
+    // Every file bit for bit, and every decoded value (offsets, poses, statuses) exactly.
+    for name in ["dataset.json", "bind.glb", "poses.csv", "shapes.exr"] {
+        let a = std::fs::read(dirs[0].join(name)).unwrap();
+        let b = std::fs::read(dirs[1].join(name)).unwrap();
+        assert!(a == b, "{name} differs between --threads 1 and 2");
+    }
     let d1 = rig::io::dataset_dir::read_dataset(&dirs[0]).unwrap();
     let d2 = rig::io::dataset_dir::read_dataset(&dirs[1]).unwrap();
     assert!(

@@ -91,7 +91,6 @@ pub fn generate(cfg: &GeneratorConfig, _base: &Path, out: &Path) -> anyhow::Resu
     };
     let ds = generator::generate(cfg, None, &progress)?;
     rig::io::dataset_dir::write_dataset(out, &ds)?;
-    canonicalise_exr_in(out, "shapes.exr")?;
     let (train, validation, test) = ds.role_counts();
     let not_converged = ds.status.iter().filter(|s| !s.converged).count();
     let inverted: u64 = ds.status.iter().map(|s| s.inverted as u64).sum();
@@ -245,7 +244,6 @@ pub fn eval(
     };
     let (_, summary) = crate::cmd::eval::eval_to_dir(&rig, &ds, out, &opts)?;
     if cfg.maps {
-        canonicalise_exr_in(out, "errors.exr")?;
     }
     Ok(StageOutput { figures: serde_json::to_value(&summary)?, volatile: vec![] })
 }
@@ -312,79 +310,3 @@ pub fn fit_and_score(
     })
 }
 
-/// Rewrites the single-part OpenEXR file at `path` with its header attributes sorted by name.
-///
-/// The `exr` crate keeps custom attributes in a `std::collections::HashMap`, so their order in
-/// the header, and so the file's bytes, change from one process to the next. Sorting them leaves
-/// the header's length, the offset table and the pixel data unchanged (attribute order carries no
-/// meaning in OpenEXR), so the file reads the same and is bit-for-bit reproducible. Returns the
-/// old and new sha256 when the bytes changed. Multi-part and unrecognised files are left alone.
-pub fn canonicalise_exr(path: &Path) -> anyhow::Result<Option<(String, String)>> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let Some(out) = sorted_exr_header(&bytes) else { return Ok(None) };
-    if out == bytes {
-        return Ok(None);
-    }
-    rig::io::atomic::write_atomic(path, &out)?;
-    Ok(Some((rig::io::atomic::sha256_hex(&bytes), rig::io::atomic::sha256_hex(&out))))
-}
-
-/// The bytes of a single-part EXR with its header attributes sorted by name; `None` if the file
-/// is not a single-part EXR whose header parses.
-pub fn sorted_exr_header(bytes: &[u8]) -> Option<Vec<u8>> {
-    if bytes.len() < 8 || bytes[..4] != [0x76, 0x2f, 0x31, 0x01] {
-        return None;
-    }
-    let flags = u32::from_le_bytes(bytes[4..8].try_into().ok()?);
-    if flags & 0x1000 != 0 {
-        return None; // multi-part
-    }
-    let cstr =
-        |at: usize| -> Option<usize> { bytes[at..].iter().position(|&b| b == 0).map(|n| at + n) };
-    let mut at = 8;
-    let mut attrs: Vec<(&[u8], &[u8])> = Vec::new(); // (name, whole attribute bytes)
-    loop {
-        if *bytes.get(at)? == 0 {
-            break;
-        }
-        let start = at;
-        let name_end = cstr(at)?;
-        let type_end = cstr(name_end + 1)?;
-        let size_at = type_end + 1;
-        let size = i32::from_le_bytes(bytes.get(size_at..size_at + 4)?.try_into().ok()?);
-        if size < 0 {
-            return None;
-        }
-        let end = size_at + 4 + size as usize;
-        if end > bytes.len() {
-            return None;
-        }
-        attrs.push((&bytes[start..name_end], &bytes[start..end]));
-        at = end;
-    }
-    attrs.sort_by(|a, b| a.0.cmp(b.0));
-    let mut out = Vec::with_capacity(bytes.len());
-    out.extend_from_slice(&bytes[..8]);
-    for (_, a) in &attrs {
-        out.extend_from_slice(a);
-    }
-    out.extend_from_slice(&bytes[at..]);
-    debug_assert_eq!(out.len(), bytes.len());
-    Some(out)
-}
-
-/// [`canonicalise_exr`] on `dir/name`, and the recorded sha256 in `dir/dataset.json` (if any)
-/// updated to match.
-fn canonicalise_exr_in(dir: &Path, name: &str) -> anyhow::Result<()> {
-    if let Some((old, new)) = canonicalise_exr(&dir.join(name))? {
-        let manifest = dir.join("dataset.json");
-        if manifest.is_file() {
-            let text = std::fs::read_to_string(&manifest)
-                .with_context(|| format!("{}: cannot read", manifest.display()))?;
-            if text.matches(&old).count() == 1 {
-                rig::io::atomic::write_atomic(&manifest, text.replace(&old, &new).as_bytes())?;
-            }
-        }
-    }
-    Ok(())
-}

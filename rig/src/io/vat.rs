@@ -160,10 +160,59 @@ pub fn write_vat_channels(
     };
     let layer = Layer::new((w, h), attrs, encoding, AnyChannels::sort(list));
     let image = Image::from_layer(layer);
-    write_atomic_with(path, |out| {
-        image.write().to_buffered(out).map_err(|e| std::io::Error::other(e.to_string()))
-    })
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    image.write().to_buffered(&mut bytes).map_err(|e| FormatError::field(path, "image", e.to_string()))?;
+    let bytes = bytes.into_inner();
+    // The exr crate keeps custom attributes in a HashMap whose order changes per process:
+    // sort them so that the same content always gives the same bytes.
+    let bytes = sorted_exr_header(&bytes).unwrap_or(bytes);
+    write_atomic_with(path, |out| std::io::Write::write_all(out, &bytes))
 }
+
+/// The bytes of a single-part EXR with its header attributes sorted by name; `None` if the file
+/// is not a single-part EXR whose header parses.
+fn sorted_exr_header(bytes: &[u8]) -> Option<Vec<u8>> {
+    if bytes.len() < 8 || bytes[..4] != [0x76, 0x2f, 0x31, 0x01] {
+        return None;
+    }
+    let flags = u32::from_le_bytes(bytes[4..8].try_into().ok()?);
+    if flags & 0x1000 != 0 {
+        return None; // multi-part
+    }
+    let cstr =
+        |at: usize| -> Option<usize> { bytes[at..].iter().position(|&b| b == 0).map(|n| at + n) };
+    let mut at = 8;
+    let mut attrs: Vec<(&[u8], &[u8])> = Vec::new(); // (name, whole attribute bytes)
+    loop {
+        if *bytes.get(at)? == 0 {
+            break;
+        }
+        let start = at;
+        let name_end = cstr(at)?;
+        let type_end = cstr(name_end + 1)?;
+        let size_at = type_end + 1;
+        let size = i32::from_le_bytes(bytes.get(size_at..size_at + 4)?.try_into().ok()?);
+        if size < 0 {
+            return None;
+        }
+        let end = size_at + 4 + size as usize;
+        if end > bytes.len() {
+            return None;
+        }
+        attrs.push((&bytes[start..name_end], &bytes[start..end]));
+        at = end;
+    }
+    attrs.sort_by(|a, b| a.0.cmp(b.0));
+    let mut out = Vec::with_capacity(bytes.len());
+    out.extend_from_slice(&bytes[..8]);
+    for (_, a) in &attrs {
+        out.extend_from_slice(a);
+    }
+    out.extend_from_slice(&bytes[at..]);
+    debug_assert_eq!(out.len(), bytes.len());
+    Some(out)
+}
+
 
 /// A VAT read back: counts, channels, values and the header's extra attributes.
 #[derive(Clone, Debug, PartialEq)]
@@ -331,6 +380,23 @@ mod tests {
         assert!(v.attributes.contains(&("vat.rowsPerFrame".into(), "2".into())));
         assert_eq!(layout(MAX_WIDTH + 5), (MAX_WIDTH, 2));
         assert_eq!(layout(754), (754, 1));
+    }
+
+    #[test]
+    fn same_content_gives_the_same_bytes() {
+        // Custom attributes live in a HashMap inside the exr crate; the writer must sort them.
+        let dir = tempfile::tempdir().unwrap();
+        let data: Vec<f32> = (0..4 * 3 * 2).map(|x| x as f32 * 0.25).collect();
+        let attrs: Vec<(String, VatAttr)> =
+            (0..12).map(|n| (format!("hb.attr{n}"), VatAttr::Text(format!("{n}")))).collect();
+        let attrs: Vec<(&str, VatAttr)> = attrs.iter().map(|(k, v)| (k.as_str(), v.clone())).collect();
+        let mut seen = Vec::new();
+        for run in 0..6 {
+            let p = dir.path().join(format!("v{run}.exr"));
+            write_vat(&p, 4, 2, &data, &attrs).unwrap();
+            seen.push(std::fs::read(&p).unwrap());
+        }
+        assert!(seen.iter().all(|b| b == &seen[0]));
     }
 
     #[test]
