@@ -2,11 +2,17 @@
 fn main() {
     println!("cargo:rerun-if-changed=shim/tetgen_shim.cpp");
     println!("cargo:rerun-if-changed=shim/terminate_override.cpp");
-    if !std::path::Path::new("/usr/include/tetgen.h").exists() && std::env::var_os("TETGEN_INCLUDE").is_none() {
+    if !std::path::Path::new("/usr/include/tetgen.h").exists()
+        && std::env::var_os("TETGEN_INCLUDE").is_none()
+    {
         println!("cargo:warning=tetgen.h not found: install libtet1.5-dev (scripts/setup.sh)");
     }
     let mut b = cc::Build::new();
-    b.cpp(true).file("shim/tetgen_shim.cpp").file("shim/terminate_override.cpp").flag_if_supported("-std=c++11").warnings(false);
+    b.cpp(true)
+        .file("shim/tetgen_shim.cpp")
+        .file("shim/terminate_override.cpp")
+        .flag_if_supported("-std=c++11")
+        .warnings(false);
     if let Some(inc) = std::env::var_os("TETGEN_INCLUDE") {
         b.include(inc);
     }

@@ -19,13 +19,13 @@
 //! combined in order, so the output is bit-identical for any thread count.
 pub mod config;
 pub mod controller;
-pub mod eval;
-pub mod features;
-pub mod lasso;
 pub mod data;
 pub mod decompose;
+pub mod eval;
+pub mod features;
 pub mod insertion;
 pub mod kabsch;
+pub mod lasso;
 pub mod report;
 pub mod ssdr;
 pub mod synthetic;

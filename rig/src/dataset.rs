@@ -133,10 +133,19 @@ impl Dataset {
         count("offset values (examples x vertices x 3)", k * i * 3, self.offsets.len())?;
         count("example statuses", k, self.status.len())?;
         if let Some(p) = self.poses.iter().position(|x| !x.is_finite()) {
-            return Err(ModelError::Invalid(format!("example {}: DOF {} ({}) is not finite", p / d.max(1), p % d.max(1), self.skeleton.dof_name(p % d.max(1)))));
+            return Err(ModelError::Invalid(format!(
+                "example {}: DOF {} ({}) is not finite",
+                p / d.max(1),
+                p % d.max(1),
+                self.skeleton.dof_name(p % d.max(1))
+            )));
         }
         if let Some(p) = self.offsets.iter().position(|x| !x.is_finite()) {
-            return Err(ModelError::Invalid(format!("example {}: vertex {} is not finite", p / (3 * i), (p / 3) % i)));
+            return Err(ModelError::Invalid(format!(
+                "example {}: vertex {} is not finite",
+                p / (3 * i),
+                (p / 3) % i
+            )));
         }
         Ok(())
     }

@@ -50,7 +50,11 @@ impl FormatError {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         FormatError::Io { path: path.into(), source }
     }
-    pub fn field(path: impl Into<PathBuf>, field: impl Into<String>, message: impl Into<String>) -> Self {
+    pub fn field(
+        path: impl Into<PathBuf>,
+        field: impl Into<String>,
+        message: impl Into<String>,
+    ) -> Self {
         FormatError::Field { path: path.into(), field: field.into(), message: message.into() }
     }
     pub fn model(path: impl Into<PathBuf>, source: ModelError) -> Self {

@@ -193,7 +193,8 @@ pub fn volume_of(positions: &[Vector3<f64>], triangles: &[[u32; 3]]) -> f64 {
     triangles
         .iter()
         .map(|t| {
-            let (a, b, c) = (positions[t[0] as usize], positions[t[1] as usize], positions[t[2] as usize]);
+            let (a, b, c) =
+                (positions[t[0] as usize], positions[t[1] as usize], positions[t[2] as usize]);
             a.dot(&b.cross(&c)) / 6.0
         })
         .sum()
@@ -241,7 +242,10 @@ mod tests {
     fn bad_index_and_nan() {
         let mut m = tetrahedron();
         m.triangles[0][1] = 9;
-        assert!(matches!(m.validate(), Err(ModelError::TriangleIndex { triangle: 0, index: 9, .. })));
+        assert!(matches!(
+            m.validate(),
+            Err(ModelError::TriangleIndex { triangle: 0, index: 9, .. })
+        ));
         let mut m = tetrahedron();
         m.positions[2].y = f64::NAN;
         assert!(matches!(m.validate(), Err(ModelError::NonFinitePosition { vertex: 2 })));

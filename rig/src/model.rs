@@ -44,29 +44,45 @@ impl SparseWeights {
     /// `(bone, weight)` slots of vertex `i`, shape `(K,)`.
     pub fn vertex(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + '_ {
         let s = i * self.influences;
-        self.bones[s..s + self.influences].iter().copied().zip(self.weights[s..s + self.influences].iter().copied())
+        self.bones[s..s + self.influences]
+            .iter()
+            .copied()
+            .zip(self.weights[s..s + self.influences].iter().copied())
     }
     /// Checks shape, bone range, non-negativity, the sum to 1 within `tol`.
     pub fn validate(&self, vertices: usize, bones: usize, tol: f64) -> Result<(), ModelError> {
         if self.influences == 0 {
-            return Err(ModelError::Invalid("weights: influences per vertex must be at least 1".into()));
+            return Err(ModelError::Invalid(
+                "weights: influences per vertex must be at least 1".into(),
+            ));
         }
-        if self.bones.len() != vertices * self.influences || self.weights.len() != self.bones.len() {
-            return Err(ModelError::Count { what: "weight slots (vertices x influences)".into(), expected: vertices * self.influences, found: self.bones.len().min(self.weights.len()) });
+        if self.bones.len() != vertices * self.influences || self.weights.len() != self.bones.len()
+        {
+            return Err(ModelError::Count {
+                what: "weight slots (vertices x influences)".into(),
+                expected: vertices * self.influences,
+                found: self.bones.len().min(self.weights.len()),
+            });
         }
         for i in 0..vertices {
             let mut sum = 0.0;
             for (b, w) in self.vertex(i) {
                 if b as usize >= bones {
-                    return Err(ModelError::Invalid(format!("vertex {i}: bone {b} out of range ({bones} bones)")));
+                    return Err(ModelError::Invalid(format!(
+                        "vertex {i}: bone {b} out of range ({bones} bones)"
+                    )));
                 }
                 if !(w.is_finite() && w >= 0.0) {
-                    return Err(ModelError::Invalid(format!("vertex {i}: weight {w} of bone {b} is negative or not finite")));
+                    return Err(ModelError::Invalid(format!(
+                        "vertex {i}: weight {w} of bone {b} is negative or not finite"
+                    )));
                 }
                 sum += w;
             }
             if (sum - 1.0).abs() > tol {
-                return Err(ModelError::Invalid(format!("vertex {i}: weights sum to {sum}, not 1")));
+                return Err(ModelError::Invalid(format!(
+                    "vertex {i}: weights sum to {sum}, not 1"
+                )));
             }
         }
         Ok(())
@@ -173,16 +189,27 @@ impl Rig {
         self.weights.validate(self.bind.vertex_count(), self.bone_count(), 1e-9)?;
         for (h, helper) in self.helpers.iter().enumerate() {
             if helper.parent >= self.skeleton.joint_count() {
-                return Err(ModelError::Invalid(format!("helper {h} ({}): parent joint {} out of range", helper.name, helper.parent)));
+                return Err(ModelError::Invalid(format!(
+                    "helper {h} ({}): parent joint {} out of range",
+                    helper.name, helper.parent
+                )));
             }
         }
         if !self.controllers.is_empty() && self.controllers.len() != self.helpers.len() {
-            return Err(ModelError::Count { what: "controllers".into(), expected: self.helpers.len(), found: self.controllers.len() });
+            return Err(ModelError::Count {
+                what: "controllers".into(),
+                expected: self.helpers.len(),
+                found: self.controllers.len(),
+            });
         }
         let d = self.skeleton.dof_count();
         for (h, c) in self.controllers.iter().enumerate() {
             if c.terms.len() != c.coefficients.len() {
-                return Err(ModelError::Count { what: format!("controller {h}: coefficient rows"), expected: c.terms.len(), found: c.coefficients.len() });
+                return Err(ModelError::Count {
+                    what: format!("controller {h}: coefficient rows"),
+                    expected: c.terms.len(),
+                    found: c.coefficients.len(),
+                });
             }
             for t in &c.terms {
                 let bad = match *t {
@@ -191,11 +218,15 @@ impl Rig {
                     PolyTerm::Cross { a, b } => a as usize >= d || b as usize >= d,
                 };
                 if bad {
-                    return Err(ModelError::Invalid(format!("controller {h}: term {t:?} names a DOF out of range ({d} DOFs)")));
+                    return Err(ModelError::Invalid(format!(
+                        "controller {h}: term {t:?} names a DOF out of range ({d} DOFs)"
+                    )));
                 }
             }
             if c.coefficients.iter().flatten().any(|x| !x.is_finite()) {
-                return Err(ModelError::Invalid(format!("controller {h}: a coefficient is not finite")));
+                return Err(ModelError::Invalid(format!(
+                    "controller {h}: a coefficient is not finite"
+                )));
             }
         }
         Ok(())

@@ -91,7 +91,11 @@ impl Skeleton {
         for (j, joint) in self.joints.iter().enumerate() {
             if let Some(p) = joint.parent {
                 if p >= j {
-                    return Err(ModelError::JointOrder { joint: j, name: joint.name.clone(), parent: p });
+                    return Err(ModelError::JointOrder {
+                        joint: j,
+                        name: joint.name.clone(),
+                        parent: p,
+                    });
                 }
             }
             if !names.insert(joint.name.as_str()) {
@@ -100,15 +104,27 @@ impl Skeleton {
             let finite = joint.translation.iter().all(|x| x.is_finite())
                 && joint.orient.coords.iter().all(|x| x.is_finite());
             if !finite {
-                return Err(ModelError::Invalid(format!("joint {j} ({}): rest transform is not finite", joint.name)));
+                return Err(ModelError::Invalid(format!(
+                    "joint {j} ({}): rest transform is not finite",
+                    joint.name
+                )));
             }
         }
         for (d, dof) in self.dofs.iter().enumerate() {
             if dof.joint >= self.joints.len() {
-                return Err(ModelError::DofJoint { dof: d, joint: dof.joint, joints: self.joints.len() });
+                return Err(ModelError::DofJoint {
+                    dof: d,
+                    joint: dof.joint,
+                    joints: self.joints.len(),
+                });
             }
             if !(dof.lower.is_finite() && dof.upper.is_finite()) || dof.lower > dof.upper {
-                return Err(ModelError::DofLimits { dof: d, name: self.dof_name(d), lower: dof.lower, upper: dof.upper });
+                return Err(ModelError::DofLimits {
+                    dof: d,
+                    name: self.dof_name(d),
+                    lower: dof.lower,
+                    upper: dof.upper,
+                });
             }
         }
         Ok(())
@@ -145,7 +161,11 @@ impl Skeleton {
     }
 
     /// Local transforms `L_j(theta)`. `pose`: `(D,)` radians; `out`: `(J,)`. Allocates nothing.
-    pub fn local_transforms(&self, pose: &[f64], out: &mut [Isometry3<f64>]) -> Result<(), ModelError> {
+    pub fn local_transforms(
+        &self,
+        pose: &[f64],
+        out: &mut [Isometry3<f64>],
+    ) -> Result<(), ModelError> {
         self.check_pose(pose)?;
         assert_eq!(out.len(), self.joints.len(), "out must hold one transform per joint");
         for (j, joint) in self.joints.iter().enumerate() {
@@ -155,13 +175,20 @@ impl Skeleton {
                     angles[dof.channel.axis()] += pose[d];
                 }
             }
-            out[j] = Isometry3::from_parts(Translation3::from(joint.translation), joint.orient * euler_xyz(angles));
+            out[j] = Isometry3::from_parts(
+                Translation3::from(joint.translation),
+                joint.orient * euler_xyz(angles),
+            );
         }
         Ok(())
     }
 
     /// World transforms `W_j(theta)`. `pose`: `(D,)` radians; `out`: `(J,)`. Allocates nothing.
-    pub fn world_transforms(&self, pose: &[f64], out: &mut [Isometry3<f64>]) -> Result<(), ModelError> {
+    pub fn world_transforms(
+        &self,
+        pose: &[f64],
+        out: &mut [Isometry3<f64>],
+    ) -> Result<(), ModelError> {
         self.local_transforms(pose, out)?;
         for j in 0..self.joints.len() {
             if let Some(p) = self.joints[j].parent {
@@ -220,9 +247,24 @@ mod tests {
     fn chain() -> Skeleton {
         Skeleton {
             joints: vec![
-                Joint { name: "hip".into(), parent: None, translation: Vector3::new(0.0, 2.0, 0.0), orient: UnitQuaternion::identity() },
-                Joint { name: "knee".into(), parent: Some(0), translation: Vector3::new(0.0, -1.0, 0.0), orient: UnitQuaternion::from_euler_angles(0.0, 0.3, 0.0) },
-                Joint { name: "ankle".into(), parent: Some(1), translation: Vector3::new(0.0, -1.0, 0.0), orient: UnitQuaternion::identity() },
+                Joint {
+                    name: "hip".into(),
+                    parent: None,
+                    translation: Vector3::new(0.0, 2.0, 0.0),
+                    orient: UnitQuaternion::identity(),
+                },
+                Joint {
+                    name: "knee".into(),
+                    parent: Some(0),
+                    translation: Vector3::new(0.0, -1.0, 0.0),
+                    orient: UnitQuaternion::from_euler_angles(0.0, 0.3, 0.0),
+                },
+                Joint {
+                    name: "ankle".into(),
+                    parent: Some(1),
+                    translation: Vector3::new(0.0, -1.0, 0.0),
+                    orient: UnitQuaternion::identity(),
+                },
             ],
             dofs: vec![
                 Dof { joint: 0, channel: Channel::RotateX, lower: -1.0, upper: 1.0 },
@@ -256,8 +298,13 @@ mod tests {
         assert_relative_eq!(knee, Vector3::new(0.0, 2.0, -1.0), epsilon = 1e-12);
         // Rz * Rx order: rotateX first, then rotateZ.
         let q = euler_xyz([0.5, 0.0, 0.25]);
-        let expect = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.25) * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.5);
-        assert_relative_eq!(q.to_rotation_matrix().matrix(), expect.to_rotation_matrix().matrix(), epsilon = 1e-15);
+        let expect = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.25)
+            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.5);
+        assert_relative_eq!(
+            q.to_rotation_matrix().matrix(),
+            expect.to_rotation_matrix().matrix(),
+            epsilon = 1e-15
+        );
         // The skinning transform of the knee rotates points about the knee's rest position.
         let m = s.skinning_transforms_vec(&[0.0, 0.0, std::f64::consts::FRAC_PI_2]).unwrap();
         let knee_rest = Point3::new(0.0, 1.0, 0.0);
@@ -272,6 +319,9 @@ mod tests {
         let mut s = chain();
         s.joints[1].parent = Some(2);
         assert!(matches!(s.validate(), Err(ModelError::JointOrder { joint: 1, .. })));
-        assert!(matches!(chain().skinning_transforms_vec(&[0.0]), Err(ModelError::PoseLength { .. })));
+        assert!(matches!(
+            chain().skinning_transforms_vec(&[0.0]),
+            Err(ModelError::PoseLength { .. })
+        ));
     }
 }

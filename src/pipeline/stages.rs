@@ -243,8 +243,7 @@ pub fn eval(
         weights: weights.clone(),
     };
     let (_, summary) = crate::cmd::eval::eval_to_dir(&rig, &ds, out, &opts)?;
-    if cfg.maps {
-    }
+    if cfg.maps {}
     Ok(StageOutput { figures: serde_json::to_value(&summary)?, volatile: vec![] })
 }
 
@@ -309,4 +308,3 @@ pub fn fit_and_score(
         nonzero_terms: nonzero,
     })
 }
-

@@ -200,7 +200,12 @@ impl FemModel {
         .map_err(|e| ModelSetupError::Symbolic(format!("{e:?}")))?;
         let force_scale = elements
             .iter()
-            .map(|e| (e.volume * (2.0 * e.mu + e.lambda) * e.g.iter().map(|g| g.norm()).fold(0.0, f64::max)).powi(2))
+            .map(|e| {
+                (e.volume
+                    * (2.0 * e.mu + e.lambda)
+                    * e.g.iter().map(|g| g.norm()).fold(0.0, f64::max))
+                .powi(2)
+            })
             .sum::<f64>()
             .sqrt();
         Ok(FemModel {

@@ -132,8 +132,10 @@ pub fn solve_pose(
         if let Some(j) = fj {
             let b = &bones[*j as usize];
             // A bone at rest (to round-off) keeps its nodes exactly at rest.
-            let at_rest = b.rotation.angle() < 1e-14 && b.translation.vector.amax() < 1e-14 * (1.0 + model.rest[n].amax());
-            ws.x[n] = if at_rest { model.rest[n] } else { (b * Point3::from(model.rest[n])).coords };
+            let at_rest = b.rotation.angle() < 1e-14
+                && b.translation.vector.amax() < 1e-14 * (1.0 + model.rest[n].amax());
+            ws.x[n] =
+                if at_rest { model.rest[n] } else { (b * Point3::from(model.rest[n])).coords };
         }
     }
     for (e, reg) in model.region.iter().enumerate() {

@@ -61,6 +61,9 @@ mod tests {
         assert!(!temp_path(&p).exists());
         let bad = dir.path().join("missing").join("b.bin");
         assert!(write_atomic(&bad, b"x").is_err());
-        assert_eq!(sha256_hex(b""), "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
+        assert_eq!(
+            sha256_hex(b""),
+            "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855"
+        );
     }
 }

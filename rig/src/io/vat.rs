@@ -161,7 +161,10 @@ pub fn write_vat_channels(
     let layer = Layer::new((w, h), attrs, encoding, AnyChannels::sort(list));
     let image = Image::from_layer(layer);
     let mut bytes = std::io::Cursor::new(Vec::new());
-    image.write().to_buffered(&mut bytes).map_err(|e| FormatError::field(path, "image", e.to_string()))?;
+    image
+        .write()
+        .to_buffered(&mut bytes)
+        .map_err(|e| FormatError::field(path, "image", e.to_string()))?;
     let bytes = bytes.into_inner();
     // The exr crate keeps custom attributes in a HashMap whose order changes per process:
     // sort them so that the same content always gives the same bytes.
@@ -212,7 +215,6 @@ fn sorted_exr_header(bytes: &[u8]) -> Option<Vec<u8>> {
     debug_assert_eq!(out.len(), bytes.len());
     Some(out)
 }
-
 
 /// A VAT read back: counts, channels, values and the header's extra attributes.
 #[derive(Clone, Debug, PartialEq)]
@@ -389,7 +391,8 @@ mod tests {
         let data: Vec<f32> = (0..4 * 3 * 2).map(|x| x as f32 * 0.25).collect();
         let attrs: Vec<(String, VatAttr)> =
             (0..12).map(|n| (format!("hb.attr{n}"), VatAttr::Text(format!("{n}")))).collect();
-        let attrs: Vec<(&str, VatAttr)> = attrs.iter().map(|(k, v)| (k.as_str(), v.clone())).collect();
+        let attrs: Vec<(&str, VatAttr)> =
+            attrs.iter().map(|(k, v)| (k.as_str(), v.clone())).collect();
         let mut seen = Vec::new();
         for run in 0..6 {
             let p = dir.path().join(format!("v{run}.exr"));
