@@ -5,14 +5,13 @@
 # short table (examples, vertices, helpers, held-out RMSE with and without helpers, times) and
 # the paths it wrote.
 #
-# The default manifest is scripts/demo.toml: the full DragonLeg mesh with 800 Latin-hypercube
-# poses, so that the whole demo fits in about 10 minutes on a 2-core machine from a fresh clone.
-# The full 6,750-pose reproduction is scripts/reproduce-dragonleg.sh (pipeline.toml).
-#   MANIFEST=pipeline.toml OUT=out/dragonleg scripts/demo.sh   # the full run through this script
+# The default manifest is pipeline.toml: the DragonLeg reproduction (6,750 grid poses). On an
+# idle 2-core machine from a fresh clone: set-up + release build about 250 s, run about 150 s.
+#   MANIFEST=scripts/demo.toml scripts/demo.sh   # a quicker run: 800 Latin-hypercube poses
 #   README=1 scripts/demo.sh                                   # also splice the table into README.md
 set -euo pipefail
 cd "$(dirname "$0")/.."
-manifest=${MANIFEST:-scripts/demo.toml}
+manifest=${MANIFEST:-pipeline.toml}
 out=${OUT:-out/demo}
 t0=$(date +%s)
 bash scripts/setup.sh
