@@ -46,7 +46,24 @@ fn main() {
         Command::Study(a) => cmd::study::run(a),
     };
     if let Err(e) = result {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", error_line(&e));
         std::process::exit(2);
     }
+}
+
+/// The error and its causes on one line, each cause once: a cause whose text the message already
+/// ends with (errors that print their source in their own Display) is not repeated.
+fn error_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if line.ends_with(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line
 }
