@@ -1,5 +1,6 @@
 //! Fits helper bones to a synthetic dataset of a named size and prints one row.
-//! `cargo run --release -p fitter --example fit_synthetic -- dragonleg|miranda|small [HELPERS] [THREADS] [--write DIR]`
+//! `cargo run --release -p fitter --example fit_synthetic -- dragonleg|miranda|small [HELPERS] [THREADS] [--examples N] [--write DIR]`
+//! (`--examples N` overrides the size's example count, for quick profiles).
 //! With `--write DIR` the dataset is written as a dataset directory (for `helperbones fit`)
 //! instead of fitted.
 use fitter::synthetic::{make, SyntheticSpec};
@@ -11,7 +12,7 @@ fn main() {
     let name = args.get(1).map(String::as_str).unwrap_or("dragonleg");
     let helpers: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(4);
     let threads: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(2);
-    let spec = match name {
+    let mut spec = match name {
         "dragonleg" => SyntheticSpec::dragon_leg(),
         "miranda" => SyntheticSpec::miranda(),
         "small" => SyntheticSpec { bulge: 0.25, ..SyntheticSpec::small() },
@@ -20,6 +21,9 @@ fn main() {
             std::process::exit(2);
         }
     };
+    if let Some(p) = args.iter().position(|a| a == "--examples") {
+        spec.examples = args.get(p + 1).and_then(|s| s.parse().ok()).expect("--examples N");
+    }
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
     pool.install(|| {
         let t0 = Instant::now();
@@ -45,5 +49,6 @@ fn main() {
             "{name}: vertices {} examples {} dofs {} helpers {} K {} | rmse {:.4e} ({:.3e} of height {:.2}, primaries only {:.4e}) | iterations {} | fit {:.2} s (data generation {:.2} s, not counted)",
             r.vertices, r.examples, ds.dof_count(), r.helpers, r.influences, r.rmse, r.rmse / r.height, r.height, r.history[0].rmse, r.iterations, secs, gen
         );
+        println!("  phases: {}", r.phases);
     });
 }

@@ -13,7 +13,7 @@ pub use crate::ssdr::dense_weights;
 use crate::config::DecomposeConfig;
 use crate::data::{FitData, Sample};
 use crate::kabsch::rigid_from_moments;
-use crate::report::{measure34, FitReport, IterationReport};
+use crate::report::{measure34, FitReport, IterationReport, PhaseTimes};
 use crate::ssdr::{alternate, check_common, check_finite, AltParams};
 use crate::transforms::{apply, from34, T34};
 use crate::weights::{WeightSystem, VERTEX_CHUNK};
@@ -161,6 +161,7 @@ pub fn decompose<S: Sample>(
     fit_clusters(data, &label, b, &mut t);
 
     // 3. Alternation with every bone free.
+    let mut phases = PhaseTimes::default();
     let mut sys = WeightSystem::new(iv, b);
     let cols: Vec<usize> = (0..b).collect();
     sys.update_rhs(data, &t, &cols, true);
@@ -213,6 +214,7 @@ pub fn decompose<S: Sample>(
         &params,
         ring.as_deref(),
         None,
+        &mut phases,
         &mut |rmse| push(&mut history, "update", rmse),
     )?;
 
@@ -246,6 +248,7 @@ pub fn decompose<S: Sample>(
         vertices: iv,
         height: data.height(),
         history,
+        phases,
     };
     Ok(Decomposition {
         weights: sol.weights,

@@ -49,6 +49,49 @@ pub struct FitReport {
     pub height: f64,
     /// Per-iteration history.
     pub history: Vec<IterationReport>,
+    /// Wall seconds per phase (diagnostics for benchmarks; not written to `report.json`).
+    #[serde(skip)]
+    pub phases: PhaseTimes,
+}
+
+/// Wall seconds spent in each phase of a fit, summed over iterations.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PhaseTimes {
+    /// Right-hand sides `N_ia` of the weight solve (streams the examples).
+    pub rhs: f64,
+    /// Transform moments `M_ab` of the weight solve.
+    pub moments: f64,
+    /// Per-vertex weight solves.
+    pub solve: f64,
+    /// Transform updates (Procrustes data moments, Gauss-Seidel).
+    pub transforms: f64,
+    /// Extrapolated steps (building the trial transforms only; their right-hand sides and
+    /// solves count under `rhs`, `moments`, `solve`).
+    pub extrapolate: f64,
+    /// Helper insertion (seed region, robust region fit).
+    pub insertion: f64,
+    /// The exact final error.
+    pub measure: f64,
+}
+
+impl PhaseTimes {
+    /// Adds the seconds since `t0` to `slot` and returns the result of `f`.
+    pub fn time<R>(slot: &mut f64, f: impl FnOnce() -> R) -> R {
+        let t0 = std::time::Instant::now();
+        let r = f();
+        *slot += t0.elapsed().as_secs_f64();
+        r
+    }
+}
+
+impl std::fmt::Display for PhaseTimes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "rhs {:.2} s, moments {:.2} s, solve {:.2} s, transforms {:.2} s, extrapolate {:.2} s, insertion {:.2} s, measure {:.2} s",
+            self.rhs, self.moments, self.solve, self.transforms, self.extrapolate, self.insertion, self.measure
+        )
+    }
 }
 
 /// Exact reconstruction error of LBS with `weights` and transforms.

@@ -12,7 +12,7 @@
 use crate::config::{FitConfig, WeightConfig};
 use crate::data::{FitData, Sample};
 use crate::insertion::plan_insertion;
-use crate::report::{measure34, FitReport, IterationReport};
+use crate::report::{measure34, FitReport, IterationReport, PhaseTimes};
 use crate::transforms::{extrapolate, from34, to34, update_transforms, T34};
 use crate::weights::{WeightSolution, WeightSystem};
 use crate::FitError;
@@ -103,13 +103,15 @@ pub fn fit_helpers<S: Sample>(
     let ring = data.bind.one_ring();
     let smooth_ring = if cfg.weights.smoothness > 0.0 { Some(ring.as_slice()) } else { None };
 
+    let mut phases = PhaseTimes::default();
     let mut bones = jn;
     let mut t: Vec<T34> = data.primary.iter().map(to34).collect();
     let mut sys = WeightSystem::new(iv, bones);
     let cols: Vec<usize> = (0..bones).collect();
-    sys.update_rhs(data, &t, &cols, true);
-    sys.update_moments(&t, kn);
-    let mut sol = sys.solve(data, &cfg.weights, None, smooth_ring);
+    PhaseTimes::time(&mut phases.rhs, || sys.update_rhs(data, &t, &cols, true));
+    PhaseTimes::time(&mut phases.moments, || sys.update_moments(&t, kn));
+    let mut sol =
+        PhaseTimes::time(&mut phases.solve, || sys.solve(data, &cfg.weights, None, smooth_ring));
     check_finite(&sol)?;
     let mut history = Vec::new();
     let mut push = |history: &mut Vec<IterationReport>, helpers: usize, stage: &str, rmse: f64| {
@@ -130,14 +132,16 @@ pub fn fit_helpers<S: Sample>(
     let graph = neighbour_graph(data, &ring, cfg.seed_neighbours);
     let mut seeds: Vec<Vec<usize>> = Vec::new();
     for h in 0..cfg.helpers {
-        let ins = plan_insertion(
-            data,
-            &sol.weights,
-            &sol.vertex_errors,
-            &ring,
-            cfg.seed_neighbours,
-            &taken,
-        );
+        let ins = PhaseTimes::time(&mut phases.insertion, || {
+            plan_insertion(
+                data,
+                &sol.weights,
+                &sol.vertex_errors,
+                &ring,
+                cfg.seed_neighbours,
+                &taken,
+            )
+        });
         for &i in &ins.region {
             taken[i] = true;
         }
@@ -158,10 +162,12 @@ pub fn fit_helpers<S: Sample>(
         seeds.push(ins.region.clone());
         sys.grow(bones);
         restrict_helpers(&mut sys, &sol.weights, jn, &graph, cfg.helper_reach, &seeds);
-        sys.update_rhs(data, &t, &(jn..bones).collect::<Vec<_>>(), false);
-        sys.update_moments(&t, kn);
-        let prev = sol.weights.clone();
-        let new = sys.solve(data, &cfg.weights, Some(&prev), smooth_ring);
+        let helper_cols: Vec<usize> = (jn..bones).collect();
+        PhaseTimes::time(&mut phases.rhs, || sys.update_rhs(data, &t, &helper_cols, false));
+        PhaseTimes::time(&mut phases.moments, || sys.update_moments(&t, kn));
+        let new = PhaseTimes::time(&mut phases.solve, || {
+            sys.solve(data, &cfg.weights, Some(&sol.weights), smooth_ring)
+        });
         check_finite(&new)?;
         let before = sol.rmse;
         if new.rmse <= before {
@@ -170,7 +176,6 @@ pub fn fit_helpers<S: Sample>(
         push(&mut history, h + 1, "insert", sol.rmse);
 
         let free: Vec<bool> = (0..bones).map(|j| j >= jn).collect();
-        let helper_cols: Vec<usize> = (jn..bones).collect();
         let cap = if h + 1 == cfg.helpers {
             cfg.iterations
         } else {
@@ -196,11 +201,12 @@ pub fn fit_helpers<S: Sample>(
             &params,
             smooth_ring,
             Some(&restrict),
+            &mut phases,
             &mut |rmse| push(&mut history, h + 1, "update", rmse),
         )?;
     }
 
-    let exact = measure34(data, &t, bones, &sol.weights);
+    let exact = PhaseTimes::time(&mut phases.measure, || measure34(data, &t, bones, &sol.weights));
     let hn = helpers.len();
     let mut helper_transforms = Vec::with_capacity(kn * hn);
     for k in 0..kn {
@@ -227,6 +233,7 @@ pub fn fit_helpers<S: Sample>(
         vertices: iv,
         height: data.height(),
         history,
+        phases,
     };
     Ok(HelperFit { rig, helper_transforms, examples: data.examples.clone(), report })
 }
@@ -342,6 +349,7 @@ pub(crate) fn alternate<S: Sample>(
     p: &AltParams<'_>,
     ring: Option<&[Vec<u32>]>,
     restrict: Option<&dyn Fn(&mut WeightSystem, &SparseWeights)>,
+    times: &mut PhaseTimes,
     on_iter: &mut dyn FnMut(f64),
 ) -> Result<(), FitError> {
     let bones = free.len();
@@ -352,10 +360,14 @@ pub(crate) fn alternate<S: Sample>(
             r(sys, &sol.weights);
         }
         let t_old = t.clone();
-        update_transforms(data, &sol.weights, t, bones, free, p.sweeps);
-        sys.update_rhs(data, t, cols, false);
-        sys.update_moments(t, kn);
-        let new = sys.solve(data, p.weights, Some(&sol.weights), ring);
+        PhaseTimes::time(&mut times.transforms, || {
+            update_transforms(data, &sol.weights, t, bones, free, p.sweeps)
+        });
+        PhaseTimes::time(&mut times.rhs, || sys.update_rhs(data, t, cols, false));
+        PhaseTimes::time(&mut times.moments, || sys.update_moments(t, kn));
+        let new = PhaseTimes::time(&mut times.solve, || {
+            sys.solve(data, p.weights, Some(&sol.weights), ring)
+        });
         check_finite(&new)?;
         let before = sol.rmse;
         if new.rmse > before {
@@ -368,10 +380,13 @@ pub(crate) fn alternate<S: Sample>(
         *sol = new;
         if p.extrapolate {
             let saved = sys.clone();
-            let t_ext = extrapolate(&t_old, t, beta, free);
-            sys.update_rhs(data, &t_ext, cols, false);
-            sys.update_moments(&t_ext, kn);
-            let ext = sys.solve(data, p.weights, Some(&sol.weights), ring);
+            let t_ext =
+                PhaseTimes::time(&mut times.extrapolate, || extrapolate(&t_old, t, beta, free));
+            PhaseTimes::time(&mut times.rhs, || sys.update_rhs(data, &t_ext, cols, false));
+            PhaseTimes::time(&mut times.moments, || sys.update_moments(&t_ext, kn));
+            let ext = PhaseTimes::time(&mut times.solve, || {
+                sys.solve(data, p.weights, Some(&sol.weights), ring)
+            });
             if ext.rmse.is_finite() && ext.rmse < sol.rmse {
                 *t = t_ext;
                 *sol = ext;

@@ -147,7 +147,10 @@ impl WeightSystem {
     /// once. `t`: `(K, B)`. As a matrix product `N = V Q` with `V` `(I, 3K)` the example
     /// positions and `Q` `(3K, 4C)` the stacked transforms, blocked over vertices (in parallel)
     /// and examples (in order), each block a single-threaded GEMM: the result does not depend
-    /// on the thread count. Inactive `(i, a)` pairs are set to zero.
+    /// on the thread count. Only active `(i, a)` pairs are computed (inactive ones are set to
+    /// zero): a block multiplies just its rows (vertices) with an active column among `cols`
+    /// by just the runs of columns active on one of them, so a helper restricted to a small
+    /// region costs in proportion to that region. With `norms` every row is streamed.
     pub fn update_rhs<S: Sample>(
         &mut self,
         data: &FitData<'_, S>,
@@ -185,20 +188,43 @@ impl WeightSystem {
             .for_each(|(ch, (rhs, nrm))| {
                 let i0 = ch * RHS_CHUNK;
                 let n = nrm.len();
-                let mut acc = vec![0.0f64; n * w4];
-                let mut vb = vec![0.0f64; n * 3 * EX_BLOCK];
+                let act = |i: usize, c: usize| active[(i0 + i) * b + cols[c]];
+                for i in 0..n {
+                    for &a in cols {
+                        rhs[i * b + a] = [0.0; 4];
+                    }
+                }
+                // Rows: the block's vertices with an active column (all with `norms`), shape
+                // `(R,)`; runs: maximal ranges `c0..c1` of columns active on some row.
+                let rows: Vec<usize> =
+                    (0..n).filter(|&i| norms || (0..nc).any(|c| act(i, c))).collect();
+                if rows.is_empty() {
+                    return;
+                }
+                let mut runs: Vec<(usize, usize)> = Vec::new();
+                for c in 0..nc {
+                    if rows.iter().any(|&i| act(i, c)) {
+                        match runs.last_mut() {
+                            Some(r) if r.1 == c => r.1 = c + 1,
+                            _ => runs.push((c, c + 1)),
+                        }
+                    }
+                }
+                let m = rows.len();
+                // acc: (R, 4C); vb: (R, 3 EX_BLOCK), row ri = v_{rows[ri] k} for the block's k.
+                let mut acc = vec![0.0f64; m * w4];
+                let mut vb = vec![0.0f64; m * 3 * EX_BLOCK];
                 if norms {
                     nrm.fill(0.0);
                 }
                 let mut k0 = 0;
                 while k0 < k_count {
                     let k1 = (k0 + EX_BLOCK).min(k_count);
-                    let nb = k1 - k0;
-                    let row = 3 * nb;
+                    let row = 3 * (k1 - k0);
                     for kk in k0..k1 {
                         let vals = data.example_values(kk);
                         let col = 3 * (kk - k0);
-                        for i in 0..n {
+                        for (ri, &i) in rows.iter().enumerate() {
                             let gi = i0 + i;
                             let s = &vals[gi * 3..gi * 3 + 3];
                             let (mut x, mut y, mut z) =
@@ -211,29 +237,30 @@ impl WeightSystem {
                             if norms {
                                 nrm[i] += x * x + y * y + z * z;
                             }
-                            let o = &mut vb[i * row + col..i * row + col + 3];
+                            let o = &mut vb[ri * row + col..ri * row + col + 3];
                             o[0] = x;
                             o[1] = y;
                             o[2] = z;
                         }
                     }
-                    if nc > 0 {
-                        // SAFETY: the pointers and strides describe the live buffers `vb` (n x row),
-                        // `q` rows 3 k0 .. 3 k1 (row x w4) and `acc` (n x w4), all row-major.
+                    for &(c0, c1) in &runs {
+                        // SAFETY: the pointers and strides describe live buffers: `vb` (m x row,
+                        // row-major), columns 4 c0 .. 4 c1 of `q`'s rows 3 k0 .. 3 k1 (row x
+                        // 4 (c1 - c0), row stride w4) and the same columns of `acc` (m x w4).
                         unsafe {
                             matrixmultiply::dgemm(
-                                n,
+                                m,
                                 row,
-                                w4,
+                                4 * (c1 - c0),
                                 1.0,
                                 vb.as_ptr(),
                                 row as isize,
                                 1,
-                                q.as_ptr().add(3 * k0 * w4),
+                                q.as_ptr().add(3 * k0 * w4 + 4 * c0),
                                 w4 as isize,
                                 1,
                                 1.0,
-                                acc.as_mut_ptr(),
+                                acc.as_mut_ptr().add(4 * c0),
                                 w4 as isize,
                                 1,
                             );
@@ -241,13 +268,11 @@ impl WeightSystem {
                     }
                     k0 = k1;
                 }
-                for i in 0..n {
+                for (ri, &i) in rows.iter().enumerate() {
                     for (c, &a) in cols.iter().enumerate() {
-                        let r = &mut rhs[i * b + a];
-                        if active[(i0 + i) * b + a] {
-                            r.copy_from_slice(&acc[i * w4 + 4 * c..i * w4 + 4 * c + 4]);
-                        } else {
-                            *r = [0.0; 4];
+                        if act(i, c) {
+                            rhs[i * b + a]
+                                .copy_from_slice(&acc[ri * w4 + 4 * c..ri * w4 + 4 * c + 4]);
                         }
                     }
                 }

@@ -179,6 +179,7 @@ fn exact_fit(rig: &Rig, ds: &Dataset, helper_t: &[Isometry3<f64>]) -> HelperFit 
             vertices: rig.bind.vertex_count(),
             height: rig.bind.height(),
             history: vec![],
+            phases: Default::default(),
         },
         examples,
     }
