@@ -1,6 +1,13 @@
-//! End to end: `helperbones export` on rig.json files (a hand-built rig, and rigs made from the
-//! shared glTF samples when ../shared/data is present), then the Khronos validator and three.js
-//! (when node is installed) against `Rig::deform`.
+//! End to end: `helperbones export` on rig.json files, then the Khronos glTF-Validator (0 errors,
+//! 0 warnings) and three.js under Node (skinned positions against `Rig::deform` within 1e-5 of
+//! the mesh height at several clip frames), through `scripts/check-gltf.sh`. The rigs: a
+//! hand-built one; the default DragonLeg rig made by `helperbones run` on `pipeline.toml` with
+//! fewer (Latin-hypercube) poses; a rig fitted by `helperbones generate --mesh` + `fit` on
+//! `data/gltf/RiggedSimple.glb`; rigs on the shared glTF samples when ../shared/data is present.
+//!
+//! The glTF checks need node and npm (scripts/setup.sh installs them; scripts/test.sh runs it
+//! first): without them these tests FAIL, unless `HELPERBONES_SKIP_GLTF_CHECKS=1` is set, which
+//! skips only the node checks (for a local machine without Node.js; CI never sets it).
 #[path = "../rig/tests/export_support/mod.rs"]
 mod export_support;
 
@@ -10,8 +17,36 @@ use rig::model::{Controller, HelperBone, PolyTerm, Rig, SparseWeights};
 use rig::runtime::RigWorkspace;
 use rig::skeleton::{Channel, Dof};
 use serde_json::Value;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+/// A line in the test output even when libtest captures the test's output (it captures only
+/// the `print!` family): what a test checked.
+fn say(line: &str) {
+    let _ = writeln!(std::io::stderr(), "{line}");
+}
+
+/// Whether the node checks run: true when node and npm are installed; panics when they are
+/// not, unless `HELPERBONES_SKIP_GLTF_CHECKS=1` (then false, with a note in the test output).
+fn gltf_tools(what: &str) -> bool {
+    let ok = |c: &str| {
+        Command::new(c).arg("--version").output().map(|o| o.status.success()).unwrap_or(false)
+    };
+    if ok("node") && ok("npm") {
+        return true;
+    }
+    if std::env::var("HELPERBONES_SKIP_GLTF_CHECKS").is_ok_and(|v| v == "1") {
+        say(&format!(
+            "note: {what}: glTF-Validator and three.js checks SKIPPED (node/npm absent, HELPERBONES_SKIP_GLTF_CHECKS=1)"
+        ));
+        return false;
+    }
+    panic!(
+        "{what}: node/npm not found: the glTF-Validator and three.js checks need them \
+         (scripts/setup.sh installs them; set HELPERBONES_SKIP_GLTF_CHECKS=1 to skip locally)"
+    );
+}
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_helperbones"))
@@ -50,7 +85,7 @@ fn check_gltf(args: &[&str]) -> std::process::Output {
 /// Validator (0 errors, 0 warnings) and three.js vs `Rig::deform` at several key frames; returns
 /// the max deviation / mesh height (None without node).
 fn node_checks(rig: &Rig, glb: &Path, frames: usize, what: &str) -> Option<f64> {
-    if !export_support::have_node(what) {
+    if !gltf_tools(what) {
         return None;
     }
     let o = check_gltf(&["validate", glb.to_str().unwrap()]);
@@ -59,6 +94,7 @@ fn node_checks(rig: &Rig, glb: &Path, frames: usize, what: &str) -> Option<f64> 
     assert!(o.status.success(), "{what}: glTF-Validator reported errors or warnings");
     let v: Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
     assert_eq!((v["errors"].as_u64(), v["warnings"].as_u64()), (Some(0), Some(0)));
+    let validator = v["validator"].as_str().unwrap_or("?").to_string();
     let json = glb.with_extension("three.json");
     let last = frames - 1;
     let keys: Vec<String> = [0, last / 5, (2 * last) / 5, last / 2, (3 * last) / 4, last]
@@ -92,9 +128,18 @@ fn node_checks(rig: &Rig, glb: &Path, frames: usize, what: &str) -> Option<f64> 
             moved = moved.max((o - rig.bind.positions[i]).norm());
         }
     }
-    eprintln!("{what}: three.js {} vs Rig::deform at {} frames: max deviation / height = {:.3e} (max displacement / height {:.3})", v["three"], keys.len(), worst / h, moved / h);
     assert!(worst < 1e-5 * h, "{what}: three.js deviates by {worst} (height {h})");
     assert!(moved > 0.05 * h, "{what}: the clip must move the mesh");
+    say(&format!(
+        "checked {what}: glTF-Validator {}: 0 errors, 0 warnings; three.js r{} vs Rig::deform at \
+         clip frames {} of {frames}: max deviation {:.2e} of the mesh height (limit 1e-5), \
+         largest displacement {:.3} of the height",
+        validator,
+        v["three"].as_str().unwrap_or("?"),
+        keys.join(","),
+        worst / h,
+        moved / h
+    ));
     Some(worst / h)
 }
 
@@ -294,4 +339,140 @@ fn export_pipeline_rigs_from_env() {
         round_trip(&r, &glb, &mel, &json);
         node_checks(&r, &glb, 61, &file.display().to_string());
     }
+}
+
+fn ok(cmd: &mut Command, what: &str) -> String {
+    let o = cmd.output().unwrap();
+    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{what} failed ({:?}):\n{out}\n{err}", o.status.code());
+    out.into_owned()
+}
+
+/// `helperbones run MANIFEST --print-config` as a TOML table without `[generator.sampling]`.
+fn config_but_sampling(manifest: &Path) -> toml::Table {
+    let text =
+        ok(bin().arg("run").arg(manifest).arg("--print-config"), "helperbones run --print-config");
+    let mut t: toml::Table = text.parse().unwrap();
+    t["generator"].as_table_mut().unwrap().remove("sampling").expect("a [generator.sampling]");
+    t
+}
+
+/// The default rig: `pipeline.toml` (its DragonLeg asset, skeleton, muscles, fitter, controller
+/// and export settings, checked equal below) with the 6,750-pose grid replaced by 40
+/// Latin-hypercube training poses (+ 8 validation, 8 test), run by `helperbones run` (generate,
+/// fit 4 helpers, controllers, eval, export); its `export/rig.glb` goes through the validator
+/// and three.js. About 10 s of generation in the dev profile on 2 cores.
+#[test]
+fn export_default_dragonleg_rig_checked_by_validator_and_three() {
+    let root = export_support::repo_root();
+    let pipeline = root.join("pipeline.toml");
+    let mut m: toml::Table = std::fs::read_to_string(&pipeline).unwrap().parse().unwrap();
+    let generator = m.entry("generator").or_insert(toml::Table::new().into());
+    let sampling: toml::Table = toml::toml! {
+        mode = "lhs"
+        poses = 40
+        validation_fraction = 0.2
+        test_fraction = 0.2
+        chunk = 10
+    };
+    generator.as_table_mut().unwrap().insert("sampling".into(), sampling.into());
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = dir.path().join("dragonleg-lhs40.toml");
+    std::fs::write(&manifest, toml::to_string(&m).unwrap()).unwrap();
+    // Only the sampling differs from the default run.
+    let full = config_but_sampling(&pipeline);
+    assert_eq!(config_but_sampling(&manifest), full, "the reduced manifest must be pipeline.toml");
+    let run = dir.path().join("run");
+    ok(bin().arg("run").arg(&manifest).arg("--out").arg(&run), "helperbones run");
+
+    let rig = rig::io::rig_file::read_rig(&run.join("rig/rig.json")).unwrap();
+    let helpers = full["fitter"]["helpers"].as_integer().unwrap() as usize;
+    assert_eq!(rig.helpers.len(), helpers);
+    assert_eq!(rig.skeleton.dof_count(), 5, "the DragonLeg's 5 DOFs");
+    let nonzero: usize = rig.controllers.iter().map(|c| c.nonzeros().iter().sum::<usize>()).sum();
+    assert!(nonzero > 0, "the controllers must have terms");
+    let export = run.join("export");
+    let glb = export.join("rig.glb");
+    let frames = read_exported_glb(&glb).unwrap().clip_times.len();
+    assert_eq!(frames as i64, full["export"]["glb"]["clip_frames"].as_integer().unwrap());
+    round_trip(&rig, &glb, &export.join("rig.mel"), &export.join("rig.controllers.json"));
+    say(&format!(
+        "default rig (pipeline.toml with 40 LHS training poses): {} vertices, {} DOFs, {} helpers, \
+         {nonzero} controller terms; GLB, MEL and sidecar round-trip",
+        rig.bind.vertex_count(),
+        rig.skeleton.dof_count(),
+        rig.helpers.len()
+    ));
+    node_checks(&rig, &glb, frames, "default DragonLeg rig (helperbones run, export/rig.glb)");
+}
+
+/// A rig fitted from examples on a user's glTF: `generate --mesh data/gltf/RiggedSimple.glb`
+/// (Bone_001 rotateX within +-60 degrees, 16 Latin-hypercube training poses + 4 validation +
+/// 4 test, no muscles), `fit --helpers 2`, controllers (the controller stage's library call: the
+/// CLI has no controller subcommand outside `run`), `export`, then the validator and three.js.
+#[test]
+fn export_riggedsimple_rig_fitted_from_examples_checked_by_validator_and_three() {
+    use generator::config::{DofDesc, GeneratorConfig};
+    let mesh = export_support::repo_root().join("data/gltf/RiggedSimple.glb");
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = GeneratorConfig::default();
+    cfg.dofs = vec![DofDesc {
+        joint: "Bone_001".into(),
+        channel: "rotateX".into(),
+        lower: -60.0,
+        upper: 60.0,
+        samples: 5,
+    }];
+    cfg.muscles.clear();
+    cfg.meshing.bone_point_spacing = 0.08;
+    cfg.sampling.validation_fraction = 0.25;
+    cfg.sampling.test_fraction = 0.25;
+    cfg.sampling.chunk = 4;
+    let config = dir.path().join("riggedsimple.toml");
+    std::fs::write(&config, toml::to_string(&cfg).unwrap()).unwrap();
+    let ds_dir = dir.path().join("dataset");
+    ok(
+        bin()
+            .args(["generate", "--quiet", "--poses", "16", "--config"])
+            .arg(&config)
+            .arg("--mesh")
+            .arg(&mesh)
+            .arg("--out")
+            .arg(&ds_dir),
+        "helperbones generate --mesh RiggedSimple.glb",
+    );
+    let fit_dir = dir.path().join("fit");
+    ok(
+        bin().arg("fit").arg(&ds_dir).arg("--out").arg(&fit_dir).args(["--helpers", "2"]),
+        "helperbones fit",
+    );
+    // The fit's outputs back into a HelperFit, then the controllers as the pipeline builds them.
+    let ds = rig::io::dataset_dir::read_dataset(&ds_dir).unwrap();
+    assert_eq!(ds.role_counts(), (16, 4, 4));
+    let read = |name: &str| -> Value {
+        serde_json::from_slice(&std::fs::read(fit_dir.join(name)).unwrap()).unwrap()
+    };
+    let transforms = read("helper_transforms.json");
+    let fit = fitter::HelperFit {
+        rig: rig::io::rig_file::read_rig(&fit_dir.join("rig.json")).unwrap(),
+        helper_transforms: serde_json::from_value(transforms["transforms"].clone()).unwrap(),
+        examples: serde_json::from_value(transforms["examples"].clone()).unwrap(),
+        report: serde_json::from_value(read("report.json")).unwrap(),
+    };
+    assert_eq!(fit.rig.helpers.len(), 2);
+    let (rig, _) = fitter::controller::build_controllers(&ds, &fit, &Default::default()).unwrap();
+    let nonzero: usize = rig.controllers.iter().map(|c| c.nonzeros().iter().sum::<usize>()).sum();
+    assert!(nonzero > 0, "the controllers must have terms");
+    let rig_dir = dir.path().join("rig");
+    std::fs::create_dir(&rig_dir).unwrap();
+    rig::io::rig_file::write_rig(&rig_dir.join("rig.json"), &rig).unwrap();
+    let (glb, mel, json) = export(&rig_dir, dir.path(), 61);
+    round_trip(&rig, &glb, &mel, &json);
+    say(&format!(
+        "RiggedSimple rig (generate --mesh, 16 LHS poses; fit): {} vertices, {} helpers, \
+         {nonzero} controller terms; GLB, MEL and sidecar round-trip",
+        rig.bind.vertex_count(),
+        rig.helpers.len()
+    ));
+    node_checks(&rig, &glb, 61, "RiggedSimple rig (generate --mesh, fit, controllers, export)");
 }

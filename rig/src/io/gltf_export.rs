@@ -185,8 +185,10 @@ fn next_down(x: f32) -> f32 {
     -next_up(-x)
 }
 
+/// `[x, y, z, w]`, each clamped to [-1, 1]: a unit quaternion's component can round to
+/// 1 + 4e-16, which the glTF-Validator rejects (VALUE_NOT_IN_RANGE).
 fn quat_xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
-    [q.i, q.j, q.k, q.w]
+    [q.i, q.j, q.k, q.w].map(|c| c.clamp(-1.0, 1.0))
 }
 
 fn mat4_f32(t: &Isometry3<f64>) -> [f32; 16] {
