@@ -19,6 +19,8 @@ enum Command {
     Inspect(cmd::inspect::Args),
     /// Generate examples: sample the DOFs and solve the FEM muscle model per pose.
     Generate(cmd::generate::Args),
+    /// Join the shard folders of `generate --shard i/n` into the dataset.
+    Merge(cmd::merge::Args),
     /// Fit skinning weights and helper bones to a dataset, or decompose a mesh sequence.
     Fit(cmd::fit::Args),
     /// Evaluate a rig on the held-out test examples of a dataset.
@@ -38,6 +40,7 @@ fn main() {
     let result = match cli.command {
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Generate(a) => cmd::generate::run(a),
+        Command::Merge(a) => cmd::merge::run(a),
         Command::Fit(a) => cmd::fit::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Export(a) => cmd::export::run(a),

@@ -385,6 +385,58 @@ pub fn generate_prepared(
     assemble(prep, cfg, plan, results)
 }
 
+/// Solves the chunks `which` (indices into `plan.chunks`) on the current rayon pool and hands
+/// each one's results to `done(chunk, results)` as soon as it finishes (from a worker thread,
+/// in no particular order). A chunk's results depend only on the chunk, so they are the same
+/// whichever chunks are solved together, in whatever order, on however many threads: a caller
+/// that keeps finished chunks (on disk) and later solves only the missing ones gets the same
+/// dataset as one uninterrupted run. Stops at the first error `done` returns (chunks already
+/// started finish first, and are not handed over) and returns it.
+pub fn solve_chunks<E: Send>(
+    prep: &Prepared,
+    cfg: &GeneratorConfig,
+    plan: &Plan,
+    which: &[usize],
+    progress: &(dyn Fn(u64) + Sync),
+    done: &(dyn Fn(usize, Vec<PoseResult>) -> Result<(), E> + Sync),
+) -> Result<(), E> {
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    which.par_iter().with_max_len(1).try_for_each(|&c| {
+        if failed.load(std::sync::atomic::Ordering::Relaxed) {
+            return Ok(());
+        }
+        let r = solve_chunk(prep, cfg, &plan.poses, &plan.chunks[c], progress);
+        if failed.load(std::sync::atomic::Ordering::Relaxed) {
+            return Ok(());
+        }
+        done(c, r).inspect_err(|_| failed.store(true, std::sync::atomic::Ordering::Relaxed))
+    })
+}
+
+/// The number of examples [`plan`] will make (training poses plus the validation and test
+/// fractions), computed without sampling: for checks (disk space) before any work. Saturates
+/// instead of overflowing.
+pub fn estimated_pose_count(cfg: &GeneratorConfig, lhs_poses: Option<usize>) -> f64 {
+    let s = &cfg.sampling;
+    let train = if lhs_poses.is_some() || s.mode == "lhs" {
+        lhs_poses.unwrap_or(s.poses) as f64
+    } else {
+        cfg.dofs.iter().map(|d| d.samples.max(1) as f64).product()
+    };
+    train
+        + (s.validation_fraction * train).round().max(0.0)
+        + (s.test_fraction * train).round().max(0.0)
+}
+
+/// The dataset's provenance for `cfg`.
+pub fn provenance(cfg: &GeneratorConfig) -> Provenance {
+    Provenance {
+        generator: serde_json::to_value(cfg).unwrap_or(serde_json::Value::Null),
+        seed: cfg.sampling.seed,
+        tool_version: rig::TOOL_VERSION.to_string(),
+    }
+}
+
 /// The total number of poses `plan` would solve (for a progress bar).
 pub fn pose_count(
     cfg: &GeneratorConfig,
@@ -394,32 +446,41 @@ pub fn pose_count(
     Ok(plan(cfg, skeleton, lhs_poses)?.roles.len())
 }
 
-fn assemble(
+/// The dataset from the plan and every chunk's results (in any order).
+pub fn assemble(
     prep: &Prepared,
     cfg: &GeneratorConfig,
     plan: Plan,
     results: Vec<Vec<PoseResult>>,
 ) -> Result<Dataset, GenerateError> {
-    let k = plan.roles.len();
-    let n = 3 * prep.model.surface_count;
+    Ok(assemble_parts(
+        prep.asset.surface.clone(),
+        prep.asset.skeleton.clone(),
+        provenance(cfg),
+        plan.poses,
+        plan.roles,
+        results.into_iter().flatten(),
+    ))
+}
+
+/// [`assemble`] from the parts (as a work folder stores them): bind mesh, skeleton, provenance,
+/// poses `(K, D)`, roles `(K,)` and every pose's result; a pose without a result keeps zero
+/// offsets and a default status (callers check completeness first).
+pub fn assemble_parts(
+    bind: rig::Mesh,
+    skeleton: rig::Skeleton,
+    provenance: Provenance,
+    poses: Vec<f64>,
+    roles: Vec<Role>,
+    results: impl IntoIterator<Item = PoseResult>,
+) -> Dataset {
+    let k = roles.len();
+    let n = 3 * bind.vertex_count();
     let mut offsets = vec![0.0f32; k * n];
     let mut status = vec![ExampleStatus::default(); k];
-    for r in results.into_iter().flatten() {
+    for r in results {
         offsets[r.pose * n..(r.pose + 1) * n].copy_from_slice(&r.offsets);
         status[r.pose] = r.status;
     }
-    let generator = serde_json::to_value(cfg).unwrap_or(serde_json::Value::Null);
-    Ok(Dataset {
-        bind: prep.asset.surface.clone(),
-        skeleton: prep.asset.skeleton.clone(),
-        poses: plan.poses,
-        offsets,
-        roles: plan.roles,
-        status,
-        provenance: Provenance {
-            generator,
-            seed: cfg.sampling.seed,
-            tool_version: rig::TOOL_VERSION.to_string(),
-        },
-    })
+    Dataset { bind, skeleton, poses, offsets, roles, status, provenance }
 }

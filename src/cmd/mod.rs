@@ -4,6 +4,7 @@ pub mod export;
 pub mod fit;
 pub mod generate;
 pub mod inspect;
+pub mod merge;
 pub mod run;
 pub mod study;
 pub mod verify;
