@@ -10,7 +10,8 @@
 //!
 //! `--shard i/n` solves only the chunks `c` with `c % n == i` and, when they are all done,
 //! renames `OUT.partial/` to `OUT/` (a shard folder: header, plan, chunk files);
-//! `helperbones merge` turns the `n` shard folders into the dataset.
+//! `helperbones merge` turns the `n` shard folders into the dataset. Rerunning a shard whose
+//! folder is complete checks its chunks and solves only the damaged or missing ones.
 //!
 //! Before any solve: the work folder is created and a probe file written and removed, the
 //! output path is checked, and the free space on the work folder's file system is compared
@@ -250,7 +251,7 @@ fn open_work(
                 work.display()
             )
         })?;
-        let diff = inputs.differences(&old.inputs);
+        let diff = inputs.differences(&old.inputs, "this run", "the folder");
         if !diff.is_empty() {
             bail!(
                 "{}: the work folder belongs to another run ({}); use the original arguments or delete {}",
@@ -426,6 +427,17 @@ fn generate_shard(
     let result = (|| {
         check_free_space(&work, cfg, lhs_poses, prep, Some(shard))?;
         let plan = plan(cfg, &prep.asset.skeleton, lhs_poses)?;
+        // A finished folder of this very shard is checked and completed, not solved again.
+        if !work.join(chunks::HEADER_FILE).exists() && out.join(chunks::HEADER_FILE).is_file() {
+            let key = run_inputs(prep, cfg, &plan).key();
+            if let Ok(h) = chunks::read_header(out) {
+                if h.key == key && h.shard == Some(shard) && std::fs::remove_dir(&work).is_ok() {
+                    std::fs::rename(out, &work).with_context(|| {
+                        format!("{}: cannot move to {}", out.display(), work.display())
+                    })?;
+                }
+            }
+        }
         let header = open_work(&work, prep, cfg, &plan, mesh_source, Some(shard))?;
         let (results, counts) = solve_in_work_dir(&work, &header, prep, cfg, &plan, progress)?;
         chunks::sync_dir(&work);

@@ -43,7 +43,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "{}: not a shard of the same run as {} ({})",
                 dir.display(),
                 first_dir.display(),
-                h.inputs.differences(&first.inputs).join("; ")
+                h.inputs
+                    .differences(
+                        &first.inputs,
+                        &dir.display().to_string(),
+                        &first_dir.display().to_string()
+                    )
+                    .join("; ")
             );
         }
         let sp = spec(h);

@@ -75,7 +75,8 @@ pub fn generator_inputs(_cfg: &GeneratorConfig, _base: &Path) -> Vec<PathBuf> {
     Vec::new()
 }
 
-/// `generate`: solves every pose of `[generator]` and writes the dataset folder.
+/// `generate`: solves every pose of `[generator]` and writes the dataset folder; an interrupted
+/// stage resumes from its finished chunks (see `cmd::generate`).
 pub fn generate(cfg: &GeneratorConfig, _base: &Path, out: &Path) -> anyhow::Result<StageOutput> {
     let done = std::sync::atomic::AtomicU64::new(0);
     let start = std::time::Instant::now();
@@ -89,8 +90,16 @@ pub fn generate(cfg: &GeneratorConfig, _base: &Path, out: &Path) -> anyhow::Resu
             eprintln!("      generate: {d} poses solved, {t} s");
         }
     };
-    let ds = generator::generate(cfg, None, &progress)?;
-    rig::io::dataset_dir::write_dataset(out, &ds)?;
+    // Resumable: finished chunks wait in `OUT.partial/` beside the stage folder until it is done.
+    let prep = generator::generate::prepare(cfg)?;
+    let (ds, _) = crate::cmd::generate::generate_dataset(
+        &prep,
+        cfg,
+        None,
+        out,
+        "built-in DragonLeg ([generator])",
+        &progress,
+    )?;
     let (train, validation, test) = ds.role_counts();
     let not_converged = ds.status.iter().filter(|s| !s.converged).count();
     let inverted: u64 = ds.status.iter().map(|s| s.inverted as u64).sum();

@@ -101,20 +101,21 @@ impl RunInputs {
         )
     }
 
-    /// One line per field that differs, `field: A here, B there`.
-    pub fn differences(&self, there: &RunInputs) -> Vec<String> {
+    /// One entry per field that differs, `field: A (this) vs B (that)`, where `this` and `that`
+    /// name the two sides (e.g. "this run", "the work folder").
+    pub fn differences(&self, other: &RunInputs, this: &str, that: &str) -> Vec<String> {
         let mut out = Vec::new();
         let mut cmp = |name: &str, a: String, b: String| {
             if a != b {
-                out.push(format!("{name}: {a} here, {b} there"));
+                out.push(format!("{name}: {a} ({this}) vs {b} ({that})"));
             }
         };
-        cmp("config sha256", self.config_sha256.clone(), there.config_sha256.clone());
-        cmp("mesh sha256", self.mesh_sha256.clone(), there.mesh_sha256.clone());
-        cmp("seed", self.seed.to_string(), there.seed.to_string());
-        cmp("holdout_seed", self.holdout_seed.to_string(), there.holdout_seed.to_string());
-        cmp("plan sha256", self.plan_sha256.clone(), there.plan_sha256.clone());
-        cmp("tool version", self.tool_version.clone(), there.tool_version.clone());
+        cmp("config sha256", self.config_sha256.clone(), other.config_sha256.clone());
+        cmp("mesh sha256", self.mesh_sha256.clone(), other.mesh_sha256.clone());
+        cmp("seed", self.seed.to_string(), other.seed.to_string());
+        cmp("holdout_seed", self.holdout_seed.to_string(), other.holdout_seed.to_string());
+        cmp("plan sha256", self.plan_sha256.clone(), other.plan_sha256.clone());
+        cmp("tool version", self.tool_version.clone(), other.tool_version.clone());
         out
     }
 }
@@ -585,6 +586,6 @@ mod tests {
         assert_eq!(a.key(), b.key());
         b.seed = 2;
         assert_ne!(a.key(), b.key());
-        assert_eq!(a.differences(&b), vec!["seed: 1 here, 2 there".to_string()]);
+        assert_eq!(a.differences(&b, "x", "y"), vec!["seed: 1 (x) vs 2 (y)".to_string()]);
     }
 }
