@@ -28,6 +28,8 @@ pub enum TetError {
     SurfaceChanged { vertex: usize },
     #[error("too many points or triangles for TetGen ({0})")]
     TooLarge(usize),
+    #[error("the surface is flat: its extent along {axis} is {extent} (it encloses no volume)")]
+    Flat { axis: char, extent: f64 },
 }
 
 /// A tetrahedral mesh: nodes (the surface vertices first) and elements.
@@ -117,6 +119,16 @@ pub fn validate_switches(switches: &str) -> Result<(), TetError> {
 fn to_c(points: &[Vector3<f64>], tris: &[[u32; 3]]) -> Result<(Vec<f64>, Vec<c_int>), TetError> {
     if points.len() > (i32::MAX as usize) / 4 || tris.len() > (i32::MAX as usize) / 4 {
         return Err(TetError::TooLarge(points.len().max(tris.len())));
+    }
+    // TetGen asserts (aborting the process) on a bounding box without volume.
+    for (a, axis) in ['x', 'y', 'z'].into_iter().enumerate() {
+        let (lo, hi) = points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p[a]), hi.max(p[a])));
+        let extent = hi - lo;
+        if !(extent > 0.0 && extent.is_finite()) {
+            return Err(TetError::Flat { axis, extent });
+        }
     }
     for (t, tri) in tris.iter().enumerate() {
         for &v in tri {
@@ -278,6 +290,26 @@ mod tests {
         let (p, mut t) = cube();
         t.pop();
         assert!(matches!(tetrahedralize(&p, &t, &[], "pYq"), Err(TetError::NotClosed(_))));
+    }
+
+    #[test]
+    fn flat_surface_is_an_error_not_an_abort() {
+        // A closed surface in the plane z = 0 (a flattened tetrahedron): TetGen would assert.
+        let p = vec![
+            Vector3::new(-0.3, -0.2, 0.0),
+            Vector3::new(0.3, -0.2, 0.0),
+            Vector3::new(0.0, 1.2, 0.0),
+            Vector3::new(0.0, 0.4, 0.0),
+        ];
+        let t = vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
+        for r in
+            [self_intersections(&p, &t).map(|_| ()), tetrahedralize(&p, &t, &[], "pYq").map(|_| ())]
+        {
+            match r {
+                Err(TetError::Flat { axis: 'z', extent }) => assert_eq!(extent, 0.0),
+                other => panic!("{other:?}"),
+            }
+        }
     }
 
     #[test]

@@ -37,7 +37,9 @@ pub enum ModelError {
 /// An error reading or writing a file: always names the file, and the field or element.
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
-    #[error("{path}: {source}")]
+    /// Displays the path only: the OS error is the `source`, so a printed error chain (the
+    /// CLI's error line, `anyhow`'s `{:#}`) shows it once, as `PATH: OS error`.
+    #[error("{path}")]
     Io { path: PathBuf, source: std::io::Error },
     /// `field` names the JSON key, CSV column, EXR attribute, glTF accessor, ... that is wrong.
     #[error("{path}: {field}: {message}")]
@@ -59,5 +61,34 @@ impl FormatError {
     }
     pub fn model(path: impl Into<PathBuf>, source: ModelError) -> Self {
         FormatError::Model { path: path.into(), source }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    #[test]
+    fn io_error_shows_its_os_error_once_in_a_chain() {
+        let e = FormatError::io(
+            "/no/such/dataset.json",
+            std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory"),
+        );
+        assert_eq!(e.to_string(), "/no/such/dataset.json");
+        assert_eq!(e.source().map(|s| s.to_string()).as_deref(), Some("No such file or directory"));
+        let chain = anyhow_like(&e);
+        assert_eq!(chain, "/no/such/dataset.json: No such file or directory");
+    }
+
+    /// The chain joined by ": " (what the CLI's error line and `anyhow`'s `{:#}` print).
+    fn anyhow_like(e: &FormatError) -> String {
+        let mut parts = vec![e.to_string()];
+        let mut cur = e.source();
+        while let Some(s) = cur {
+            parts.push(s.to_string());
+            cur = s.source();
+        }
+        parts.join(": ")
     }
 }

@@ -55,6 +55,9 @@ impl Default for EvalOptions {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(o) = &args.out {
+        crate::cmd::fit::check_out_dir(o)?;
+    }
     let rig = rig::io::rig_file::read_rig(&args.rig)?;
     let dataset = rig::io::dataset_dir::read_dataset(&args.dataset)?;
     let out = match &args.out {
@@ -73,7 +76,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// Scores `rig` on the test examples of `dataset` and writes `eval.json` (and the maps) into
-/// `out` (created if missing).
+/// `out` (created if missing), through a temporary folder moved into place at the end.
 pub fn eval_to_dir(
     rig: &Rig,
     dataset: &Dataset,
@@ -87,14 +90,16 @@ pub fn eval_to_dir(
     };
     let ev = evaluate(rig, dataset, lbs.as_ref()).context("evaluating the rig")?;
     let summary = ev.summary();
-    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+    // Staged in a temporary folder and moved into `out` at the end: a failure leaves nothing.
+    let staged = crate::cmd::fit::Staged::new(out)?;
+    let dir = staged.path();
     let json = serde_json::to_vec_pretty(&summary)?;
-    rig::io::atomic::write_atomic(&out.join("eval.json"), &json)?;
+    rig::io::atomic::write_atomic(&dir.join("eval.json"), &json)?;
     if opts.maps {
         let iv = dataset.vertex_count();
         let values: Vec<f32> = ev.vertex_errors.iter().map(|&e| e as f32).collect();
         write_vat_channels(
-            &out.join("errors.exr"),
+            &dir.join("errors.exr"),
             iv,
             ev.examples.len(),
             &values,
@@ -103,8 +108,9 @@ pub fn eval_to_dir(
         )?;
         let image =
             heatmap_image(&rig.bind.positions, &rig.bind.triangles, &ev.worst_per_vertex())?;
-        rig::io::png::write_rgb8(&out.join("errors.png"), image.width, image.height, &image.rgb)?;
+        rig::io::png::write_rgb8(&dir.join("errors.png"), image.width, image.height, &image.rgb)?;
     }
+    staged.commit()?;
     Ok((ev, summary))
 }
 

@@ -53,11 +53,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let path = rig_path(&args.rig);
     let rig = rig::io::rig_file::read_rig(&path)?;
+    // Every output is built (and the GLB read back) before any file is written, so that a bad
+    // rig leaves nothing behind; then each file is written atomically, and if one write fails
+    // the files this run created are removed.
+    let mut files: Vec<(PathBuf, Output)> = Vec::new();
+    let mut said: Vec<String> = Vec::new();
     if let Some(out) = &args.gltf {
         let config = GltfExportConfig { clip_frames: args.clip_frames, fps: args.fps };
-        gltf_export::write_glb(out, &rig, &config)?;
-        let back = gltf_export::read_exported_glb(out).context("reading the exported GLB back")?;
-        println!(
+        let bytes = gltf_export::export_glb(&rig, &config, out)?;
+        let back = gltf_export::parse_exported_glb(out, &bytes)
+            .context("reading the exported GLB back")?;
+        said.push(format!(
             "{}: {} joints + {} helpers, {} vertices, clip {} frames at {} fps",
             out.display(),
             back.primary_count,
@@ -65,37 +71,70 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             back.vertex_count,
             back.clip_times.len(),
             args.fps
-        );
+        ));
+        files.push((out.clone(), Output::Bytes(bytes)));
     }
     if let Some(out) = &args.maya {
-        maya::write_mel(out, &rig, &MayaConfig::default())?;
-        println!(
+        let text = maya::mel_script(&rig, &MayaConfig::default()).map_err(|e| match e {
+            maya::MayaError::Model(m) => rig::FormatError::model(out, m),
+            other => rig::FormatError::field(out, "rig", other.to_string()),
+        })?;
+        said.push(format!(
             "{}: {} helper joints, {} expressions (cm, degrees; 1 m = 100 cm)",
             out.display(),
             rig.helpers.len(),
             6 * rig.helpers.len()
-        );
+        ));
+        files.push((out.clone(), Output::Bytes(text.into_bytes())));
     }
     if let Some(out) = &args.sidecar {
-        controller_json::write_sidecar(out, &rig)?;
+        let text = controller_json::to_json_string(&controller_json::controller_doc(&rig));
         let nnz: usize = rig.controllers.iter().map(|c| c.nonzeros().iter().sum::<usize>()).sum();
-        println!(
+        said.push(format!(
             "{}: schema {} v{}, {} helpers, {nnz} non-zero coefficients",
             out.display(),
             controller_json::SCHEMA_NAME,
             controller_json::SCHEMA_VERSION,
             rig.helpers.len()
-        );
+        ));
+        files.push((out.clone(), Output::Bytes(text.into_bytes())));
     }
     if let Some(out) = &args.preview {
-        let frame = preview(&rig, args.clip_frames.max(2), out)?;
-        println!("{}: bind pose and clip frame {frame} (the most bent)", out.display());
+        let (frame, img) = preview(&rig, args.clip_frames.max(2))?;
+        said.push(format!("{}: bind pose and clip frame {frame} (the most bent)", out.display()));
+        files.push((out.clone(), Output::Png(img)));
+    }
+    let mut created: Vec<&Path> = Vec::new();
+    for (out, what) in &files {
+        let existed = out.exists();
+        let written = match what {
+            Output::Bytes(b) => rig::io::atomic::write_atomic(out, b),
+            Output::Png(img) => rig::io::png::write_rgb8(out, img.width, img.height, &img.rgb),
+        };
+        if let Err(e) = written {
+            for p in created {
+                let _ = std::fs::remove_file(p);
+            }
+            return Err(e.into());
+        }
+        if !existed {
+            created.push(out);
+        }
+    }
+    for line in said {
+        println!("{line}");
     }
     Ok(())
 }
 
-/// Renders the preview PNG; returns the frame shown.
-fn preview(rig: &rig::Rig, frames: usize, out: &Path) -> anyhow::Result<usize> {
+/// One output file's content.
+enum Output {
+    Bytes(Vec<u8>),
+    Png(rig::render::Image),
+}
+
+/// Renders the preview picture; returns the frame shown and the picture.
+fn preview(rig: &rig::Rig, frames: usize) -> anyhow::Result<(usize, rig::render::Image)> {
     use rig::render::{render, Camera, RenderConfig};
     let d = rig.skeleton.dof_count();
     let poses = gltf_export::range_of_motion(&rig.skeleton, frames);
@@ -136,6 +175,5 @@ fn preview(rig: &rig::Rig, frames: usize, out: &Path) -> anyhow::Result<usize> {
     )?;
     let b = render(&pos, &rig.bind.triangles, &colours, &centred(&pos), &cfg)?;
     let img = rig::render::Image::hconcat(&[a, b], cfg.background);
-    rig::io::png::write_rgb8(out, img.width, img.height, &img.rgb)?;
-    Ok(best)
+    Ok((best, img))
 }

@@ -1,7 +1,9 @@
 //! `helperbones fit INPUT --out DIR`: helper-bone fit of a dataset directory, or (with
 //! `--bones B`) plain skinning decomposition of a mesh sequence (OBJ + NPY).
 //!
-//! Writes into `DIR` (atomically, each file through a temporary name):
+//! Reads and checks the input and fits before it creates anything; the outputs are written into a
+//! temporary sibling of `DIR` and moved into `DIR` at the end (see [`Staged`]), so a failure leaves
+//! no output behind:
 //! - helper mode: `rig.json` (skeleton, bind mesh, helpers, weights; controllers empty),
 //!   `helper_transforms.json` (the fitted `S'_hk` per training example) and `report.json`;
 //! - plain mode: `decomposition.json` (weights, per-frame bone transforms, rest bones) and
@@ -84,9 +86,67 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     pool.install(|| run_in_pool(&args))
 }
 
+/// The outputs of a command, staged in a temporary sibling of the output folder and moved into
+/// place by [`Staged::commit`]; dropped uncommitted (an error), the temporary folder is removed.
+/// So a failed command leaves no output behind, and a half-written file is never seen. Create
+/// it after the inputs are read and the work is done, just before writing.
+pub struct Staged {
+    out: PathBuf,
+    tmp: tempfile::TempDir,
+}
+
+impl Staged {
+    /// Stages outputs for the folder `out` (its parent is created if missing).
+    pub fn new(out: &Path) -> anyhow::Result<Staged> {
+        check_out_dir(out)?;
+        let parent = match out.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("{}: cannot create", parent.display()))?;
+        let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let tmp = tempfile::Builder::new()
+            .prefix(&format!(".{name}.tmp"))
+            .tempdir_in(parent)
+            .with_context(|| format!("{}: cannot create a temporary folder", parent.display()))?;
+        Ok(Staged { out: out.to_path_buf(), tmp })
+    }
+
+    /// Where the outputs are written until [`Staged::commit`].
+    pub fn path(&self) -> &Path {
+        self.tmp.path()
+    }
+
+    /// Moves the outputs into place: renames the temporary folder to `out` if that does not
+    /// exist, else renames each file into it (replacing files of the same name).
+    pub fn commit(self) -> anyhow::Result<()> {
+        if !self.out.exists() {
+            std::fs::rename(self.tmp.path(), &self.out)
+                .with_context(|| format!("{}: cannot create", self.out.display()))?;
+            let _ = self.tmp.keep();
+            return Ok(());
+        }
+        for entry in std::fs::read_dir(self.tmp.path())? {
+            let from = entry?.path();
+            let to = self.out.join(from.file_name().expect("a directory entry has a name"));
+            std::fs::rename(&from, &to)
+                .with_context(|| format!("{}: cannot write", to.display()))?;
+        }
+        Ok(())
+    }
+}
+
+/// An output folder that exists but is not a folder is an error (checked before any work).
+pub fn check_out_dir(out: &Path) -> anyhow::Result<()> {
+    if out.exists() && !out.is_dir() {
+        bail!("{}: the output exists and is not a directory", out.display());
+    }
+    Ok(())
+}
+
 fn run_in_pool(args: &Args) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    check_out_dir(&args.out)?;
     if let Some(bones) = args.bones {
         if args.helpers.is_some() {
             bail!("--helpers and --bones exclude each other: --bones is plain decomposition (no skeleton)");
@@ -113,8 +173,10 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
         );
         let dec = fitter::decompose(&data, &cfg, &mut progress_line)
             .with_context(|| format!("{}", args.input.display()))?;
-        write_json(&args.out.join("decomposition.json"), &dec)?;
-        write_json(&args.out.join("report.json"), &dec.report)?;
+        let staged = Staged::new(&args.out)?;
+        write_json(&staged.path().join("decomposition.json"), &dec)?;
+        write_json(&staged.path().join("report.json"), &dec.report)?;
+        staged.commit()?;
         eprintln!(
             "fit: rmse {:.6e}, max error {:.6e}, {} iterations, {:.2} s -> {}",
             dec.report.rmse,
@@ -151,15 +213,17 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     );
     let fit = fitter::fit_helpers(&data, &cfg, &mut progress_line)
         .with_context(|| format!("{}", args.input.display()))?;
-    rig::io::rig_file::write_rig(&args.out.join("rig.json"), &fit.rig)?;
+    let staged = Staged::new(&args.out)?;
+    rig::io::rig_file::write_rig(&staged.path().join("rig.json"), &fit.rig)?;
     let doc = HelperTransformsDoc {
         schema: "helperbones.helper_transforms",
         examples: &fit.examples,
         helpers: fit.rig.helpers.iter().map(|h| h.name.as_str()).collect(),
         transforms: &fit.helper_transforms,
     };
-    write_json(&args.out.join("helper_transforms.json"), &doc)?;
-    write_json(&args.out.join("report.json"), &fit.report)?;
+    write_json(&staged.path().join("helper_transforms.json"), &doc)?;
+    write_json(&staged.path().join("report.json"), &fit.report)?;
+    staged.commit()?;
     eprintln!(
         "fit: rmse {:.6e} (height {:.4}), max error {:.6e}, {} iterations, {:.2} s -> {}",
         fit.report.rmse,

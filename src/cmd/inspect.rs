@@ -268,8 +268,7 @@ fn dataset(dir: &Path) -> anyhow::Result<Summary> {
 }
 
 fn sequence(path: &Path) -> anyhow::Result<Summary> {
-    let (obj, npy) = rig::io::sequence::sequence_files(path)?;
-    let seq = rig::io::sequence::read_sequence_files(&obj, &npy)?;
+    let (seq, obj, npy) = rig::io::sequence::read_sequence_and_files(path)?;
     let mut s = Summary::new("mesh sequence", path);
     s.count(seq.rest.vertex_count(), "vertex", "vertices", "vertices");
     s.count(seq.rest.triangle_count(), "triangle", "triangles", "triangles");

@@ -44,7 +44,9 @@ pub fn verify(
             Ok(h) => {
                 report.changed_inputs.push((path.clone(), format!("sha256 {h}, recorded {hash}")))
             }
-            Err(e) => report.changed_inputs.push((path.clone(), e.to_string())),
+            Err(e) => {
+                report.changed_inputs.push((path.clone(), format!("{:#}", anyhow::Error::from(e))))
+            }
         }
     }
     if !report.changed_inputs.is_empty() {

@@ -228,9 +228,15 @@ fn sanitize(name: Option<&str>, fallback: String) -> String {
 
 /// Reads a skinned mesh from a `.glb` or `.gltf` file (see the module doc).
 pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
-    let err = |field: String, msg: String| FormatError::field(path, field, msg);
     let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
-    let gltf = gltf::Gltf::from_slice(&bytes).map_err(|e| err("gltf".into(), e.to_string()))?;
+    parse_skinned(path, &bytes)
+}
+
+/// Parses the bytes of a `.glb`/`.gltf` file (see [`read_skinned`]); `path` names the file in
+/// errors, and external buffers (`uri`) are read relative to its folder.
+pub fn parse_skinned(path: &Path, bytes: &[u8]) -> Result<SkinnedMesh, FormatError> {
+    let err = |field: String, msg: String| FormatError::field(path, field, msg);
+    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| err("gltf".into(), e.to_string()))?;
     let doc = &gltf.document;
     let base = path.parent().unwrap_or(Path::new("."));
     let mut buffers: Vec<Vec<u8>> = Vec::new();
@@ -299,7 +305,7 @@ pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
     }
     // The gltf crate is third-party code fed untrusted bytes: a panic in it becomes an error.
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        read_document(path, &bytes, &gltf, &buffers)
+        read_document(path, bytes, &gltf, &buffers)
     }))
     .unwrap_or_else(|_| Err(err("gltf".into(), "the glTF reader failed on malformed data".into())))
 }

@@ -159,7 +159,13 @@ fn decode<T>(
 
 /// Reads a float32 or float64 array as f32 (float64 values are rounded to the nearest f32).
 pub fn read_npy_array_f32(path: &Path) -> Result<NpyArray<f32>, FormatError> {
-    decode(path, &read_bytes(path)?, |x| x, |x| x as f32)
+    parse_npy_array_f32(path, &read_bytes(path)?)
+}
+
+/// Parses the bytes of an `.npy` file as f32 (see [`read_npy_array_f32`]); `path` names the
+/// file in errors.
+pub fn parse_npy_array_f32(path: &Path, bytes: &[u8]) -> Result<NpyArray<f32>, FormatError> {
+    decode(path, bytes, |x| x, |x| x as f32)
 }
 
 /// Reads a float32 or float64 array as f64 (exactly).

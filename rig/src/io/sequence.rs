@@ -4,6 +4,7 @@ use crate::dataset::MeshSequence;
 use crate::error::FormatError;
 use crate::io::npy::read_npy_array_f32;
 use crate::io::obj::read_obj;
+use crate::mesh::Mesh;
 use std::path::{Path, PathBuf};
 
 /// The two files of a sequence: `(rest.obj, frames.npy)`.
@@ -11,33 +12,42 @@ use std::path::{Path, PathBuf};
 /// `path` is either a directory holding exactly one `.obj` and one `.npy`, or an `.obj` file:
 /// then the `.npy` with the same stem beside it, else the only `.npy` in its directory.
 pub fn sequence_files(path: &Path) -> Result<(PathBuf, PathBuf), FormatError> {
-    let list = |dir: &Path, ext: &str| -> Result<Vec<PathBuf>, FormatError> {
-        let rd = std::fs::read_dir(dir).map_err(|e| FormatError::io(dir, e))?;
-        let mut v: Vec<PathBuf> = rd
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_file() && p.extension().is_some_and(|x| x.eq_ignore_ascii_case(ext)))
-            .collect();
-        v.sort();
-        Ok(v)
-    };
-    let only = |dir: &Path, ext: &str| -> Result<PathBuf, FormatError> {
-        let v = list(dir, ext)?;
-        match v.len() {
-            1 => Ok(v.into_iter().next().expect("one")),
-            0 => Err(FormatError::field(
-                dir,
-                format!("*.{ext}"),
-                format!("no .{ext} file in the directory"),
-            )),
-            n => Err(FormatError::field(
-                dir,
-                format!("*.{ext}"),
-                format!("{n} .{ext} files; expected exactly one"),
-            )),
-        }
-    };
+    let obj = obj_file(path)?;
+    let npy = npy_file(path, &obj)?;
+    Ok((obj, npy))
+}
+
+fn list(dir: &Path, ext: &str) -> Result<Vec<PathBuf>, FormatError> {
+    let rd = std::fs::read_dir(dir).map_err(|e| FormatError::io(dir, e))?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x.eq_ignore_ascii_case(ext)))
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+fn only(dir: &Path, ext: &str) -> Result<PathBuf, FormatError> {
+    let v = list(dir, ext)?;
+    match v.len() {
+        1 => Ok(v.into_iter().next().expect("one")),
+        0 => Err(FormatError::field(
+            dir,
+            format!("*.{ext}"),
+            format!("no .{ext} file in the directory"),
+        )),
+        n => Err(FormatError::field(
+            dir,
+            format!("*.{ext}"),
+            format!("{n} .{ext} files; expected exactly one"),
+        )),
+    }
+}
+
+/// The rest mesh of the sequence at `path` (see [`sequence_files`]).
+fn obj_file(path: &Path) -> Result<PathBuf, FormatError> {
     if path.is_dir() {
-        return Ok((only(path, "obj")?, only(path, "npy")?));
+        return only(path, "obj");
     }
     if !path.exists() {
         return Err(FormatError::io(
@@ -53,24 +63,47 @@ pub fn sequence_files(path: &Path) -> Result<(PathBuf, PathBuf), FormatError> {
             "a mesh sequence is a directory or an .obj file with a .npy beside it",
         ));
     }
-    let same = path.with_extension("npy");
-    if same.is_file() {
-        return Ok((path.to_path_buf(), same));
+    Ok(path.to_path_buf())
+}
+
+/// The frames of the sequence at `path` whose rest mesh is `obj` (see [`sequence_files`]).
+fn npy_file(path: &Path, obj: &Path) -> Result<PathBuf, FormatError> {
+    if path.is_dir() {
+        return only(path, "npy");
     }
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    Ok((path.to_path_buf(), only(dir, "npy")?))
+    let same = obj.with_extension("npy");
+    if same.is_file() {
+        return Ok(same);
+    }
+    let dir = obj.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    only(dir, "npy")
 }
 
 /// Reads a mesh sequence (see [`sequence_files`]): checks the frames' shape `(F, I, 3)` against
 /// the rest mesh and that every value is finite (the error names frame and vertex).
 pub fn read_sequence(path: &Path) -> Result<MeshSequence, FormatError> {
-    let (obj, npy) = sequence_files(path)?;
-    read_sequence_files(&obj, &npy)
+    read_sequence_and_files(path).map(|(s, _, _)| s)
+}
+
+/// Like [`read_sequence`], also returning the two files read `(rest.obj, frames.npy)`. The
+/// rest mesh is parsed before the `.npy` is looked for, so a broken OBJ reports its own error
+/// (line and index) rather than a missing sibling.
+pub fn read_sequence_and_files(
+    path: &Path,
+) -> Result<(MeshSequence, PathBuf, PathBuf), FormatError> {
+    let obj = obj_file(path)?;
+    let rest = read_obj(&obj)?;
+    let npy = npy_file(path, &obj)?;
+    let seq = sequence_from(rest, &obj, &npy)?;
+    Ok((seq, obj, npy))
 }
 
 /// Reads a mesh sequence from its two files.
 pub fn read_sequence_files(obj: &Path, npy: &Path) -> Result<MeshSequence, FormatError> {
-    let rest = read_obj(obj)?;
+    sequence_from(read_obj(obj)?, obj, npy)
+}
+
+fn sequence_from(rest: Mesh, obj: &Path, npy: &Path) -> Result<MeshSequence, FormatError> {
     let arr = read_npy_array_f32(npy)?;
     let i = rest.vertex_count();
     if arr.shape.len() != 3 || arr.shape[1] != i || arr.shape[2] != 3 {
@@ -130,5 +163,20 @@ mod tests {
         let e = read_sequence(dir.path()).unwrap_err().to_string();
         assert!(e.contains("2 .npy files"), "{e}");
         assert!(read_sequence(&dir.path().join("missing")).is_err());
+    }
+
+    #[test]
+    fn a_broken_obj_reports_its_line_before_a_missing_npy() {
+        let dir = tempfile::tempdir().unwrap();
+        let obj = dir.path().join("bad.obj");
+        std::fs::write(&obj, TET.replace("f 2 3 4", "f 2 3 9")).unwrap();
+        // No .npy anywhere: the OBJ's own error comes first, naming the line and the index.
+        for p in [obj.as_path(), dir.path()] {
+            let e = read_sequence(p).unwrap_err().to_string();
+            assert!(
+                e.contains("bad.obj") && e.contains("line 8") && e.contains("face index 9"),
+                "{e}"
+            );
+        }
     }
 }

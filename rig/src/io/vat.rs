@@ -258,8 +258,14 @@ fn attr_text(v: &AttributeValue) -> String {
 /// `vat.vertexCount` / `vat.frameCount` attributes) and checks its size against them, the
 /// channel set, the sample type (float32) and that every value is finite.
 pub fn read_vat_full(path: &Path) -> Result<Vat, FormatError> {
-    let err = |field: &str, msg: String| FormatError::field(path, field, msg);
     let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    parse_vat(path, &bytes)
+}
+
+/// Parses the bytes of a VAT EXR (see [`read_vat_full`]); `path` names the file in errors.
+pub fn parse_vat(path: &Path, bytes: &[u8]) -> Result<Vat, FormatError> {
+    let err = |field: &str, msg: String| FormatError::field(path, field, msg);
+    check_claimed_size(path, bytes)?;
     // The decoder is third-party code fed untrusted bytes: a panic in it becomes an error.
     let decoded = std::panic::catch_unwind(|| {
         read()
@@ -268,7 +274,7 @@ pub fn read_vat_full(path: &Path) -> Result<Vat, FormatError> {
             .all_channels()
             .first_valid_layer()
             .all_attributes()
-            .from_buffered(std::io::Cursor::new(&bytes))
+            .from_buffered(std::io::Cursor::new(bytes))
     });
     let image = match decoded {
         Ok(Ok(img)) => img,
@@ -351,6 +357,43 @@ pub fn read_vat_full(path: &Path) -> Result<Vat, FormatError> {
     Ok(Vat { vertex_count, frames, components: comps, values, attributes })
 }
 
+/// Decompressed pixel bytes per file byte that a header may claim: deflate (ZIP, PXR24) expands
+/// at most about 1,032 to 1, RLE 64 to 1, the other codecs less.
+const MAX_EXPANSION: usize = 1100;
+
+/// A corrupt header can claim a huge image, which the decoder allocates before it reads a pixel
+/// (and an allocation failure aborts the process). So the headers are read first and each
+/// layer's `width x height x bytes per pixel` is checked against what the file can hold.
+fn check_claimed_size(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
+    let err = |field: &str, msg: String| FormatError::field(path, field, msg);
+    let meta = std::panic::catch_unwind(|| {
+        exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
+    });
+    let meta = match meta {
+        Ok(Ok(m)) => m,
+        Ok(Err(e)) => return Err(err("exr", format!("not a readable OpenEXR file: {e}"))),
+        Err(_) => {
+            return Err(err("exr", "the OpenEXR decoder failed on this file (corrupt?)".into()))
+        }
+    };
+    let limit = MAX_EXPANSION.saturating_mul(bytes.len());
+    for h in &meta.headers {
+        let (w, hgt) = (h.layer_size.0, h.layer_size.1);
+        let need = w.checked_mul(hgt).and_then(|n| n.checked_mul(h.channels.bytes_per_pixel));
+        if need.is_none_or(|n| n > limit) {
+            return Err(err(
+                "dataWindow",
+                format!(
+                    "{w} x {hgt} pixels of {} bytes: more than a file of {} bytes can hold (corrupt header?)",
+                    h.channels.bytes_per_pixel,
+                    bytes.len()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Reads a 3-vector VAT: `(vertex_count, frames, values (F, I, 3))`.
 pub fn read_vat(path: &Path) -> Result<(usize, usize, Vec<f32>), FormatError> {
     let v = read_vat_full(path)?;
@@ -400,6 +443,23 @@ mod tests {
             seen.push(std::fs::read(&p).unwrap());
         }
         assert!(seen.iter().all(|b| b == &seen[0]));
+    }
+
+    #[test]
+    fn a_header_claiming_a_huge_image_is_an_error_not_an_abort() {
+        // Fuzzer find (fuzz/ target `vat`): a bit flip in dataWindow.ymax made the decoder
+        // allocate 134 million rows up front, and the failed allocation aborted the process.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("e.exr");
+        let data: Vec<f32> = (0..12).map(|x| x as f32).collect();
+        write_vat_channels(&p, 4, 3, &data, VatChannels::R, &[]).unwrap();
+        let mut bytes = std::fs::read(&p).unwrap();
+        let key = b"dataWindow\0box2i\0";
+        let at = bytes.windows(key.len()).position(|w| w == key).unwrap() + key.len() + 4;
+        bytes[at + 12..at + 16].copy_from_slice(&0x0800_0001i32.to_le_bytes()); // ymax
+        let e = parse_vat(&p, &bytes).unwrap_err().to_string();
+        assert!(e.contains("e.exr") && e.contains("dataWindow"), "{e}");
+        assert!(e.contains("134217730 pixels") || e.contains("x 134217730"), "{e}");
     }
 
     #[test]
