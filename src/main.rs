@@ -33,6 +33,8 @@ enum Command {
     Verify(cmd::verify::Args),
     /// Error against the number of training examples, per helper count: CSV + PNG + SVG.
     Study(cmd::study::Args),
+    /// Picture of the bulge: bind pose + poses along a DOF, FEM shape vs plain LBS (PNG).
+    Render(cmd::render::Args),
 }
 
 fn main() {
@@ -47,6 +49,7 @@ fn main() {
         Command::Run(a) => cmd::run::run(a),
         Command::Verify(a) => cmd::verify::run(a),
         Command::Study(a) => cmd::study::run(a),
+        Command::Render(a) => cmd::render::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {}", error_line(&e));

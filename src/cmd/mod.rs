@@ -5,6 +5,7 @@ pub mod fit;
 pub mod generate;
 pub mod inspect;
 pub mod merge;
+pub mod render;
 pub mod run;
 pub mod study;
 pub mod verify;
