@@ -65,6 +65,11 @@ pub struct FitConfig {
     pub extrapolate: bool,
     /// The weight solve (its `influences` is the CLI's `--influences`).
     pub weights: WeightConfig,
+    /// Which training examples to fit, by the generator's status: by default those that did
+    /// not converge or have inverted elements are skipped ([`crate::select`]). Applied by
+    /// the callers that hold a dataset (the CLI and the pipeline), not by
+    /// [`crate::fit_helpers`], which fits the examples it is given. Default: skip both.
+    pub examples: crate::select::ExampleFilter,
 }
 
 impl Default for FitConfig {
@@ -79,6 +84,7 @@ impl Default for FitConfig {
             helper_reach: 2,
             extrapolate: true,
             weights: WeightConfig::default(),
+            examples: crate::select::ExampleFilter::default(),
         }
     }
 }

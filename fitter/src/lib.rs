@@ -27,6 +27,7 @@ pub mod insertion;
 pub mod kabsch;
 pub mod lasso;
 pub mod report;
+pub mod select;
 pub mod ssdr;
 pub mod synthetic;
 pub mod transforms;
@@ -36,6 +37,7 @@ pub use config::{DecomposeConfig, FitConfig, WeightConfig};
 pub use data::{FitData, Sample};
 pub use decompose::{decompose, Decomposition};
 pub use report::{FitReport, IterationReport};
+pub use select::{select_examples, ExampleFilter, Selection};
 pub use ssdr::{fit_helpers, HelperFit};
 
 /// Errors of the fitter: each names what is wrong and where.

@@ -10,7 +10,10 @@
 //!   `report.json`.
 //!
 //! `report.json`: `rmse`, `max_error`, `iterations`, `seconds`, `bones`, `helpers`,
-//! `influences`, `examples`, `vertices`, `height`, `history` (one entry per iteration).
+//! `influences`, `examples`, `vertices`, `height`, `history` (one entry per iteration) and,
+//! in helper mode, `selection`: how many training examples were considered and how many were
+//! skipped or kept although the generator marked them not converged or with inverted elements
+//! (skipped by default; `--keep-not-converged`, `--keep-inverted`).
 use anyhow::{bail, Context};
 use fitter::{DecomposeConfig, FitConfig, FitData, IterationReport};
 use rig::io::atomic::write_atomic;
@@ -48,6 +51,12 @@ pub struct Args {
     /// Worker threads (default: all cores). The result does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Also fit training examples whose FEM solve did not converge (skipped by default).
+    #[arg(long)]
+    pub keep_not_converged: bool,
+    /// Also fit training examples with inverted elements (skipped by default).
+    #[arg(long)]
+    pub keep_inverted: bool,
 }
 
 fn progress_line(r: &IterationReport) {
@@ -188,8 +197,18 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let ds = rig::io::dataset_dir::read_dataset(&args.input)?;
-    let data = FitData::from_dataset(&ds).with_context(|| format!("{}", args.input.display()))?;
     let mut cfg = FitConfig::default();
+    cfg.examples.keep_not_converged = args.keep_not_converged;
+    cfg.examples.keep_inverted = args.keep_inverted;
+    let selection = fitter::select_examples(&ds, rig::Role::Train, None, &cfg.examples);
+    eprintln!("fit: {}", selection.summary());
+    if selection.skipped() > 0 {
+        eprintln!(
+            "fit: pass --keep-not-converged / --keep-inverted to fit the skipped examples too"
+        );
+    }
+    let data = FitData::with_examples(&ds, selection.examples.clone())
+        .with_context(|| format!("{}", args.input.display()))?;
     if let Some(h) = args.helpers {
         cfg.helpers = h;
     }
@@ -222,7 +241,15 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
         transforms: &fit.helper_transforms,
     };
     write_json(&staged.path().join("helper_transforms.json"), &doc)?;
-    write_json(&staged.path().join("report.json"), &fit.report)?;
+    let mut report = serde_json::to_value(&fit.report).context("serialising the report")?;
+    report["selection"] = serde_json::json!({
+        "considered": selection.considered,
+        "skipped_not_converged": selection.skipped_not_converged,
+        "skipped_inverted": selection.skipped_inverted,
+        "kept_not_converged": selection.kept_not_converged,
+        "kept_inverted": selection.kept_inverted,
+    });
+    write_json(&staged.path().join("report.json"), &report)?;
     staged.commit()?;
     eprintln!(
         "fit: rmse {:.6e} (height {:.4}), max error {:.6e}, {} iterations, {:.2} s -> {}",

@@ -350,6 +350,29 @@ pub fn summary(record: &RunRecord, out: &Path) -> String {
     );
     row("vertices", int(f("generate", "vertices")));
     row("helpers", int(f("fit", "helpers")));
+    if f("fit", "examples_considered").is_u64() {
+        let count = |k: &str| f("fit", k).as_u64().unwrap_or(0);
+        let mut why = Vec::new();
+        for (key, what) in [
+            ("skipped_not_converged", "skipped, not converged"),
+            ("skipped_inverted", "skipped, inverted elements"),
+            ("kept_not_converged", "kept although not converged"),
+            ("kept_inverted", "kept although with inverted elements"),
+        ] {
+            if count(key) > 0 {
+                why.push(format!("{} {what}", count(key)));
+            }
+        }
+        let why = if why.is_empty() { String::new() } else { format!(" ({})", why.join("; ")) };
+        row(
+            "training examples fitted",
+            format!(
+                "{} of {}{why}",
+                int(f("fit", "examples")),
+                int(f("fit", "examples_considered"))
+            ),
+        );
+    }
     row("held-out RMSE with helpers", metres(num(f("eval", "rmse"))));
     row("held-out RMSE, LBS only (H = 0)", metres(num(f("eval", "rmse_lbs"))));
     row("held-out max error with helpers", metres(num(f("eval", "max_error"))));
@@ -433,6 +456,19 @@ pub fn markdown(record: &RunRecord) -> String {
     row("controller terms (non-zero, all helpers)".into(), int(f("controller", "nonzero_terms")));
     let nc = f("generate", "not_converged").as_u64();
     row("poses not converged".into(), nc.map(|x| x.to_string()).unwrap_or_else(|| "-".into()));
+    let count = |k: &str| f("fit", k).as_u64().unwrap_or(0);
+    row(
+        "training examples fitted".into(),
+        format!(
+            "{} of {} (skipped: {} not converged, {} with inverted elements; kept: {} not converged, {} with inverted elements)",
+            int(f("fit", "examples")),
+            int(f("fit", "examples_considered")),
+            count("skipped_not_converged"),
+            count("skipped_inverted"),
+            count("kept_not_converged"),
+            count("kept_inverted")
+        ),
+    );
     let times: Vec<String> =
         record.stages.iter().map(|st| format!("{} {:.1} s", st.name, st.made_seconds)).collect();
     row(format!("wall time ({} threads)", record.threads), times.join(", "));

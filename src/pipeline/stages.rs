@@ -131,17 +131,21 @@ pub struct FitState {
     pub report: fitter::FitReport,
 }
 
-/// Fits the train examples of `ds` with `cfg`; prints one line per helper inserted.
+/// Fits the train examples of `ds` (or those of `examples`) that `cfg.examples` lets through
+/// (by default not the ones the generator marked not converged or with inverted elements);
+/// prints one line per helper inserted.
 pub fn fit_dataset(
     ds: &rig::Dataset,
     examples: Option<Vec<usize>>,
     cfg: &FitterConfig,
     verbose: bool,
-) -> anyhow::Result<fitter::HelperFit> {
-    let data = match examples {
-        Some(e) => fitter::FitData::with_examples(ds, e)?,
-        None => fitter::FitData::from_dataset(ds)?,
-    };
+) -> anyhow::Result<(fitter::HelperFit, fitter::Selection)> {
+    let selection =
+        fitter::select_examples(ds, rig::Role::Train, examples.as_deref(), &cfg.examples);
+    if verbose {
+        eprintln!("      fit: {}", selection.summary());
+    }
+    let data = fitter::FitData::with_examples(ds, selection.examples.clone())?;
     let mut progress = |it: &fitter::IterationReport| {
         if verbose && it.stage != "update" {
             eprintln!(
@@ -150,13 +154,13 @@ pub fn fit_dataset(
             );
         }
     };
-    Ok(fitter::fit_helpers(&data, cfg, &mut progress)?)
+    Ok((fitter::fit_helpers(&data, cfg, &mut progress)?, selection))
 }
 
 /// `fit`: reads the dataset, writes `rig.json` (no controllers), `fit.json` and `report.json`.
 pub fn fit(cfg: &FitterConfig, dataset: &Path, out: &Path) -> anyhow::Result<StageOutput> {
     let ds = read_dataset(dataset)?;
-    let fit = fit_dataset(&ds, None, cfg, true)?;
+    let (fit, selection) = fit_dataset(&ds, None, cfg, true)?;
     rig::io::rig_file::write_rig(&out.join(RIG_FILE), &fit.rig)?;
     write_json(&out.join("report.json"), &fit.report)?;
     let mut report = fit.report.clone();
@@ -176,6 +180,11 @@ pub fn fit(cfg: &FitterConfig, dataset: &Path, out: &Path) -> anyhow::Result<Sta
             "helpers": r.helpers, "bones": r.bones, "influences": r.influences, "examples": r.examples,
             "vertices": r.vertices, "iterations": r.iterations, "rmse_train": r.rmse, "max_error_train": r.max_error,
             "height": r.height, "fit_seconds": r.seconds,
+            "examples_considered": selection.considered,
+            "skipped_not_converged": selection.skipped_not_converged,
+            "skipped_inverted": selection.skipped_inverted,
+            "kept_not_converged": selection.kept_not_converged,
+            "kept_inverted": selection.kept_inverted,
         }),
         volatile: vec!["report.json".into()],
     })
@@ -301,7 +310,7 @@ pub fn fit_and_score(
 ) -> anyhow::Result<Score> {
     let start = std::time::Instant::now();
     let cfg = FitterConfig { helpers, ..fitter_cfg.clone() };
-    let fit = fit_dataset(ds, Some(train.to_vec()), &cfg, false)?;
+    let (fit, _) = fit_dataset(ds, Some(train.to_vec()), &cfg, false)?;
     let (rig, nonzero) = if helpers == 0 {
         (fit.rig, 0)
     } else {
