@@ -280,3 +280,27 @@ fn a_disk_without_room_fails_before_the_solve_and_leaves_nothing() {
     assert!(stderr.contains("available"), "{stderr}");
     assert!(!out.exists() && !tmp.path().join("huge.partial").exists());
 }
+
+#[test]
+fn two_runs_never_share_a_work_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write_config(&tmp.path().join("config.toml"), &reduced());
+    let out = tmp.path().join("ds");
+    let work = tmp.path().join("ds.partial");
+    let mut first =
+        command(&cfg, &out, &[]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let start = Instant::now();
+    while !work.join("header.json").exists() && start.elapsed() < Duration::from_secs(60) {
+        assert!(first.try_wait().unwrap().is_none(), "the first run ended early");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let (ok, _, stderr) = run(command(&cfg, &out, &[]), Duration::from_secs(60));
+    let first_done = first.try_wait().unwrap().is_some();
+    assert!(!ok || first_done, "a second run used the busy work folder");
+    if !first_done {
+        assert!(stderr.contains("another helperbones generate is using"), "{stderr}");
+    }
+    let o = first.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(rig::io::dataset_dir::read_dataset(&out).is_ok() && !work.exists());
+}

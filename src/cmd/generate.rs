@@ -130,6 +130,24 @@ pub fn preflight(out: &Path, work: &Path, shard: Option<ShardSpec>) -> anyhow::R
     Ok(created)
 }
 
+/// Takes an exclusive lock on the work folder (flock on the folder itself, released when the
+/// process ends, also by SIGKILL), so that two runs never share one work folder.
+fn lock_work(work: &Path) -> anyhow::Result<std::fs::File> {
+    use std::os::unix::io::AsRawFd;
+    let f = std::fs::File::open(work)
+        .with_context(|| format!("{}: cannot open the work folder", work.display()))?;
+    // SAFETY: flock on a file descriptor we own.
+    let r = unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+    if r != 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() == std::io::ErrorKind::WouldBlock {
+            bail!("{}: another helperbones generate is using this work folder", work.display());
+        }
+        return Err(e).with_context(|| format!("{}: cannot lock the work folder", work.display()));
+    }
+    Ok(f)
+}
+
 /// Bytes available to this user on the file system holding `path` (statvfs).
 fn free_bytes(path: &Path) -> std::io::Result<u64> {
     use std::os::unix::ffi::OsStrExt;
@@ -374,9 +392,10 @@ pub fn solve_in_work_dir(
     Ok((results, counts))
 }
 
-/// Removes the work folder after a failure if this run created it and it holds no chunks.
+/// Removes the work folder after a failure if this run created it and it holds no chunks. A
+/// folder made by an earlier run is left alone (its finished chunks are for the rerun; a failed
+/// write already removed its own temporary file, and a killed run's are removed by the next).
 fn clean_up(work: &Path, created: bool) {
-    let _ = chunks::remove_temp_files(work);
     if created && chunks::list_chunks(work).map(|c| c.is_empty()).unwrap_or(false) {
         let _ = std::fs::remove_dir_all(work);
     }
@@ -395,6 +414,7 @@ pub fn generate_dataset(
     let work = work_dir(out)?;
     let created = preflight(out, &work, None)?;
     let result = (|| {
+        let _lock = lock_work(&work)?;
         check_free_space(&work, cfg, lhs_poses, prep, None)?;
         let plan = plan(cfg, &prep.asset.skeleton, lhs_poses)?;
         let header = open_work(&work, prep, cfg, &plan, mesh_source, None)?;
@@ -425,6 +445,7 @@ fn generate_shard(
     let work = work_dir(out)?;
     let created = preflight(out, &work, Some(shard))?;
     let result = (|| {
+        let mut lock = lock_work(&work)?;
         check_free_space(&work, cfg, lhs_poses, prep, Some(shard))?;
         let plan = plan(cfg, &prep.asset.skeleton, lhs_poses)?;
         // A finished folder of this very shard is checked and completed, not solved again.
@@ -435,6 +456,7 @@ fn generate_shard(
                     std::fs::rename(out, &work).with_context(|| {
                         format!("{}: cannot move to {}", out.display(), work.display())
                     })?;
+                    lock = lock_work(&work)?;
                 }
             }
         }
@@ -460,6 +482,7 @@ fn generate_shard(
         if let Some(parent) = out.parent() {
             chunks::sync_dir(if parent.as_os_str().is_empty() { Path::new(".") } else { parent });
         }
+        drop(lock);
         Ok((results.len(), counts))
     })();
     if result.is_err() {
