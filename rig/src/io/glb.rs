@@ -530,6 +530,14 @@ impl Glb {
         let elem = ty.components() * ct.size();
         let total = count.checked_mul(elem).ok_or_else(|| self.err(f("count"), "too large"))?;
         let Some(view_i) = acc.get("bufferView").and_then(Value::as_u64) else {
+            // All zeros, as the spec says; but the count is unchecked input, so a huge one
+            // must not become a huge allocation: no more zeros than the file has bytes.
+            if total > self.bin.len().max(1 << 20) {
+                return Err(self.err(
+                    f("count"),
+                    format!("{count} elements without a bufferView: implausibly many"),
+                ));
+            }
             return Ok((ty, ct, normalized, count, vec![0; total]));
         };
         let view = self.item("bufferViews", view_i as usize)?;
@@ -569,7 +577,12 @@ impl Glb {
             ));
         }
         if count > 0 {
-            let need = a_off + stride * (count - 1) + elem;
+            // Checked: offset, stride and count are unchecked input.
+            let need = stride
+                .checked_mul(count - 1)
+                .and_then(|n| n.checked_add(a_off))
+                .and_then(|n| n.checked_add(elem))
+                .unwrap_or(usize::MAX);
             if need > v_len {
                 return Err(self.err(
                     f("count"),
@@ -741,6 +754,27 @@ mod tests {
         // An accessor that claims more elements than its view holds.
         let mut g = parse_glb(p, &bytes).unwrap();
         g.json["accessors"][0]["count"] = 100.into();
+        assert!(g.accessor_f32(0).unwrap_err().to_string().contains("accessors[0].count"));
+        // Counts, strides and offsets so large that the byte range overflows: an error, not a
+        // panic (the sum used to wrap, pass the check and slice out of range).
+        for (key, at, value) in [
+            ("accessors", "count", u64::MAX / 2),
+            ("accessors", "byteOffset", u64::MAX - 3),
+            ("bufferViews", "byteStride", u64::MAX / 3),
+        ] {
+            let mut g = parse_glb(p, &bytes).unwrap();
+            g.json[key][0][at] = value.into();
+            g.json["accessors"][0]["count"] = 3.into();
+            if at == "count" {
+                g.json["accessors"][0]["count"] = value.into();
+            }
+            let e = g.accessor_f32(0).unwrap_err().to_string();
+            assert!(e.contains("accessors[0]") || e.contains("bufferViews[0]"), "{e}");
+        }
+        // Without a bufferView the values are zeros, but not 2^60 of them.
+        let mut g = parse_glb(p, &bytes).unwrap();
+        g.json["accessors"][0].as_object_mut().unwrap().remove("bufferView");
+        g.json["accessors"][0]["count"] = (1u64 << 60).into();
         assert!(g.accessor_f32(0).unwrap_err().to_string().contains("accessors[0].count"));
     }
 }

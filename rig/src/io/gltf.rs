@@ -288,8 +288,16 @@ pub fn parse_skinned(path: &Path, bytes: &[u8]) -> Result<SkinnedMesh, FormatErr
         if let Some(view) = acc.view() {
             let elem = acc.size();
             let stride = view.stride().unwrap_or(elem).max(elem);
-            let need =
-                if acc.count() == 0 { 0 } else { acc.offset() + stride * (acc.count() - 1) + elem };
+            // Checked: offset, stride and count are unchecked input.
+            let need = if acc.count() == 0 {
+                0
+            } else {
+                stride
+                    .checked_mul(acc.count() - 1)
+                    .and_then(|n| n.checked_add(acc.offset()))
+                    .and_then(|n| n.checked_add(elem))
+                    .unwrap_or(usize::MAX)
+            };
             if need > view.length() {
                 return Err(err(
                     format!("accessors[{}].count", acc.index()),
@@ -722,4 +730,48 @@ fn parse_exact(
         }
     }
     Ok((pos, skel))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A one-triangle GLB whose POSITION accessor has `edit` applied.
+    fn triangle_glb(edit: impl FnOnce(&mut serde_json::Map<String, Value>)) -> Vec<u8> {
+        let mut b = GlbBuilder::new();
+        let pos = b.push_f32(
+            &[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.5],
+            AccessorType::Vec3,
+            Some(Target::ArrayBuffer),
+            true,
+        );
+        let idx = b.push_u32(&[0, 1, 2], AccessorType::Scalar, Some(Target::ElementArrayBuffer));
+        let mesh = b.push(
+            "meshes",
+            json!({"primitives": [{"attributes": {"POSITION": pos}, "indices": idx}]}),
+        );
+        let node = b.push("nodes", json!({"mesh": mesh}));
+        b.push("scenes", json!({"nodes": [node]}));
+        edit(b.json_mut());
+        b.to_bytes(Path::new("t.glb")).unwrap()
+    }
+
+    #[test]
+    fn reads_a_plain_mesh() {
+        let s = parse_skinned(Path::new("t.glb"), &triangle_glb(|_| {})).unwrap();
+        assert_eq!((s.mesh.vertex_count(), s.mesh.triangle_count()), (3, 1));
+    }
+
+    #[test]
+    fn accessor_ranges_that_overflow_are_errors_not_panics() {
+        // The accessor check summed offset + stride * (count - 1) + size unchecked: huge values
+        // wrapped (release) or panicked (debug) instead of failing the check.
+        for (key, value) in [("count", u64::MAX / 2), ("byteOffset", u64::MAX - 3)] {
+            let bytes = triangle_glb(|j| j["accessors"][0][key] = value.into());
+            match parse_skinned(Path::new("t.glb"), &bytes) {
+                Err(e) => assert!(e.to_string().contains("t.glb"), "{e}"),
+                Ok(s) => panic!("{key} = {value} accepted: {s:?}"),
+            }
+        }
+    }
 }
