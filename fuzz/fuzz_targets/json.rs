@@ -1,0 +1,20 @@
+//! The JSON readers: `dataset.json` (`rig::io::manifest::parse_manifest`), `rig.json`
+//! (`rig::io::rig_file::parse_rig`) and the controller sidecar
+//! (`rig::io::controller_json::parse_sidecar_str`), all fed the same bytes.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+
+#[path = "common.rs"]
+mod common;
+use std::path::Path;
+
+fuzz_target!(|data: &[u8]| {
+    common::check(|| {
+        let _ = rig::io::manifest::parse_manifest(Path::new("dataset.json"), data);
+        let _ = rig::io::rig_file::parse_rig(Path::new("rig.json"), data);
+        if let Ok(text) = std::str::from_utf8(data) {
+            let _ =
+                rig::io::controller_json::parse_sidecar_str(text, Path::new("controllers.json"));
+        }
+    });
+});
