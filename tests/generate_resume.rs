@@ -181,7 +181,8 @@ fn killed_runs_resume_to_the_same_bytes_and_no_chunk_is_solved_twice() {
     assert!(
         stderr.contains("ds.partial/header.json")
             && stderr.contains("belongs to another run")
-            && stderr.contains("config sha256"),
+            && stderr.contains("config sha256")
+            && stderr.contains("config fields: solver.tolerance: "),
         "{stderr}"
     );
     assert_eq!(snapshot(&work), before);

@@ -242,6 +242,32 @@ pub fn run_inputs(prep: &Prepared, cfg: &GeneratorConfig, plan: &Plan) -> RunInp
     }
 }
 
+/// Appends `path: a (this run) vs b (the folder)` for every leaf where `a` and `b` differ.
+fn json_diff(a: &serde_json::Value, b: &serde_json::Value, path: &str, out: &mut Vec<String>) {
+    use serde_json::Value;
+    let join = |k: &str| if path.is_empty() { k.to_string() } else { format!("{path}.{k}") };
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            for (k, v) in x {
+                match y.get(k) {
+                    Some(w) => json_diff(v, w, &join(k), out),
+                    None => out.push(format!("{} (only in this run)", join(k))),
+                }
+            }
+            for k in y.keys().filter(|k| !x.contains_key(*k)) {
+                out.push(format!("{} (only in the folder)", join(k)));
+            }
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
+            for (i, (v, w)) in x.iter().zip(y).enumerate() {
+                json_diff(v, w, &format!("{path}[{i}]"), out);
+            }
+        }
+        _ if a != b => out.push(format!("{}: {a} (this run) vs {b} (the folder)", path)),
+        _ => {}
+    }
+}
+
 /// Opens (or starts) the work folder `work` for this run: writes `header.json` and `plan.json`
 /// when missing, else refuses a header of another run or shard, naming what differs.
 fn open_work(
@@ -269,7 +295,29 @@ fn open_work(
                 work.display()
             )
         })?;
-        let diff = inputs.differences(&old.inputs, "this run", "the folder");
+        let mut diff = inputs.differences(&old.inputs, "this run", "the folder");
+        if old.inputs.config_sha256 != inputs.config_sha256 {
+            // Name the config fields that differ (the folder's config is in its plan.json).
+            if let Ok(there) = chunks::read_plan(work, &old) {
+                let mut fields = Vec::new();
+                json_diff(
+                    &wplan.provenance.generator,
+                    &there.provenance.generator,
+                    "",
+                    &mut fields,
+                );
+                if !fields.is_empty() {
+                    let n = fields.len();
+                    fields.truncate(5);
+                    if n > 5 {
+                        fields.push(format!("and {} more", n - 5));
+                    }
+                    diff.insert(0, format!("config fields: {}", fields.join(", ")));
+                }
+            }
+        } else if old.inputs.plan_sha256 != inputs.plan_sha256 {
+            diff.push("the sampled poses differ (--poses?)".into());
+        }
         if !diff.is_empty() {
             bail!(
                 "{}: the work folder belongs to another run ({}); use the original arguments or delete {}",
