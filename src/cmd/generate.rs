@@ -569,8 +569,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let work = work_dir(&args.out)?;
     let created = preflight(&args.out, &work, args.shard)?;
     let prepared = (|| -> anyhow::Result<Prepared> {
+        // Errors name the input they are about: the mesh file, else the config file.
+        let config_name = args
+            .config
+            .as_ref()
+            .map_or("the built-in DragonLeg config".to_string(), |p| p.display().to_string());
         Ok(match &args.mesh {
-            None => prepare(&cfg)?,
+            None => prepare(&cfg).with_context(|| config_name.clone())?,
             Some(path) => {
                 let sm = rig::io::gltf::read_skinned(path)
                     .with_context(|| format!("reading {}", path.display()))?;
@@ -579,8 +584,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     &sm.skeleton,
                     &cfg,
                     &path.display().to_string(),
-                )?;
-                prepare_asset(asset, &cfg)?
+                )
+                .with_context(|| config_name.clone())?;
+                prepare_asset(asset, &cfg).with_context(|| format!("{}", path.display()))?
             }
         })
     })();

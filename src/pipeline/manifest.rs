@@ -87,6 +87,19 @@ impl Manifest {
         self.controller.validate().map_err(|e| bad("controller", e.to_string()))?;
         generator::tetgen::validate_switches(&self.generator.meshing.switches)
             .map_err(|e| bad("generator.meshing.switches", e.to_string()))?;
+        // The limb and the pose plan are cheap to build (no meshing): any bad [generator] value
+        // they refuse (DOF limits, joints, muscles, sampling) is reported now, by its dotted key.
+        let asset = generator::asset::build_asset(&self.generator).map_err(|e| match e {
+            generator::asset::AssetError::Field { field, reason } => {
+                bad(&format!("generator.{field}"), reason)
+            }
+        })?;
+        generator::generate::plan(&self.generator, &asset.skeleton, None).map_err(|e| match e {
+            generator::GenerateError::Config { field, reason } => {
+                bad(&format!("generator.{field}"), reason)
+            }
+            other => bad("generator", other.to_string()),
+        })?;
         if self.study.examples.is_empty() || self.study.examples.contains(&0) {
             return Err(bad("study.examples", "expected a non-empty list of integers >= 1".into()));
         }

@@ -261,7 +261,6 @@ pub fn eval(
         weights: weights.clone(),
     };
     let (_, summary) = crate::cmd::eval::eval_to_dir(&rig, &ds, out, &opts)?;
-    if cfg.maps {}
     Ok(StageOutput { figures: serde_json::to_value(&summary)?, volatile: vec![] })
 }
 
