@@ -206,10 +206,68 @@ impl<'a, S: Sample> FitData<'a, S> {
         let j = self.joint_count();
         &self.primary[kk * j..(kk + 1) * j]
     }
+    /// Writes `v_ik` in f64 for the vertices `rows` and the fit examples `k0..k1` into `out`,
+    /// shape `(k1 - k0, R, 3)` (row-major, `R = rows.len()`); with `norms` (shape `(R,)`) also
+    /// adds `|v_ik|^2` to it. The blocked passes over the examples feed their GEMMs with this.
+    pub(crate) fn gather(
+        &self,
+        rows: &[usize],
+        k0: usize,
+        k1: usize,
+        out: &mut [f64],
+        mut norms: Option<&mut [f64]>,
+    ) {
+        let m = rows.len();
+        if m == 0 {
+            return;
+        }
+        let u = &self.bind.positions;
+        // The rows' span in an example, prefetched `AHEAD` examples early: the pass reads short
+        // runs far apart (one per example), which the hardware prefetchers do not follow.
+        const AHEAD: usize = 2;
+        let (lo, hi) = (3 * rows[0], 3 * rows[m - 1] + 3);
+        for k in k0..k1 {
+            if k + AHEAD < self.example_count() {
+                prefetch(&self.example_values(k + AHEAD)[lo..hi]);
+            }
+            let vals = self.example_values(k);
+            let o = &mut out[(k - k0) * 3 * m..(k - k0 + 1) * 3 * m];
+            for (ri, &i) in rows.iter().enumerate() {
+                let v = target(&vals[i * 3..i * 3 + 3], &u[i], self.absolute);
+                o[3 * ri] = v.x;
+                o[3 * ri + 1] = v.y;
+                o[3 * ri + 2] = v.z;
+                if let Some(n) = norms.as_deref_mut() {
+                    n[ri] += v.x * v.x + v.y * v.y + v.z * v.z;
+                }
+            }
+        }
+    }
     /// Mesh height (Y extent), the scale errors are quoted against.
     pub fn height(&self) -> f64 {
         self.bind.height()
     }
+}
+
+/// Hints the cache to load `s` (every 64-byte line of it).
+#[inline(always)]
+fn prefetch<S>(s: &[S]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let bytes = std::mem::size_of_val(s);
+        let p = s.as_ptr() as *const i8;
+        let mut o = 0;
+        while o < bytes {
+            // SAFETY: `p + o` lies within `s`; a prefetch has no other effect.
+            #[allow(unused_unsafe)]
+            unsafe {
+                std::arch::x86_64::_mm_prefetch(p.add(o), std::arch::x86_64::_MM_HINT_T0);
+            }
+            o += 64;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = s;
 }
 
 /// `v = u + s` (offsets) or `v = s` (absolute), in f64.

@@ -25,22 +25,64 @@ pub fn proper_rotation(sigma: &Matrix3<f64>) -> Matrix3<f64> {
     proper_rotation_svd(sigma)
 }
 
-/// Scaled Newton iteration `X <- (g X + X^-T / g) / 2` for the orthogonal polar factor.
+/// Scaled Newton iteration `X <- (g X + X^-T / g) / 2` for the orthogonal polar factor, with
+/// `g = sqrt(|X^-1| / |X|)` (Frobenius norms). `X^-T = cof(X) / det X` from the cofactor
+/// matrix, on plain row-major arrays (this runs once per helper, example and Gauss-Seidel
+/// sweep, so it is the transform update's inner loop). `None` if `X` becomes singular.
 fn polar_newton(a: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-    let mut x = *a;
+    let mut x = [0.0f64; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            x[r * 3 + c] = a[(r, c)];
+        }
+    }
     for _ in 0..30 {
-        let inv = x.try_inverse()?;
-        let g = (inv.norm() / x.norm()).sqrt();
-        let next = (x * g + inv.transpose() / g) * 0.5;
-        let diff = (next - x).norm();
-        x = next;
-        if diff < 1e-10 {
+        let (cof, det) = cofactor(&x);
+        if !(det != 0.0 && det.is_finite()) {
+            return None;
+        }
+        let g = ((frobenius(&cof) / det.abs()) / frobenius(&x)).sqrt();
+        let (s, t) = (0.5 * g, 0.5 / (g * det));
+        let mut diff = 0.0;
+        for e in 0..9 {
+            let next = s * x[e] + t * cof[e];
+            diff += (next - x[e]) * (next - x[e]);
+            x[e] = next;
+        }
+        if diff.sqrt() < 1e-10 {
             // quadratic convergence: one more unscaled step polishes to rounding level
-            let inv = x.try_inverse()?;
-            return Some((x + inv.transpose()) * 0.5);
+            let (cof, det) = cofactor(&x);
+            if !(det != 0.0 && det.is_finite()) {
+                return None;
+            }
+            let t = 0.5 / det;
+            return Some(Matrix3::from_fn(|r, c| 0.5 * x[r * 3 + c] + t * cof[r * 3 + c]));
         }
     }
     None
+}
+
+/// The cofactor matrix `cof(X) = det(X) X^-T` and `det X` of a row-major 3x3 `x`.
+#[inline(always)]
+fn cofactor(x: &[f64; 9]) -> ([f64; 9], f64) {
+    let cof = [
+        x[4] * x[8] - x[5] * x[7],
+        x[5] * x[6] - x[3] * x[8],
+        x[3] * x[7] - x[4] * x[6],
+        x[2] * x[7] - x[1] * x[8],
+        x[0] * x[8] - x[2] * x[6],
+        x[1] * x[6] - x[0] * x[7],
+        x[1] * x[5] - x[2] * x[4],
+        x[2] * x[3] - x[0] * x[5],
+        x[0] * x[4] - x[1] * x[3],
+    ];
+    let det = x[0] * cof[0] + x[1] * cof[1] + x[2] * cof[2];
+    (cof, det)
+}
+
+#[inline(always)]
+fn frobenius(x: &[f64; 9]) -> f64 {
+    x.iter().map(|v| v * v).sum::<f64>().sqrt()
 }
 
 /// [`proper_rotation`] by SVD: `R = U diag(1, 1, det(U V^T)) V^T`.

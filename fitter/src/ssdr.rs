@@ -363,7 +363,20 @@ pub(crate) fn alternate<S: Sample>(
         PhaseTimes::time(&mut times.transforms, || {
             update_transforms(data, &sol.weights, t, bones, free, p.sweeps)
         });
-        PhaseTimes::time(&mut times.rhs, || sys.update_rhs(data, t, cols, false));
+        // The extrapolated trial transforms depend only on `t_old` and `t`: their right-hand
+        // sides share the pass over the examples with those of `t`.
+        let mut trial = if p.extrapolate {
+            let t_ext =
+                PhaseTimes::time(&mut times.extrapolate, || extrapolate(&t_old, t, beta, free));
+            let mut ext_sys = sys.clone();
+            PhaseTimes::time(&mut times.rhs, || {
+                sys.update_rhs_pair(&mut ext_sys, data, t, &t_ext, cols)
+            });
+            Some((t_ext, ext_sys))
+        } else {
+            PhaseTimes::time(&mut times.rhs, || sys.update_rhs(data, t, cols, false));
+            None
+        };
         PhaseTimes::time(&mut times.moments, || sys.update_moments(t, kn));
         let new = PhaseTimes::time(&mut times.solve, || {
             sys.solve(data, p.weights, Some(&sol.weights), ring)
@@ -378,21 +391,17 @@ pub(crate) fn alternate<S: Sample>(
             break;
         }
         *sol = new;
-        if p.extrapolate {
-            let saved = sys.clone();
-            let t_ext =
-                PhaseTimes::time(&mut times.extrapolate, || extrapolate(&t_old, t, beta, free));
-            PhaseTimes::time(&mut times.rhs, || sys.update_rhs(data, &t_ext, cols, false));
-            PhaseTimes::time(&mut times.moments, || sys.update_moments(&t_ext, kn));
+        if let Some((t_ext, mut ext_sys)) = trial.take() {
+            PhaseTimes::time(&mut times.moments, || ext_sys.update_moments(&t_ext, kn));
             let ext = PhaseTimes::time(&mut times.solve, || {
-                sys.solve(data, p.weights, Some(&sol.weights), ring)
+                ext_sys.solve(data, p.weights, Some(&sol.weights), ring)
             });
             if ext.rmse.is_finite() && ext.rmse < sol.rmse {
                 *t = t_ext;
                 *sol = ext;
+                *sys = ext_sys;
                 beta = (beta * 2.0).min(64.0);
             } else {
-                *sys = saved;
                 beta = (beta * 0.5).max(1.5);
             }
         }

@@ -106,8 +106,19 @@ pub fn weight_moments(u: &[Vector3<f64>], weights: &SparseWeights, bones: usize)
     m
 }
 
+/// Examples per parallel block of the transform update.
+const TR_EX_BLOCK: usize = 64;
+/// Carrier vertices per GEMM of the data term.
+const CARRIER_BLOCK: usize = 256;
+
 /// Updates the transforms of the bones with `free[j]` in every example, in place.
 /// `t`: `(K, B)`. `sweeps` Gauss-Seidel sweeps over the free bones (in index order).
+///
+/// The data terms `C_jk = sum_i w_ij v_ik u~_i^T` of the `F` free bones are, for a block of
+/// examples, the product `C = V^T Y` of the block's positions `V` `(Ic, 3 nb)` over the carrier
+/// vertices and `Y` `(Ic, 4F)`, `Y[i, 4f + q] = w_{i j_f} u~_i[q]`: blocks of examples run in
+/// parallel, each summing its carriers in fixed blocks in order (single-threaded GEMMs), so the
+/// result does not depend on the thread count.
 pub fn update_transforms<S: Sample>(
     data: &FitData<'_, S>,
     weights: &SparseWeights,
@@ -122,11 +133,15 @@ pub fn update_transforms<S: Sample>(
     if free_list.is_empty() {
         return;
     }
+    let nf = free_list.len();
+    let mut slot = vec![usize::MAX; bones];
+    for (f, &j) in free_list.iter().enumerate() {
+        slot[j] = f;
+    }
     let kk = weights.influences;
     let iv = data.vertex_count();
-    let absolute = data.absolute;
-    // Vertices that carry a free bone, and whether free bones share vertices at all (if not,
-    // one Gauss-Seidel sweep is exact).
+    // Vertices that carry a free bone, shape `(Ic,)`, and whether free bones share vertices at
+    // all (if not, one Gauss-Seidel sweep is exact).
     let carriers: Vec<usize> = (0..iv)
         .filter(|&i| {
             (0..kk).any(|s| {
@@ -138,37 +153,61 @@ pub fn update_transforms<S: Sample>(
         .iter()
         .any(|&h| free_list.iter().any(|&l| l != h && wm[l * bones + h][15] != 0.0));
     let sweeps = if coupled { sweeps } else { 1 };
-    t.par_chunks_mut(bones).enumerate().for_each_init(
-        || vec![[0.0f64; 12]; bones],
-        |c, (k, tk)| {
-            // Data term C_jk for the free bones.
-            for x in c.iter_mut() {
-                *x = [0.0; 12];
+    // Y: (Ic, 4F).
+    let w4 = 4 * nf;
+    let mut y = vec![0.0f64; carriers.len() * w4];
+    for (ci, &i) in carriers.iter().enumerate() {
+        let ut = [u[i].x, u[i].y, u[i].z, 1.0];
+        for s in 0..kk {
+            let j = weights.bones[i * kk + s] as usize;
+            let w = weights.weights[i * kk + s];
+            if w == 0.0 || !free[j] {
+                continue;
             }
-            let vals = data.example_values(k);
-            for &i in &carriers {
-                let base = i * kk;
-                let sv = &vals[i * 3..i * 3 + 3];
-                let mut v = [sv[0].to_f64(), sv[1].to_f64(), sv[2].to_f64()];
-                if !absolute {
-                    v[0] += u[i].x;
-                    v[1] += u[i].y;
-                    v[2] += u[i].z;
+            for q in 0..4 {
+                y[ci * w4 + 4 * slot[j] + q] += w * ut[q];
+            }
+        }
+    }
+    t.par_chunks_mut(bones * TR_EX_BLOCK).enumerate().for_each(|(blk, tb)| {
+        let k0 = blk * TR_EX_BLOCK;
+        let nb = tb.len() / bones;
+        // cm: (3 nb, 4F), row 3k' + r, column 4f + q = C_{j_f, k0 + k'}[r][q].
+        let mut cm = vec![0.0f64; 3 * nb * w4];
+        let mut vb = vec![0.0f64; nb * 3 * CARRIER_BLOCK.min(carriers.len())];
+        for (cb, rows) in carriers.chunks(CARRIER_BLOCK).enumerate() {
+            let m = rows.len();
+            data.gather(rows, k0, k0 + nb, &mut vb[..nb * 3 * m], None);
+            for r in 0..3 {
+                // SAFETY: live buffers with these shapes and strides: `V_r^T` is
+                // `vb[k' 3m + 3 ci + r]` (nb x m), the rows of `y` of this carrier block
+                // (m x w4, row-major), and the rows 3k' + r of `cm` (nb x w4, row stride 3 w4).
+                unsafe {
+                    matrixmultiply::dgemm(
+                        nb,
+                        m,
+                        w4,
+                        1.0,
+                        vb.as_ptr().add(r),
+                        (3 * m) as isize,
+                        3,
+                        y.as_ptr().add(cb * CARRIER_BLOCK * w4),
+                        w4 as isize,
+                        1,
+                        1.0,
+                        cm.as_mut_ptr().add(r * w4),
+                        (3 * w4) as isize,
+                        1,
+                    );
                 }
-                let ut = [u[i].x, u[i].y, u[i].z, 1.0];
-                for s in 0..kk {
-                    let j = weights.bones[base + s] as usize;
-                    let w = weights.weights[base + s];
-                    if w == 0.0 || !free[j] {
-                        continue;
-                    }
-                    let o = &mut c[j];
-                    for r in 0..3 {
-                        let wv = w * v[r];
-                        for q in 0..4 {
-                            o[r * 4 + q] += wv * ut[q];
-                        }
-                    }
+            }
+        }
+        let mut c = vec![[0.0f64; 12]; bones];
+        for (kl, tk) in tb.chunks_mut(bones).enumerate() {
+            for (f, &h) in free_list.iter().enumerate() {
+                for r in 0..3 {
+                    let row = &cm[(3 * kl + r) * w4 + 4 * f..(3 * kl + r) * w4 + 4 * f + 4];
+                    c[h][r * 4..r * 4 + 4].copy_from_slice(row);
                 }
             }
             // Subtract the fixed bones once: P_h = C_h - sum_{l fixed} S_l W_lh.
@@ -193,8 +232,8 @@ pub fn update_transforms<S: Sample>(
                     }
                 }
             }
-        },
-    );
+        }
+    });
 }
 
 /// `a -= s * w` for a 3x4 `s` and a 4x4 `w` (row-major).

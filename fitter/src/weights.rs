@@ -38,8 +38,11 @@ use rig::SparseWeights;
 
 /// Vertices per parallel chunk (fixed, so results never depend on the thread count).
 pub(crate) const VERTEX_CHUNK: usize = 64;
-/// Vertices per parallel block of the right-hand-side product.
-const RHS_CHUNK: usize = 256;
+/// Vertices per parallel block of the right-hand-side product: about 128, the `I` vertices
+/// split into equal blocks (which depends on `I` only, never on the thread count).
+fn rhs_chunk(vertices: usize) -> usize {
+    vertices.div_ceil(vertices.div_ceil(128).max(1)).max(1)
+}
 /// Examples per block of the right-hand-side product.
 const EX_BLOCK: usize = 128;
 
@@ -143,14 +146,8 @@ impl WeightSystem {
         self.moments = vec![[0.0; 16]; bones * bones];
     }
 
-    /// Recomputes `N_ia` for the bones `cols` (and `c_i` if `norms`), streaming the examples
-    /// once. `t`: `(K, B)`. As a matrix product `N = V Q` with `V` `(I, 3K)` the example
-    /// positions and `Q` `(3K, 4C)` the stacked transforms, blocked over vertices (in parallel)
-    /// and examples (in order), each block a single-threaded GEMM: the result does not depend
-    /// on the thread count. Only active `(i, a)` pairs are computed (inactive ones are set to
-    /// zero): a block multiplies just its rows (vertices) with an active column among `cols`
-    /// by just the runs of columns active on one of them, so a helper restricted to a small
-    /// region costs in proportion to that region. With `norms` every row is streamed.
+    /// Recomputes `N_ia` for the bones `cols` (and `c_i` if `norms`) from the transforms `t`
+    /// `(K, B)`, streaming the examples once. See [`rhs_pass`].
     pub fn update_rhs<S: Sample>(
         &mut self,
         data: &FitData<'_, S>,
@@ -158,125 +155,57 @@ impl WeightSystem {
         cols: &[usize],
         norms: bool,
     ) {
+        self.examples = data.example_count();
+        let chunks = rhs_pass(data, &self.active, self.bones, &[t], cols, norms);
+        self.store(&chunks, 0, cols, norms);
+    }
+
+    /// [`Self::update_rhs`] of `self` from `t` and of `other` (same vertices, bones and
+    /// `active`) from `t2`, in one pass over the examples (the extrapolated step's trial
+    /// transforms share the pass of the accepted ones). `norms` are left as they are.
+    pub fn update_rhs_pair<S: Sample>(
+        &mut self,
+        other: &mut WeightSystem,
+        data: &FitData<'_, S>,
+        t: &[T34],
+        t2: &[T34],
+        cols: &[usize],
+    ) {
+        debug_assert!(other.bones == self.bones && other.active == self.active);
+        self.examples = data.example_count();
+        other.examples = self.examples;
+        let chunks = rhs_pass(data, &self.active, self.bones, &[t, t2], cols, false);
+        self.store(&chunks, 0, cols, false);
+        other.store(&chunks, 1, cols, false);
+    }
+
+    /// Writes table `l`'s columns `cols` of the pass result into `rhs` (zero where inactive).
+    fn store(&mut self, chunks: &[RhsChunk], l: usize, cols: &[usize], norms: bool) {
         let b = self.bones;
-        let k_count = data.example_count();
-        self.examples = k_count;
-        let nc = cols.len();
-        if nc == 0 && !norms {
-            return;
-        }
-        let w4 = 4 * nc;
-        // Q: (3K, 4C), row 3k + r, column 4c + p = S_{cols[c] k}[r][p].
-        let mut q = vec![0.0f64; 3 * k_count * w4];
-        q.par_chunks_mut(3 * w4.max(1)).enumerate().for_each(|(k, rows)| {
-            for (c, &a) in cols.iter().enumerate() {
-                let m = &t[k * b + a];
-                for r in 0..3 {
-                    for p in 0..4 {
-                        rows[r * w4 + 4 * c + p] = m[r * 4 + p];
+        let nl = chunks.first().map(|c| c.tables).unwrap_or(1);
+        let wide = 4 * cols.len() * nl;
+        let size = rhs_chunk(self.vertices);
+        for (ch, chunk) in chunks.iter().enumerate() {
+            let i0 = ch * size;
+            let n = size.min(self.vertices - i0);
+            for i in i0..i0 + n {
+                for &a in cols {
+                    self.rhs[i * b + a] = [0.0; 4];
+                }
+            }
+            for (ri, &li) in chunk.rows.iter().enumerate() {
+                let i = i0 + li;
+                for (c, &a) in cols.iter().enumerate() {
+                    if self.active[i * b + a] {
+                        let o = ri * wide + (c * nl + l) * 4;
+                        self.rhs[i * b + a].copy_from_slice(&chunk.acc[o..o + 4]);
                     }
                 }
             }
-        });
-        let u = &data.bind.positions;
-        let absolute = data.absolute;
-        let active = &self.active;
-        self.rhs
-            .par_chunks_mut(RHS_CHUNK * b)
-            .zip(self.norms.par_chunks_mut(RHS_CHUNK))
-            .enumerate()
-            .for_each(|(ch, (rhs, nrm))| {
-                let i0 = ch * RHS_CHUNK;
-                let n = nrm.len();
-                let act = |i: usize, c: usize| active[(i0 + i) * b + cols[c]];
-                for i in 0..n {
-                    for &a in cols {
-                        rhs[i * b + a] = [0.0; 4];
-                    }
-                }
-                // Rows: the block's vertices with an active column (all with `norms`), shape
-                // `(R,)`; runs: maximal ranges `c0..c1` of columns active on some row.
-                let rows: Vec<usize> =
-                    (0..n).filter(|&i| norms || (0..nc).any(|c| act(i, c))).collect();
-                if rows.is_empty() {
-                    return;
-                }
-                let mut runs: Vec<(usize, usize)> = Vec::new();
-                for c in 0..nc {
-                    if rows.iter().any(|&i| act(i, c)) {
-                        match runs.last_mut() {
-                            Some(r) if r.1 == c => r.1 = c + 1,
-                            _ => runs.push((c, c + 1)),
-                        }
-                    }
-                }
-                let m = rows.len();
-                // acc: (R, 4C); vb: (R, 3 EX_BLOCK), row ri = v_{rows[ri] k} for the block's k.
-                let mut acc = vec![0.0f64; m * w4];
-                let mut vb = vec![0.0f64; m * 3 * EX_BLOCK];
-                if norms {
-                    nrm.fill(0.0);
-                }
-                let mut k0 = 0;
-                while k0 < k_count {
-                    let k1 = (k0 + EX_BLOCK).min(k_count);
-                    let row = 3 * (k1 - k0);
-                    for kk in k0..k1 {
-                        let vals = data.example_values(kk);
-                        let col = 3 * (kk - k0);
-                        for (ri, &i) in rows.iter().enumerate() {
-                            let gi = i0 + i;
-                            let s = &vals[gi * 3..gi * 3 + 3];
-                            let (mut x, mut y, mut z) =
-                                (s[0].to_f64(), s[1].to_f64(), s[2].to_f64());
-                            if !absolute {
-                                x += u[gi].x;
-                                y += u[gi].y;
-                                z += u[gi].z;
-                            }
-                            if norms {
-                                nrm[i] += x * x + y * y + z * z;
-                            }
-                            let o = &mut vb[ri * row + col..ri * row + col + 3];
-                            o[0] = x;
-                            o[1] = y;
-                            o[2] = z;
-                        }
-                    }
-                    for &(c0, c1) in &runs {
-                        // SAFETY: the pointers and strides describe live buffers: `vb` (m x row,
-                        // row-major), columns 4 c0 .. 4 c1 of `q`'s rows 3 k0 .. 3 k1 (row x
-                        // 4 (c1 - c0), row stride w4) and the same columns of `acc` (m x w4).
-                        unsafe {
-                            matrixmultiply::dgemm(
-                                m,
-                                row,
-                                4 * (c1 - c0),
-                                1.0,
-                                vb.as_ptr(),
-                                row as isize,
-                                1,
-                                q.as_ptr().add(3 * k0 * w4 + 4 * c0),
-                                w4 as isize,
-                                1,
-                                1.0,
-                                acc.as_mut_ptr().add(4 * c0),
-                                w4 as isize,
-                                1,
-                            );
-                        }
-                    }
-                    k0 = k1;
-                }
-                for (ri, &i) in rows.iter().enumerate() {
-                    for (c, &a) in cols.iter().enumerate() {
-                        if act(i, c) {
-                            rhs[i * b + a]
-                                .copy_from_slice(&acc[ri * w4 + 4 * c..ri * w4 + 4 * c + 4]);
-                        }
-                    }
-                }
-            });
+            if norms {
+                self.norms[i0..i0 + n].copy_from_slice(&chunk.norms);
+            }
+        }
     }
 
     /// Recomputes every `M_ab` from `t` `(K, B)`; examples summed in fixed chunks, in order.
@@ -438,6 +367,132 @@ impl WeightSystem {
             rmse,
         }
     }
+}
+
+/// One vertex block's share of a [`rhs_pass`].
+pub(crate) struct RhsChunk {
+    /// Vertices of the block (offsets from its first) with an active column, shape `(R,)`.
+    rows: Vec<usize>,
+    /// Number of transform tables `L`.
+    tables: usize,
+    /// `N` of those rows, shape `(R, C, L, 4)`.
+    acc: Vec<f64>,
+    /// `c_i` of every vertex of the block when asked for, shape `(n,)`, else empty.
+    norms: Vec<f64>,
+}
+
+/// The right-hand sides `N_ia = sum_k S_ak^T v_ik` of the bones `cols` for each transform table
+/// in `tables` (each `(K, B)`), and `c_i = sum_k |v_ik|^2` if `norms`, for the active `(i, a)`
+/// pairs (`active`: `(I, B)`).
+///
+/// As a matrix product `N = V Q` with `V` `(I, 3K)` the example positions and `Q` `(3K, 4 C L)`
+/// the stacked transforms, the tables interleaved per bone: blocked over vertices ([`rhs_chunk`],
+/// in parallel) and examples (`EX_BLOCK`, in order). A block's examples are gathered once into
+/// `(nb, R, 3)` f64 ([`FitData::gather`], contiguous) and multiplied, per coordinate `r`, as the
+/// strided `(R, nb)` matrix `V_r` by the rows `3k + r` of `Q`, each a single-threaded GEMM, so
+/// the result does not depend on the thread count. A block multiplies only its rows (vertices)
+/// with an active column, by only the runs of columns active on one of them: a helper
+/// restricted to a small region costs in proportion to that region. With `norms` every row is
+/// streamed.
+fn rhs_pass<S: Sample>(
+    data: &FitData<'_, S>,
+    active: &[bool],
+    b: usize,
+    tables: &[&[T34]],
+    cols: &[usize],
+    norms: bool,
+) -> Vec<RhsChunk> {
+    let k_count = data.example_count();
+    let iv = data.vertex_count();
+    let nc = cols.len();
+    let nl = tables.len();
+    let wide = 4 * nc * nl;
+    // Q: (3K, C, L, 4), row 3k + r, column (c L + l) 4 + p = S_{cols[c] k}[r][p] of table l.
+    let mut q = vec![0.0f64; 3 * k_count * wide];
+    if wide > 0 {
+        q.par_chunks_mut(3 * wide).enumerate().for_each(|(k, rows)| {
+            for (l, t) in tables.iter().enumerate() {
+                for (c, &a) in cols.iter().enumerate() {
+                    let m = &t[k * b + a];
+                    for r in 0..3 {
+                        for p in 0..4 {
+                            rows[r * wide + (c * nl + l) * 4 + p] = m[r * 4 + p];
+                        }
+                    }
+                }
+            }
+        });
+    }
+    let size = rhs_chunk(iv);
+    (0..iv.div_ceil(size))
+        .into_par_iter()
+        .map(|ch| {
+            let i0 = ch * size;
+            let n = size.min(iv - i0);
+            let act = |i: usize, c: usize| active[(i0 + i) * b + cols[c]];
+            // Rows: the block's vertices with an active column (all with `norms`); runs:
+            // maximal ranges `c0..c1` of columns active on some row.
+            let rows: Vec<usize> =
+                (0..n).filter(|&i| norms || (0..nc).any(|c| act(i, c))).collect();
+            let mut runs: Vec<(usize, usize)> = Vec::new();
+            for c in 0..nc {
+                if rows.iter().any(|&i| act(i, c)) {
+                    match runs.last_mut() {
+                        Some(r) if r.1 == c => r.1 = c + 1,
+                        _ => runs.push((c, c + 1)),
+                    }
+                }
+            }
+            let m = rows.len();
+            let mut out = RhsChunk {
+                rows,
+                tables: nl,
+                acc: vec![0.0; m * wide],
+                norms: if norms { vec![0.0; n] } else { Vec::new() },
+            };
+            if m == 0 {
+                return out;
+            }
+            let global: Vec<usize> = out.rows.iter().map(|&i| i0 + i).collect();
+            let mut vb = vec![0.0f64; EX_BLOCK * m * 3];
+            let mut k0 = 0;
+            while k0 < k_count {
+                let k1 = (k0 + EX_BLOCK).min(k_count);
+                let nb = k1 - k0;
+                let nrm = if norms { Some(out.norms.as_mut_slice()) } else { None };
+                data.gather(&global, k0, k1, &mut vb[..nb * m * 3], nrm);
+                for &(c0, c1) in &runs {
+                    let col = 4 * nl * c0;
+                    for r in 0..3 {
+                        // SAFETY: live buffers with these shapes and strides: `V_r` is
+                        // `vb[k' 3m + 3 ri + r]` (m x nb), `Q`'s rows 3 (k0 + k') + r, columns
+                        // col .. col + 4 L (c1 - c0) (nb x ., row stride 3 wide), and the same
+                        // columns of `acc` (m x ., row stride wide).
+                        unsafe {
+                            matrixmultiply::dgemm(
+                                m,
+                                nb,
+                                4 * nl * (c1 - c0),
+                                1.0,
+                                vb.as_ptr().add(r),
+                                3,
+                                (3 * m) as isize,
+                                q.as_ptr().add((3 * k0 + r) * wide + col),
+                                (3 * wide) as isize,
+                                1,
+                                1.0,
+                                out.acc.as_mut_ptr().add(col),
+                                wide as isize,
+                                1,
+                            );
+                        }
+                    }
+                }
+                k0 = k1;
+            }
+            out
+        })
+        .collect()
 }
 
 /// Per-thread scratch for one vertex's solve, sized for `B` bones.
