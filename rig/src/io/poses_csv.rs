@@ -77,7 +77,9 @@ pub fn parse_poses_csv(
     };
     let names = split(header);
     let d = names.len();
-    let mut values = Vec::with_capacity((lines.len() - 1) * d);
+    // Rows x columns can be huge for a small file (a long header, many empty rows) and the rows
+    // are not checked yet; each value takes at least one byte of the text.
+    let mut values = Vec::with_capacity((lines.len() - 1).saturating_mul(d).min(text.len()));
     for (k, line) in lines[1..].iter().enumerate() {
         let cells = split(line);
         let field = || format!("row {k} (line {})", k + 2);
@@ -173,5 +175,14 @@ mod tests {
         assert!(write_poses_csv(&p, &names, 1, &[0.0, f64::NAN]).is_err());
         write_poses_csv(&p, &[], 2, &[]).unwrap();
         assert_eq!(read_poses_csv(&p, &[], 2).unwrap(), Vec::<f64>::new());
+    }
+
+    #[test]
+    fn a_wide_header_over_many_empty_rows_is_an_error_not_a_huge_allocation() {
+        // 200,001 columns x 200,000 rows would reserve 320 GB before row 0 is found short
+        // (an allocation failure aborts the process).
+        let text = format!("{}\n{}", ",".repeat(200_000), "\n".repeat(200_000));
+        let e = parse_poses_csv(Path::new("poses.csv"), &text).unwrap_err().to_string();
+        assert!(e.contains("poses.csv") && e.contains("row 0 (line 2)"), "{e}");
     }
 }
