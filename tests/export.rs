@@ -415,14 +415,16 @@ fn export_riggedsimple_rig_fitted_from_examples_checked_by_validator_and_three()
     use generator::config::{DofDesc, GeneratorConfig};
     let mesh = export_support::repo_root().join("data/gltf/RiggedSimple.glb");
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = GeneratorConfig::default();
-    cfg.dofs = vec![DofDesc {
-        joint: "Bone_001".into(),
-        channel: "rotateX".into(),
-        lower: -60.0,
-        upper: 60.0,
-        samples: 5,
-    }];
+    let mut cfg = GeneratorConfig {
+        dofs: vec![DofDesc {
+            joint: "Bone_001".into(),
+            channel: "rotateX".into(),
+            lower: -60.0,
+            upper: 60.0,
+            samples: 5,
+        }],
+        ..Default::default()
+    };
     cfg.muscles.clear();
     cfg.meshing.bone_point_spacing = 0.08;
     cfg.sampling.validation_fraction = 0.25;
