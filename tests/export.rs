@@ -404,6 +404,31 @@ fn export_default_dragonleg_rig_checked_by_validator_and_three() {
         rig.helpers.len()
     ));
     node_checks(&rig, &glb, frames, "default DragonLeg rig (helperbones run, export/rig.glb)");
+
+    // `helperbones render` on the run's dataset: the README's bulge picture, small.
+    let png = dir.path().join("bulge.png");
+    let out = ok(
+        bin()
+            .arg("render")
+            .arg(run.join("dataset"))
+            .arg("--out")
+            .arg(&png)
+            .args(["--height", "160"]),
+        "helperbones render",
+    );
+    assert_eq!(out.lines().filter(|l| l.trim_start().starts_with("example ")).count(), 4, "{out}");
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    let o = bin()
+        .arg("render")
+        .arg(run.join("dataset"))
+        .args(["--dof", "elbow.rotateX", "--out"])
+        .arg(dir.path().join("no.png"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("elbow.rotateX") && e.contains("knee.rotateX"), "{e}");
+    assert!(!dir.path().join("no.png").exists());
 }
 
 /// A rig fitted from examples on a user's glTF: `generate --mesh data/gltf/RiggedSimple.glb`

@@ -40,7 +40,8 @@ pub struct Args {
 const BACKGROUND: [u8; 3] = [255, 255, 255];
 
 /// The example nearest to each target value of DOF `d` (shape of `targets`: `(N,)`), the other
-/// DOFs weighted by their range: argmin_k 4 ((v_kd - t) / r_d)^2 + sum_{e != d} (v_ke / r_e)^2.
+/// DOFs weighted by their range: argmin_k 4 ((v_kd - t) / r_d)^2 + sum_{e != d} (v_ke / r_e)^2,
+/// each example picked once (fewer picks than targets when the dataset has fewer examples).
 pub fn pick_examples(
     poses: &[f64],
     ranges: &[f64],
@@ -65,12 +66,14 @@ pub fn pick_examples(
             .sum()
     };
     let count = poses.len() / n;
-    Some(
-        targets
-            .iter()
-            .map(|&t| (0..count).min_by(|&a, &b| cost(a, t).total_cmp(&cost(b, t))).unwrap())
-            .collect(),
-    )
+    let mut picked: Vec<usize> = Vec::with_capacity(targets.len());
+    for &t in targets {
+        let best = (0..count)
+            .filter(|k| !picked.contains(k))
+            .min_by(|&a, &b| cost(a, t).total_cmp(&cost(b, t)));
+        picked.extend(best);
+    }
+    Some(picked)
 }
 
 /// Diverging colour map: `s` in [-1, 1], blue (-1) through light grey (0) to red (+1).
@@ -144,10 +147,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let targets: Vec<f64> =
             (1..=args.count).map(|m| far * m as f64 / args.count as f64).collect();
         let ranges: Vec<f64> = ds.skeleton.dofs.iter().map(|x| x.upper - x.lower).collect();
-        let mut p = pick_examples(&ds.poses, &ranges, d, &targets)
-            .with_context(|| format!("{}: no examples", args.dataset.display()))?;
-        p.dedup();
-        p
+        pick_examples(&ds.poses, &ranges, d, &targets)
+            .with_context(|| format!("{}: no examples", args.dataset.display()))?
     } else {
         if let Some(&k) = args.examples.iter().find(|&&k| k >= ds.example_count()) {
             bail!(
@@ -331,6 +332,8 @@ mod tests {
         let poses = [0.0, 0.0, 1.0, 0.9, 0.9, 0.0, 0.5, 0.0];
         let p = pick_examples(&poses, &[2.0, 2.0], 0, &[1.0, 0.5]).unwrap();
         assert_eq!(p, vec![2, 3]);
+        // Each example once: the second-nearest for a repeated target.
+        assert_eq!(pick_examples(&poses, &[2.0, 2.0], 0, &[1.0, 1.0]).unwrap(), vec![2, 1]);
         assert!(pick_examples(&[], &[2.0], 0, &[1.0]).is_none());
     }
 
