@@ -251,7 +251,7 @@ impl<'a, S: Sample> FitData<'a, S> {
 
 /// Hints the cache to load `s` (every 64-byte line of it).
 #[inline(always)]
-fn prefetch<S>(s: &[S]) {
+pub(crate) fn prefetch<S>(s: &[S]) {
     #[cfg(target_arch = "x86_64")]
     {
         let bytes = std::mem::size_of_val(s);

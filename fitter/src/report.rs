@@ -1,7 +1,6 @@
 //! Fit reports (the CLI's `report.json`) and the exact reconstruction error.
 use crate::data::{FitData, Sample};
 use crate::transforms::{to34, T34};
-use crate::weights::VERTEX_CHUNK;
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use rig::SparseWeights;
@@ -116,6 +115,9 @@ pub fn measure<S: Sample>(
     measure34(data, &t, bones, weights)
 }
 
+/// Vertices per parallel block of [`measure34`] (long runs per example for the memory stream).
+const MEASURE_CHUNK: usize = 256;
+
 pub(crate) fn measure34<S: Sample>(
     data: &FitData<'_, S>,
     t: &[T34],
@@ -127,38 +129,44 @@ pub(crate) fn measure34<S: Sample>(
     let kk = weights.influences;
     let u = &data.bind.positions;
     let mut sq = vec![0.0; iv];
-    let mut mx = vec![0.0f64; iv.div_ceil(VERTEX_CHUNK)];
-    sq.par_chunks_mut(VERTEX_CHUNK).zip(mx.par_iter_mut()).enumerate().for_each(|(c, (sq, mx))| {
-        let i0 = c * VERTEX_CHUNK;
-        for k in 0..kn {
-            let vals = data.example_values(k);
-            let tk = &t[k * bones..(k + 1) * bones];
-            for (li, e) in sq.iter_mut().enumerate() {
-                let i = i0 + li;
-                let v = crate::data::target(&vals[i * 3..i * 3 + 3], &u[i], data.absolute);
-                let mut p = [0.0; 3];
-                for s in 0..kk {
-                    let w = weights.weights[i * kk + s];
-                    if w == 0.0 {
-                        continue;
-                    }
-                    let m = &tk[weights.bones[i * kk + s] as usize];
-                    for r in 0..3 {
-                        p[r] += w
-                            * (m[r * 4] * u[i].x
-                                + m[r * 4 + 1] * u[i].y
-                                + m[r * 4 + 2] * u[i].z
-                                + m[r * 4 + 3]);
-                    }
+    let mut mx = vec![0.0f64; iv.div_ceil(MEASURE_CHUNK)];
+    sq.par_chunks_mut(MEASURE_CHUNK).zip(mx.par_iter_mut()).enumerate().for_each(
+        |(c, (sq, mx))| {
+            let i0 = c * MEASURE_CHUNK;
+            let span = 3 * i0..3 * (i0 + sq.len());
+            for k in 0..kn {
+                if k + 2 < kn {
+                    crate::data::prefetch(&data.example_values(k + 2)[span.clone()]);
                 }
-                let d2 = (v.x - p[0]).powi(2) + (v.y - p[1]).powi(2) + (v.z - p[2]).powi(2);
-                *e += d2;
-                if d2 > *mx {
-                    *mx = d2;
+                let vals = data.example_values(k);
+                let tk = &t[k * bones..(k + 1) * bones];
+                for (li, e) in sq.iter_mut().enumerate() {
+                    let i = i0 + li;
+                    let v = crate::data::target(&vals[i * 3..i * 3 + 3], &u[i], data.absolute);
+                    let mut p = [0.0; 3];
+                    for s in 0..kk {
+                        let w = weights.weights[i * kk + s];
+                        if w == 0.0 {
+                            continue;
+                        }
+                        let m = &tk[weights.bones[i * kk + s] as usize];
+                        for r in 0..3 {
+                            p[r] += w
+                                * (m[r * 4] * u[i].x
+                                    + m[r * 4 + 1] * u[i].y
+                                    + m[r * 4 + 2] * u[i].z
+                                    + m[r * 4 + 3]);
+                        }
+                    }
+                    let d2 = (v.x - p[0]).powi(2) + (v.y - p[1]).powi(2) + (v.z - p[2]).powi(2);
+                    *e += d2;
+                    if d2 > *mx {
+                        *mx = d2;
+                    }
                 }
             }
-        }
-    });
+        },
+    );
     let total: f64 = sq.iter().sum();
     let max_error = mx.iter().fold(0.0f64, |a, &b| a.max(b)).sqrt();
     ErrorStats { rmse: (total / (iv as f64 * kn.max(1) as f64)).sqrt(), max_error, vertex_sq: sq }
