@@ -23,6 +23,8 @@ enum Command {
     Merge(cmd::merge::Args),
     /// Fit skinning weights and helper bones to a dataset, or decompose a mesh sequence.
     Fit(cmd::fit::Args),
+    /// Build the helper bone controllers (sparse quadratic, LASSO) of a `fit` result.
+    Controller(cmd::controller::Args),
     /// Evaluate a rig on the held-out test examples of a dataset.
     Eval(cmd::eval::Args),
     /// Export a rig as glTF 2.0 and/or Maya MEL.
@@ -44,6 +46,7 @@ fn main() {
         Command::Generate(a) => cmd::generate::run(a),
         Command::Merge(a) => cmd::merge::run(a),
         Command::Fit(a) => cmd::fit::run(a),
+        Command::Controller(a) => cmd::controller::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Export(a) => cmd::export::run(a),
         Command::Run(a) => cmd::run::run(a),

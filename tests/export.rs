@@ -473,30 +473,26 @@ fn export_riggedsimple_rig_fitted_from_examples_checked_by_validator_and_three()
         bin().arg("fit").arg(&ds_dir).arg("--out").arg(&fit_dir).args(["--helpers", "2"]),
         "helperbones fit",
     );
-    // The fit's outputs back into a HelperFit, then the controllers as the pipeline builds them.
     let ds = rig::io::dataset_dir::read_dataset(&ds_dir).unwrap();
     assert_eq!(ds.role_counts(), (16, 4, 4));
-    let read = |name: &str| -> Value {
-        serde_json::from_slice(&std::fs::read(fit_dir.join(name)).unwrap()).unwrap()
-    };
-    let transforms = read("helper_transforms.json");
-    let fit = fitter::HelperFit {
-        rig: rig::io::rig_file::read_rig(&fit_dir.join("rig.json")).unwrap(),
-        helper_transforms: serde_json::from_value(transforms["transforms"].clone()).unwrap(),
-        examples: serde_json::from_value(transforms["examples"].clone()).unwrap(),
-        report: serde_json::from_value(read("report.json")).unwrap(),
-    };
-    assert_eq!(fit.rig.helpers.len(), 2);
-    let (rig, _) = fitter::controller::build_controllers(&ds, &fit, &Default::default()).unwrap();
+    // The controllers through the binary, as a user runs it on a fit of their own mesh.
+    let rig_dir = dir.path().join("rig");
+    ok(
+        bin().arg("controller").arg(&ds_dir).arg("--fit").arg(&fit_dir).arg("--out").arg(&rig_dir),
+        "helperbones controller",
+    );
+    let rig = rig::io::rig_file::read_rig(&rig_dir.join("rig.json")).unwrap();
+    assert_eq!(rig.helpers.len(), 2);
+    assert_eq!(rig.controllers.len(), 2, "one controller per helper");
     let nonzero: usize = rig.controllers.iter().map(|c| c.nonzeros().iter().sum::<usize>()).sum();
     assert!(nonzero > 0, "the controllers must have terms");
-    let rig_dir = dir.path().join("rig");
-    std::fs::create_dir(&rig_dir).unwrap();
-    rig::io::rig_file::write_rig(&rig_dir.join("rig.json"), &rig).unwrap();
+    let report: Value =
+        serde_json::from_slice(&std::fs::read(rig_dir.join("controller.json")).unwrap()).unwrap();
+    assert_eq!(report["helpers"].as_array().map(|h| h.len()), Some(2), "{report}");
     let (glb, mel, json) = export(&rig_dir, dir.path(), 61);
     round_trip(&rig, &glb, &mel, &json);
     say(&format!(
-        "RiggedSimple rig (generate --mesh, 16 LHS poses; fit): {} vertices, {} helpers, \
+        "RiggedSimple rig (generate --mesh, 16 LHS poses; fit; controller): {} vertices, {} helpers, \
          {nonzero} controller terms; GLB, MEL and sidecar round-trip",
         rig.bind.vertex_count(),
         rig.helpers.len()

@@ -1,4 +1,5 @@
 //! One module per subcommand: `Args` (clap derive) and `run`.
+pub mod controller;
 pub mod eval;
 pub mod export;
 pub mod fit;
