@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Fitter benchmarks (README "Benchmarks"), on this machine, each run once:
 #  1. Dem Bones (py-dem-bones, in a venv under target/) and our plain decomposition on
-#     ../shared/data/dembones-bone, 10 bones, 4 influences, Dem Bones at 30 iterations,
+#     data/dembones-bone (the Dem Bones "Bone" sample, committed), 10 bones, 4 influences, Dem Bones at 30 iterations,
 #     2 threads each (OMP_WAIT_POLICY=passive), in the same run: both rows and the ratios.
 #  2. DragonLeg-size synthetic helper fit: 663 vertices, 6,750 examples, 5 DOFs, 4 helpers, K=4
 #     (target <= 3 s).
@@ -10,7 +10,7 @@
 # Times exclude reading/generating the data (Dem Bones: init + compute; ours: the fit).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATA=${DEMBONES_DATA:-../shared/data/dembones-bone}
+DATA=${DEMBONES_DATA:-data/dembones-bone}
 VENV=${BENCH_VENV:-target/bench-venv}
 THREADS=2
 

@@ -142,8 +142,15 @@ fn lhs_run_and_bad_inputs() {
     );
 }
 
+/// RiggedSimple is committed under data/gltf/ (CC-BY 4.0) and CesiumMan's geometry under
+/// tests/bad/ (the bad-input corpus); both always exist in a clone.
 fn shared_gltf(name: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/gltf").join(name);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let p = match name {
+        "RiggedSimple.glb" => root.join("data/gltf/RiggedSimple.glb"),
+        "CesiumMan.glb" => root.join("tests/bad/cesiumman-geometry.glb"),
+        _ => root.join("../shared/data/gltf").join(name),
+    };
     if p.exists() {
         Some(p)
     } else {

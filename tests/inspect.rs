@@ -44,8 +44,8 @@ fn one_error_line(o: &Output) -> String {
 
 #[test]
 fn dembones_bone_prints_754_1504_400() {
-    let Some(data) = shared() else { return };
-    let dir = data.join("dembones-bone");
+    // The sample is committed under data/ (BSD-3-Clause, data/dembones-bone/LICENSE.md).
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/dembones-bone");
     for p in [dir.clone(), dir.join("rest.obj")] {
         let out = stdout(&inspect(&[p.as_os_str()]));
         assert!(out.contains("754 vertices, 1,504 triangles, 400 frames"), "{out}");

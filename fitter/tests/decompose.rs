@@ -120,16 +120,11 @@ fn bad_decomposition_input_is_a_clear_error() {
     );
 }
 
-/// On the real Dem Bones sample (skipped when ../shared/data is absent): 10 bones reach
+/// On the real Dem Bones sample (committed under data/, BSD-3-Clause): 10 bones reach
 /// Dem Bones' published RMSE 1.61e-2 or better (ours is about 5.5e-3).
 #[test]
 fn dembones_bone_sample_beats_dem_bones_rmse() {
-    let dir =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/dembones-bone");
-    if !dir.exists() {
-        eprintln!("note: {} absent, skipping", dir.display());
-        return;
-    }
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/dembones-bone");
     let seq = rig::io::sequence::read_sequence(&dir).unwrap();
     let data = FitData::from_sequence(&seq).unwrap();
     let cfg = DecomposeConfig { bones: 10, iterations: 10, ..DecomposeConfig::default() };
