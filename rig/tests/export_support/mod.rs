@@ -183,7 +183,7 @@ pub fn repo_root() -> std::path::PathBuf {
         .to_path_buf()
 }
 
-/// Whether node and npm are on PATH; prints a note when not.
+/// Whether node and npm are on PATH; panics when not, unless `HELPERBONES_SKIP_GLTF_CHECKS=1`.
 pub fn have_node(test: &str) -> bool {
     let ok = |c: &str| {
         std::process::Command::new(c)
@@ -193,9 +193,18 @@ pub fn have_node(test: &str) -> bool {
             .unwrap_or(false)
     };
     if ok("node") && ok("npm") {
-        true
-    } else {
-        eprintln!("note: {test} skipped: node/npm not installed (scripts/setup.sh installs them)");
-        false
+        return true;
     }
+    // As tests/export.rs: missing tools fail the test (CI runs scripts/setup.sh first), unless
+    // skipping was asked for on a machine without Node.js.
+    if std::env::var("HELPERBONES_SKIP_GLTF_CHECKS").is_ok_and(|v| v == "1") {
+        eprintln!(
+            "note: {test}: node checks SKIPPED (node/npm absent, HELPERBONES_SKIP_GLTF_CHECKS=1)"
+        );
+        return false;
+    }
+    panic!(
+        "{test}: node/npm not found: the glTF-Validator and three.js checks need them \
+         (scripts/setup.sh installs them; set HELPERBONES_SKIP_GLTF_CHECKS=1 to skip locally)"
+    );
 }
