@@ -5,6 +5,8 @@
 #     2 threads each (OMP_WAIT_POLICY=passive), in the same run: both rows and the ratios.
 #  2. DragonLeg-size synthetic helper fit: 663 vertices, 6,750 examples, 5 DOFs, 4 helpers, K=4
 #     (target <= 3 s).
+#  2b. The generated DragonLeg (out/dragonleg/dataset, if present; BENCH_DRAGONLEG=DIR), all
+#     training examples including the skipped ones, 4 helpers (same target).
 #  3. Miranda-size synthetic helper fit: 14,470 vertices, 20,000 examples (target <= 2 min and
 #     <= 8 GiB peak RSS, measured with /usr/bin/time -v). Skip with BENCH_SKIP_MIRANDA=1.
 # Times exclude reading/generating the data (Dem Bones: init + compute; ours: the fit).
@@ -43,11 +45,20 @@ PY
 fi
 
 echo "== 2. DragonLeg size (target <= 3 s)"
-/usr/bin/time -v target/release/examples/fit_synthetic dragonleg 4 $THREADS 2>"target/bench-dragonleg.time" | tee /dev/stderr >/dev/null
+/usr/bin/time -v target/release/examples/fit_synthetic dragonleg 4 $THREADS 2>"target/bench-dragonleg.time"
 grep -E "Elapsed|Maximum resident" "target/bench-dragonleg.time"
+
+DRAGONLEG=${BENCH_DRAGONLEG:-out/dragonleg/dataset}
+if [ -f "$DRAGONLEG/dataset.json" ]; then
+  echo "== 2b. generated DragonLeg ($DRAGONLEG, every train example, 4 helpers; target <= 3 s)"
+  out=$(mktemp -d)
+  target/release/helperbones fit "$DRAGONLEG" --helpers 4 --threads $THREADS --keep-not-converged \
+    --keep-inverted --out "$out" 2>&1 | tail -n 1
+  rm -rf "$out"
+fi
 
 if [ "${BENCH_SKIP_MIRANDA:-0}" != 1 ]; then
   echo "== 3. Miranda size (target <= 2 min, <= 8 GiB peak RSS)"
-  /usr/bin/time -v target/release/examples/fit_synthetic miranda 4 $THREADS 2>"target/bench-miranda.time" | tee /dev/stderr >/dev/null
+  /usr/bin/time -v target/release/examples/fit_synthetic miranda 4 $THREADS 2>"target/bench-miranda.time"
   grep -E "Elapsed|Maximum resident" "target/bench-miranda.time"
 fi
