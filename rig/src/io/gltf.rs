@@ -236,7 +236,23 @@ pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
 /// errors, and external buffers (`uri`) are read relative to its folder.
 pub fn parse_skinned(path: &Path, bytes: &[u8]) -> Result<SkinnedMesh, FormatError> {
     let err = |field: String, msg: String| FormatError::field(path, field, msg);
-    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| err("gltf".into(), e.to_string()))?;
+    // The gltf crate subtracts the 12-byte header from a GLB's declared length unchecked.
+    if bytes.len() >= 12 && bytes.starts_with(b"glTF") {
+        let length = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+        if length < 12 {
+            return Err(err(
+                "header.length".into(),
+                format!("{length} bytes, less than the 12-byte GLB header"),
+            ));
+        }
+    }
+    // Third-party code fed untrusted bytes: a panic in it becomes an error.
+    let gltf = match std::panic::catch_unwind(|| gltf::Gltf::from_slice(bytes)) {
+        Ok(r) => r.map_err(|e| err("gltf".into(), e.to_string()))?,
+        Err(_) => {
+            return Err(err("gltf".into(), "the glTF reader failed on malformed data".into()))
+        }
+    };
     let doc = &gltf.document;
     let base = path.parent().unwrap_or(Path::new("."));
     let mut buffers: Vec<Vec<u8>> = Vec::new();
@@ -760,6 +776,16 @@ mod tests {
     fn reads_a_plain_mesh() {
         let s = parse_skinned(Path::new("t.glb"), &triangle_glb(|_| {})).unwrap();
         assert_eq!((s.mesh.vertex_count(), s.mesh.triangle_count()), (3, 1));
+    }
+
+    #[test]
+    fn a_glb_length_below_its_header_is_an_error_not_a_panic() {
+        // Fuzzer find (fuzz/ target `gltf_skinned`): a declared length of 11 made the gltf
+        // crate's `length - 12` underflow (a panic with debug assertions).
+        let mut bytes = triangle_glb(|_| {});
+        bytes[8..12].copy_from_slice(&11u32.to_le_bytes());
+        let e = parse_skinned(Path::new("t.glb"), &bytes).unwrap_err().to_string();
+        assert!(e.contains("t.glb") && e.contains("header.length"), "{e}");
     }
 
     #[test]
