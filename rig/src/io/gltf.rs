@@ -199,6 +199,10 @@ fn matrix_of(m: [[f32; 4]; 4]) -> Matrix4<f64> {
 
 /// Splits a 4x4 matrix into an isometry; the error says how far it is from rigid.
 fn rigid(m: &Matrix4<f64>) -> Result<Isometry3<f64>, String> {
+    // NaN passes none of the tests below, and `Rotation3::from_matrix` never returns on it.
+    if !m.iter().all(|x| x.is_finite()) {
+        return Err("not finite".into());
+    }
     let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
     let bottom =
         (m[(3, 0)].abs() + m[(3, 1)].abs() + m[(3, 2)].abs() + (m[(3, 3)] - 1.0).abs()) > 1e-6;
@@ -402,6 +406,12 @@ fn read_document(
             match reader.read_inverse_bind_matrices() {
                 Some(it) => {
                     let m: Vec<Matrix4<f64>> = it.map(matrix_of).collect();
+                    if let Some(j) = m.iter().position(|x| !x.iter().all(|v| v.is_finite())) {
+                        return Err(err(
+                            format!("skins[{}].inverseBindMatrices[{j}]", s.index()),
+                            "not finite".into(),
+                        ));
+                    }
                     if m.len() != skin_joints.len() {
                         return Err(err(
                             format!("skins[{}].inverseBindMatrices", s.index()),
@@ -786,6 +796,43 @@ mod tests {
         bytes[8..12].copy_from_slice(&11u32.to_le_bytes());
         let e = parse_skinned(Path::new("t.glb"), &bytes).unwrap_err().to_string();
         assert!(e.contains("t.glb") && e.contains("header.length"), "{e}");
+    }
+
+    #[test]
+    fn non_finite_matrices_are_errors_not_endless_loops() {
+        // Fuzzer find (fuzz/ target `gltf_skinned`, a timeout): a NaN in the inverse bind
+        // matrices passed `rigid`'s checks and `Rotation3::from_matrix` iterated forever.
+        let mut m = Matrix4::<f64>::identity();
+        m[(0, 1)] = f64::NAN;
+        assert!(rigid(&m).is_err());
+        let mut b = GlbBuilder::new();
+        let pos = b.push_f32(
+            &[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.5],
+            AccessorType::Vec3,
+            Some(Target::ArrayBuffer),
+            true,
+        );
+        let idx = b.push_u32(&[0, 1, 2], AccessorType::Scalar, Some(Target::ElementArrayBuffer));
+        let mut ibm =
+            [1.0f32, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        ibm[1] = f32::NAN;
+        let bytes_ibm: Vec<u8> = ibm.iter().flat_map(|x| x.to_le_bytes()).collect();
+        let view = b.push_view(&bytes_ibm, None);
+        let acc = b.push(
+            "accessors",
+            json!({"bufferView": view, "componentType": 5126, "count": 1, "type": "MAT4"}),
+        );
+        let mesh = b.push(
+            "meshes",
+            json!({"primitives": [{"attributes": {"POSITION": pos}, "indices": idx}]}),
+        );
+        let joint = b.push("nodes", json!({"name": "j"}));
+        let skin = b.push("skins", json!({"joints": [joint], "inverseBindMatrices": acc}));
+        let node = b.push("nodes", json!({"mesh": mesh, "skin": skin}));
+        b.push("scenes", json!({"nodes": [joint, node]}));
+        let bytes = b.to_bytes(Path::new("t.glb")).unwrap();
+        let e = parse_skinned(Path::new("t.glb"), &bytes).unwrap_err().to_string();
+        assert!(e.contains("t.glb") && e.contains("inverseBindMatrices[0]"), "{e}");
     }
 
     #[test]
