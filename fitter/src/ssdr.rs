@@ -335,6 +335,9 @@ pub(crate) struct AltParams<'c> {
     pub weights: &'c WeightConfig,
 }
 
+/// Narrows each vertex's candidate helpers before a weight solve (the helper reach).
+pub(crate) type Restrict<'a> = dyn Fn(&mut WeightSystem, &SparseWeights) + 'a;
+
 /// Block coordinate descent: transforms of the `free` bones (columns `cols` of the weight
 /// system), then weights, with the extrapolated step of [`extrapolate`], until the relative
 /// improvement falls below the tolerance. `sys` and `sol` must match `t` on entry and do on
@@ -348,7 +351,7 @@ pub(crate) fn alternate<S: Sample>(
     cols: &[usize],
     p: &AltParams<'_>,
     ring: Option<&[Vec<u32>]>,
-    restrict: Option<&dyn Fn(&mut WeightSystem, &SparseWeights)>,
+    restrict: Option<&Restrict<'_>>,
     times: &mut PhaseTimes,
     on_iter: &mut dyn FnMut(f64),
 ) -> Result<(), FitError> {

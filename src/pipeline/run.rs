@@ -297,22 +297,6 @@ fn run_in_pool(
     Ok(record)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    #[test]
-    fn closure_adds_upstream_in_order() {
-        assert_eq!(
-            closure(&["eval".into()]).unwrap(),
-            vec!["generate", "fit", "controller", "eval"]
-        );
-        assert_eq!(closure(&["study".into()]).unwrap(), vec!["generate", "study"]);
-        assert!(closure(&["nope".into()])
-            .unwrap_err()
-            .to_string()
-            .contains("unknown stage `nope`"));
-    }
-}
 
 /// A short text table of a run: examples, vertices, helpers, held-out RMSE with and without
 /// helpers, stage times and the paths written.
@@ -473,4 +457,21 @@ pub fn markdown(record: &RunRecord) -> String {
         record.stages.iter().map(|st| format!("{} {:.1} s", st.name, st.made_seconds)).collect();
     row(format!("wall time ({} threads)", record.threads), times.join(", "));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn closure_adds_upstream_in_order() {
+        assert_eq!(
+            closure(&["eval".into()]).unwrap(),
+            vec!["generate", "fit", "controller", "eval"]
+        );
+        assert_eq!(closure(&["study".into()]).unwrap(), vec!["generate", "study"]);
+        assert!(closure(&["nope".into()])
+            .unwrap_err()
+            .to_string()
+            .contains("unknown stage `nope`"));
+    }
 }
