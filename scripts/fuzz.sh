@@ -11,7 +11,8 @@
 # cargo-fuzz is installed with `cargo install` when missing. The committed seeds are in
 # fuzz/corpus/TARGET (read only); what libFuzzer finds goes to fuzz/corpus-work/TARGET and
 # crashing inputs to fuzz/artifacts/TARGET (both git-ignored). Reproduce a crash with
-# `cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run -s none -a TARGET artifacts/TARGET/crash-...`.
+# `cd fuzz && RUSTC_BOOTSTRAP=1 cargo fuzz run -s none -a TARGET artifacts/TARGET/crash-...`
+# (pipeline_toml also needs `--features pipeline`).
 # Exit status 1 if any target crashed.
 set -euo pipefail
 secs=${1:-600}
@@ -25,15 +26,18 @@ fi
 all=$(sed -n 's/^name = "\(.*\)"$/\1/p' Cargo.toml | grep -v '^helperbones-fuzz$')
 targets=${TARGETS:-$all}
 flags=(-s none -a)
+triple=$(rustc -vV | sed -n 's/^host: //p')
 mkdir -p logs
 
 run_one() {
-  local t=$1
+  local t=$1 features=()
+  # pipeline_toml compiles the binary's modules in and needs its dependencies.
+  [ "$t" = pipeline_toml ] && features=(--features pipeline)
   mkdir -p "corpus-work/$t" "artifacts/$t"
   local before start end
   before=$(find "artifacts/$t" -type f | wc -l)
   # Build first, so that the wall time is the fuzzing alone.
-  if ! cargo fuzz build "${flags[@]}" "$t" >"logs/$t.log" 2>&1; then
+  if ! cargo fuzz build "${flags[@]}" "${features[@]}" "$t" >"logs/$t.log" 2>&1; then
     echo "$t: build failed, see fuzz/logs/$t.log" >&2
     printf '%-14s %12s %8s %8s\n' "$t" "build" "failed" "-" >"logs/$t.row"
     return
@@ -41,9 +45,11 @@ run_one() {
   start=$(date +%s)
   # -timeout: an input taking more than 10 s counts as a crash (a hang); -rss_limit_mb: so
   # does one using more than 2 GiB.
-  cargo fuzz run "${flags[@]}" "$t" "corpus-work/$t" "corpus/$t" -- \
+  # The binary itself, not `cargo fuzz run` (whose build step would wait for the lock while
+  # another target builds).
+  "target/$triple/release/$t" -artifact_prefix="$PWD/artifacts/$t/" \
     -max_total_time="$secs" -timeout=10 -rss_limit_mb=2048 -print_final_stats=1 \
-    >>"logs/$t.log" 2>&1 || true
+    "corpus-work/$t" "corpus/$t" >>"logs/$t.log" 2>&1 || true
   end=$(date +%s)
   local execs crashes
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "logs/$t.log" | tail -1)
