@@ -138,7 +138,7 @@ pub struct Materials {
     pub near_bone: Material,
     /// Muscle elements. Default: 60 kPa, 0.45.
     pub muscle: Material,
-    /// Everything else. Default: 10 kPa, 0.45.
+    /// Everything else. Default: 10 kPa, 0.4.
     pub fat: Material,
     /// Distance from a capsule's surface that counts as near bone (metres). Default: 0.02.
     pub near_bone_distance: f64,
@@ -148,6 +148,24 @@ pub struct Materials {
     pub contraction_gain: f64,
     /// Largest contraction `c` (the fibre's rest length becomes `1 - c`). Default: 0.5.
     pub max_contraction: f64,
+    /// Stiffness `k` of the volume guard against collapse and inversion, as a multiple of each
+    /// muscle or fat element's bulk modulus `lambda + 2 mu / 3` (0 disables it; near-bone
+    /// elements are not guarded): the energy `V k (J0 - J)^3 / (3 J0)` below `J0` (see
+    /// [`crate::fem::element::guard_energy`]). On the DragonLeg it keeps the knee crease's skin
+    /// from folding through itself. Default: 20.
+    #[serde(default = "default_volume_guard")]
+    pub volume_guard: f64,
+    /// Volume ratio `J0` (of `J = det F`) below which the guard acts, in (0, 1]. Default: 0.5.
+    #[serde(default = "default_volume_guard_below")]
+    pub volume_guard_below: f64,
+}
+
+fn default_volume_guard() -> f64 {
+    20.0
+}
+
+fn default_volume_guard_below() -> f64 {
+    0.5
 }
 
 /// How poses are chosen.

@@ -105,6 +105,19 @@ pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, Ge
             reason: "must be positive".into(),
         });
     }
+    let m = &cfg.materials;
+    if !(m.volume_guard >= 0.0 && m.volume_guard.is_finite()) {
+        return Err(GenerateError::Config {
+            field: "materials.volume_guard".into(),
+            reason: format!("must be finite and >= 0, got {}", m.volume_guard),
+        });
+    }
+    if !(m.volume_guard_below > 0.0 && m.volume_guard_below <= 1.0) {
+        return Err(GenerateError::Config {
+            field: "materials.volume_guard_below".into(),
+            reason: format!("must be in (0, 1], got {}", m.volume_guard_below),
+        });
+    }
     let interior = bone_points(&asset, cfg.meshing.bone_point_spacing);
     // Every seeded point must be inside the surface (winding number 1), else TetGen drops it.
     for p in &interior {

@@ -101,6 +101,39 @@ fn stiff_limb_with_muscles_off_follows_its_bones() {
     assert!(worst < 0.05, "worst deviation from rigid, relative to the displacement: {worst}");
 }
 
+#[test]
+fn volume_guard_keeps_the_bent_knee_from_inverting() {
+    let mut pose = vec![0.0; 5];
+    pose[3] = 70f64.to_radians();
+    let cfg = coarse();
+    assert!(cfg.materials.volume_guard > 0.0);
+    let prep = prepare(&cfg).unwrap();
+    let (_, guarded) = solve(&prep, &cfg, &pose);
+    let mut off = cfg.clone();
+    off.materials.volume_guard = 0.0;
+    let prep_off = prepare(&off).unwrap();
+    let (_, unguarded) = solve(&prep_off, &off, &pose);
+    assert!(guarded.converged && unguarded.converged, "{guarded:?} {unguarded:?}");
+    assert!(unguarded.inverted > 0, "without the guard the crease folds: {unguarded:?}");
+    assert_eq!(guarded.inverted, 0, "with the guard no element inverts: {guarded:?}");
+}
+
+#[test]
+fn bad_volume_guard_is_named() {
+    for (guard, below, field) in [
+        (-1.0, 0.5, "materials.volume_guard"),
+        (f64::NAN, 0.5, "materials.volume_guard"),
+        (10.0, 0.0, "materials.volume_guard_below"),
+        (10.0, 1.5, "materials.volume_guard_below"),
+    ] {
+        let mut cfg = coarse();
+        cfg.materials.volume_guard = guard;
+        cfg.materials.volume_guard_below = below;
+        let err = prepare(&cfg).err().expect("refused").to_string();
+        assert!(err.contains(field), "{err}");
+    }
+}
+
 fn thigh_radius(prep: &Prepared, x: &[Vector3<f64>], pose: &[f64]) -> f64 {
     let cap = prep.asset.capsules.iter().find(|c| c.name == "thigh").unwrap();
     let bones = prep.asset.skeleton.skinning_transforms_vec(pose).unwrap();

@@ -28,6 +28,12 @@
 //! Muscles change an element's rest shape by a symmetric, volume-preserving `A` (an
 //! eigenstrain): `X' = A X`, so `g'_a = A^-1 g_a` and `V' = V`; every formula above then holds
 //! with `g'`.
+//!
+//! The co-rotational energy stays finite as an element collapses and inverts, so compressed
+//! tissue (a bent knee's crease) can fold through itself. An optional volume guard adds
+//! `W_g = V psi(J)`, `J = det F`, `psi(J) = k (J0 - J)^3 / (3 J0)` below `J0` and 0 above (C2 at
+//! `J0`, no effect on elements that keep their volume): [`guard_energy`], [`guard_forces`],
+//! [`guard_stiffness`]; the solver's matrix takes its positive semi-definite part.
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
 /// Rest data of one element.
@@ -39,6 +45,10 @@ pub struct ElementRest {
     pub volume: f64,
     pub mu: f64,
     pub lambda: f64,
+    /// Volume guard stiffness `k` (Pa; 0 disables the guard, see [`guard_energy`]).
+    pub guard: f64,
+    /// Volume ratio below which the guard acts, `J0` in (0, 1].
+    pub guard_below: f64,
 }
 
 /// Lamé parameters from Young's modulus and Poisson ratio.
@@ -59,7 +69,14 @@ impl ElementRest {
         let g2 = inv.row(1).transpose();
         let g3 = inv.row(2).transpose();
         let (mu, lambda) = lame(young, poisson);
-        Some(ElementRest { g: [-(g1 + g2 + g3), g1, g2, g3], volume: det / 6.0, mu, lambda })
+        Some(ElementRest {
+            g: [-(g1 + g2 + g3), g1, g2, g3],
+            volume: det / 6.0,
+            mu,
+            lambda,
+            guard: 0.0,
+            guard_below: 1.0,
+        })
     }
 }
 
@@ -184,6 +201,89 @@ pub fn tangent(
         let left = cm[a].transpose() * bm;
         for b in a..4 {
             let k = left * cm[b];
+            out[a][b] += k;
+            if b != a {
+                out[b][a] += k.transpose();
+            }
+        }
+    }
+}
+
+/// `cof(F) = det(F) F^-T`, columns `f1 x f2, f2 x f0, f0 x f1` of the columns `f_i` of `F`.
+#[inline]
+fn cofactor(f: &Matrix3<f64>) -> Matrix3<f64> {
+    let (c0, c1, c2) = (f.column(0), f.column(1), f.column(2));
+    Matrix3::from_columns(&[c1.cross(&c2), c2.cross(&c0), c0.cross(&c1)])
+}
+
+/// `(psi(J), psi'(J), psi''(J))` of the guard, `psi = k (J0 - J)^3 / (3 J0)` below `J0`.
+#[inline]
+fn guard_psi(e: &ElementRest, j: f64) -> (f64, f64, f64) {
+    let d = e.guard_below - j;
+    if e.guard <= 0.0 || d <= 0.0 {
+        return (0.0, 0.0, 0.0);
+    }
+    let s = e.guard / e.guard_below;
+    (s * d * d * d / 3.0, -s * d * d, 2.0 * s * d)
+}
+
+/// Whether the guard acts at `F` (`k > 0` and `det F < J0`).
+#[inline]
+pub fn guard_active(e: &ElementRest, f: &Matrix3<f64>) -> bool {
+    e.guard > 0.0 && f.determinant() < e.guard_below
+}
+
+/// Energy of the volume guard, `W_g = V psi(J)` with `J = det F` and
+/// `psi(J) = k (J0 - J)^3 / (3 J0)` for `J < J0`, 0 above: C2 at `J0`, so elements that keep
+/// their volume are untouched, and the restoring pressure `-psi'(J) = k (J0 - J)^2 / J0` grows
+/// without bound as an element collapses and inverts (co-rotational elasticity alone resists
+/// inversion only linearly).
+pub fn guard_energy(e: &ElementRest, f: &Matrix3<f64>) -> f64 {
+    e.volume * guard_psi(e, f.determinant()).0
+}
+
+/// Adds the guard's forces `f_a = -V psi'(J) cof(F) g_a` (since `dJ/dx_a = cof(F) g_a`).
+#[inline]
+pub fn guard_forces(
+    e: &ElementRest,
+    g: &[Vector3<f64>; 4],
+    f: &Matrix3<f64>,
+    out: &mut [Vector3<f64>; 4],
+) {
+    let (_, d1, _) = guard_psi(e, f.determinant());
+    if d1 == 0.0 {
+        return;
+    }
+    let c = cofactor(f) * (-e.volume * d1);
+    for a in 0..4 {
+        out[a] += c * g[a];
+    }
+}
+
+/// Adds the guard's stiffness blocks. Exact (`d^2 W_g / dx_a dx_b`):
+/// `V [psi'' (cof g_a)(cof g_b)^T - psi' [F (g_a x g_b)]x]`, from
+/// `d^2 J / dF_ij dF_kl = e_ikm e_jln F_mn`. With `exact = false` only the first, positive
+/// semi-definite term (`psi'' >= 0`), which the solver's matrix uses.
+#[inline]
+pub fn guard_stiffness(
+    e: &ElementRest,
+    g: &[Vector3<f64>; 4],
+    f: &Matrix3<f64>,
+    exact: bool,
+    out: &mut [[Matrix3<f64>; 4]; 4],
+) {
+    let (_, d1, d2) = guard_psi(e, f.determinant());
+    if d1 == 0.0 && d2 == 0.0 {
+        return;
+    }
+    let cof = cofactor(f);
+    let c: [Vector3<f64>; 4] = std::array::from_fn(|a| cof * g[a]);
+    for a in 0..4 {
+        for b in a..4 {
+            let mut k = c[a] * c[b].transpose() * (e.volume * d2);
+            if exact && b != a {
+                k -= (f * g[a].cross(&g[b])).cross_matrix() * (e.volume * d1);
+            }
             out[a][b] += k;
             if b != a {
                 out[b][a] += k.transpose();
@@ -376,5 +476,91 @@ mod tests {
             }
             assert!(energy(&e, &f, &r).abs() < 1e-18 * 1000.0);
         }
+    }
+
+    #[test]
+    fn guard_force_and_stiffness_are_energy_derivatives() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut tested = 0;
+        let mut inverted = 0;
+        while tested < 40 {
+            let rest = random_tet(&mut rng);
+            let mut e = ElementRest::new(&rest, 1000.0, 0.45).unwrap();
+            e.guard = 5000.0;
+            e.guard_below = 0.8;
+            let x = perturb(&mut rng, &rest, 0.6);
+            let f0 = deformation_gradient(&e.g, &x);
+            let j = f0.determinant();
+            // Away from the kink of psi'' at J0, where the energy is C2 but not C3.
+            if !guard_active(&e, &f0) || (j - e.guard_below).abs() < 0.05 {
+                continue;
+            }
+            tested += 1;
+            inverted += (j <= 0.0) as u32;
+            let mut out = [Vector3::zeros(); 4];
+            guard_forces(&e, &e.g, &f0, &mut out);
+            let mut k = [[Matrix3::zeros(); 4]; 4];
+            guard_stiffness(&e, &e.g, &f0, true, &mut k);
+            let h = 1e-6;
+            let fscale = out.iter().map(|v| v.norm()).fold(0.0, f64::max);
+            let kscale = k.iter().flatten().map(|m| m.norm()).fold(0.0, f64::max);
+            assert!(fscale > 0.0);
+            let energy_at =
+                |xx: &[Vector3<f64>; 4]| guard_energy(&e, &deformation_gradient(&e.g, xx));
+            let force_at = |xx: &[Vector3<f64>; 4]| {
+                let mut o = [Vector3::zeros(); 4];
+                guard_forces(&e, &e.g, &deformation_gradient(&e.g, xx), &mut o);
+                o
+            };
+            for b in 0..4 {
+                for c in 0..3 {
+                    let mut xp = x;
+                    xp[b][c] += h;
+                    let mut xm = x;
+                    xm[b][c] -= h;
+                    let fd = -(energy_at(&xp) - energy_at(&xm)) / (2.0 * h);
+                    assert!(
+                        (fd - out[b][c]).abs() <= 1e-6 * fscale,
+                        "J {j}: force node {b} comp {c}: fd {fd} vs {}",
+                        out[b][c]
+                    );
+                    let (fp, fm) = (force_at(&xp), force_at(&xm));
+                    for a in 0..4 {
+                        for i in 0..3 {
+                            let fd = -(fp[a][i] - fm[a][i]) / (2.0 * h);
+                            assert!(
+                                (fd - k[a][b][(i, c)]).abs() <= 1e-5 * kscale,
+                                "J {j}: K[{a}{b}]({i},{c}) fd {fd} vs {}",
+                                k[a][b][(i, c)]
+                            );
+                        }
+                    }
+                }
+            }
+            // The solver's part is positive semi-definite.
+            let mut kp = [[Matrix3::zeros(); 4]; 4];
+            guard_stiffness(&e, &e.g, &f0, false, &mut kp);
+            let v: [Vector3<f64>; 4] = std::array::from_fn(|_| {
+                Vector3::new(
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                )
+            });
+            let quad: f64 =
+                (0..4).map(|a| (0..4).map(|b| v[a].dot(&(kp[a][b] * v[b]))).sum::<f64>()).sum();
+            assert!(quad >= -1e-9 * kscale);
+        }
+        assert!(inverted > 0, "some tested states are inverted");
+        // Off above J0 and when disabled.
+        let rest = random_tet(&mut rng);
+        let mut e = ElementRest::new(&rest, 1000.0, 0.45).unwrap();
+        let f = Matrix3::identity() * 0.5;
+        assert_eq!(guard_energy(&e, &f), 0.0);
+        e.guard = 1.0;
+        e.guard_below = 0.1;
+        assert_eq!(guard_energy(&e, &f), 0.0);
+        e.guard_below = 0.5;
+        assert!(guard_energy(&e, &f) > 0.0);
     }
 }

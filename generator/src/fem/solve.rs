@@ -5,7 +5,9 @@
 //! takes the rotations `R_e` of the current `F_e`, assembles `K'_FF = sum_e R_e K_e R_e^T`
 //! (values only, into the fixed pattern; no allocation), factors it numerically (the symbolic
 //! factorisation is the model's) and steps `x_F += K'_FF^-1 f_F`. At a fixed point `f_F = 0`
-//! exactly, so the stopping test is on the true residual:
+//! exactly, so the stopping test is on the true residual. The volume guard of
+//! [`crate::fem::element::guard_energy`] adds its forces, and the positive semi-definite part
+//! of its stiffness to either matrix:
 //!
 //! `|f_F(x)| <= tolerance * |f_ref|`, with `f_ref` the force on the free nodes when the bones are
 //! posed and the flesh is left in its bind shape (a scale of this pose's forces). A pose with
@@ -17,7 +19,9 @@
 //!
 //! The workspace carries the previous pose's positions and rotations: consecutive poses along a
 //! path warm-start from each other.
-use crate::fem::element::{deformation_gradient, forces, rotation, stiffness, tangent};
+use crate::fem::element::{
+    deformation_gradient, forces, guard_forces, guard_stiffness, rotation, stiffness, tangent,
+};
 use crate::fem::model::{FemModel, Region, NONE};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
@@ -104,6 +108,7 @@ fn force_pass(
         let r = rotation(&f, rot[e]);
         rot[e] = r;
         forces(&model.elements[e], &gm[e], &f, &r, &mut fe);
+        guard_forces(&model.elements[e], &gm[e], &f, &mut fe);
         for a in 0..4 {
             force[t[a] as usize] += fe[a];
         }
@@ -164,6 +169,8 @@ pub fn solve_pose(
             });
             let f = deformation_gradient(&ws.gm[e], &xe);
             let r = rotation(&f, ws.rot[e]);
+            // Without the volume guard: with the flesh left behind, elements next to the bones
+            // can be collapsed or inverted, and the guard's force there would inflate the scale.
             forces(&model.elements[e], &ws.gm[e], &f, &r, &mut fe);
             for a in 0..4 {
                 ws.force[t[a] as usize] += fe[a];
@@ -208,11 +215,17 @@ pub fn solve_pose(
         // Assemble K'_FF.
         ws.values.fill(0.0);
         for (e, t) in model.tets.iter().enumerate() {
+            let el = &model.elements[e];
             if settings.newton {
                 let f = deformation_gradient(&ws.gm[e], &tet_x(&ws.x, t));
-                tangent(&model.elements[e], &ws.gm[e], &f, &ws.rot[e], true, &mut k);
+                tangent(el, &ws.gm[e], &f, &ws.rot[e], true, &mut k);
+                guard_stiffness(el, &ws.gm[e], &f, false, &mut k);
             } else {
-                stiffness(&model.elements[e], &ws.gm[e], &ws.rot[e], &mut k);
+                stiffness(el, &ws.gm[e], &ws.rot[e], &mut k);
+                if el.guard > 0.0 {
+                    let f = deformation_gradient(&ws.gm[e], &tet_x(&ws.x, t));
+                    guard_stiffness(el, &ws.gm[e], &f, false, &mut k);
+                }
             }
             let sc = &model.scatter[e];
             for a in 0..4 {
