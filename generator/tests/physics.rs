@@ -129,7 +129,8 @@ fn bad_volume_guard_is_named() {
         let mut cfg = coarse();
         cfg.materials.volume_guard = guard;
         cfg.materials.volume_guard_below = below;
-        let err = prepare(&cfg).err().expect("refused").to_string();
+        let Err(err) = prepare(&cfg) else { panic!("{field} = {guard}/{below} was accepted") };
+        let err = err.to_string();
         assert!(err.contains(field), "{err}");
     }
 }
@@ -157,7 +158,7 @@ fn flexed_knee_bulges_the_thigh() {
     let prep = prepare(&cfg).unwrap();
     let mut pose = vec![0.0; 5];
     pose[3] = 70f64.to_radians();
-    let bind = thigh_radius(&prep, &prep.model.rest, &vec![0.0; 5]);
+    let bind = thigh_radius(&prep, &prep.model.rest, &[0.0; 5]);
     let (x_on, st) = solve(&prep, &cfg, &pose);
     assert!(st.converged, "{st:?}");
     let on = thigh_radius(&prep, &x_on, &pose);
