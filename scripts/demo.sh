@@ -6,7 +6,7 @@
 # the paths it wrote.
 #
 # The default manifest is pipeline.toml: the DragonLeg reproduction (6,750 grid poses). On an
-# idle 2-core machine from a fresh clone: set-up + release build about 250 s, run about 150 s.
+# idle 2-core machine from a fresh clone: set-up + release build about 250 s, run about 195 s.
 #   MANIFEST=scripts/demo.toml scripts/demo.sh   # a quicker run: 800 Latin-hypercube poses
 #   README=1 scripts/demo.sh                                   # also splice the table into README.md
 set -euo pipefail

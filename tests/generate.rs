@@ -1,22 +1,14 @@
 //! End-to-end tests of `helperbones generate` on a reduced configuration (a coarse DragonLeg,
 //! tens of poses): the dataset is written and reads back, is bit-identical for 1 and 2 threads,
 //! and bad inputs are clear errors.
+mod common;
+
 use generator::config::{DofDesc, GeneratorConfig};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn reduced() -> GeneratorConfig {
-    let mut cfg = GeneratorConfig::default();
-    cfg.surface.rings = 19;
-    cfg.surface.ring_vertices = 12;
-    cfg.meshing.bone_point_spacing = 0.08;
-    for (d, n) in cfg.dofs.iter_mut().zip([3, 2, 1, 4, 1]) {
-        d.samples = n;
-    }
-    cfg.sampling.validation_fraction = 0.1;
-    cfg.sampling.test_fraction = 0.1;
-    cfg.sampling.chunk = 8;
-    cfg
+    common::reduced_dragonleg(8)
 }
 
 fn write_config(dir: &Path, cfg: &GeneratorConfig) -> PathBuf {

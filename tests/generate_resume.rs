@@ -7,6 +7,8 @@
 //! Also: a torn and a corrupt chunk file are recomputed with a warning; a rerun with another
 //! config refuses the work folder naming what differs; an unwritable output folder and a disk
 //! without room fail before the solve, leaving nothing behind.
+mod common;
+
 use generator::config::GeneratorConfig;
 use rand::{Rng, SeedableRng};
 use std::collections::BTreeMap;
@@ -19,17 +21,7 @@ const FILES: [&str; 4] = ["dataset.json", "bind.glb", "poses.csv", "shapes.exr"]
 
 /// tests/generate.rs's reduced DragonLeg (28 poses), in chunks of 2: 14 chunks.
 fn reduced() -> GeneratorConfig {
-    let mut cfg = GeneratorConfig::default();
-    cfg.surface.rings = 19;
-    cfg.surface.ring_vertices = 12;
-    cfg.meshing.bone_point_spacing = 0.08;
-    for (d, n) in cfg.dofs.iter_mut().zip([3, 2, 1, 4, 1]) {
-        d.samples = n;
-    }
-    cfg.sampling.validation_fraction = 0.1;
-    cfg.sampling.test_fraction = 0.1;
-    cfg.sampling.chunk = 2;
-    cfg
+    common::reduced_dragonleg(2)
 }
 const CHUNKS: usize = 14;
 

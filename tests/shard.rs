@@ -2,6 +2,8 @@
 //! and `helperbones merge` give every dataset file byte for byte as one uninterrupted run; merge
 //! refuses shards that do not belong together (another run, a duplicate, a missing shard, a
 //! missing or corrupt chunk), naming the folder or the chunk, and writes nothing then.
+mod common;
+
 use generator::config::GeneratorConfig;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -10,17 +12,7 @@ const FILES: [&str; 4] = ["dataset.json", "bind.glb", "poses.csv", "shapes.exr"]
 
 /// tests/generate.rs's reduced DragonLeg (28 poses), in chunks of 2: 14 chunks.
 fn reduced() -> GeneratorConfig {
-    let mut cfg = GeneratorConfig::default();
-    cfg.surface.rings = 19;
-    cfg.surface.ring_vertices = 12;
-    cfg.meshing.bone_point_spacing = 0.08;
-    for (d, n) in cfg.dofs.iter_mut().zip([3, 2, 1, 4, 1]) {
-        d.samples = n;
-    }
-    cfg.sampling.validation_fraction = 0.1;
-    cfg.sampling.test_fraction = 0.1;
-    cfg.sampling.chunk = 2;
-    cfg
+    common::reduced_dragonleg(2)
 }
 
 fn write_config(path: &Path, cfg: &GeneratorConfig) -> PathBuf {

@@ -78,15 +78,7 @@ pub fn read_cli_fit(dir: &Path) -> anyhow::Result<fitter::HelperFit> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = args.threads {
-        if n == 0 {
-            bail!("--threads must be at least 1");
-        }
-        builder = builder.num_threads(n);
-    }
-    let pool = builder.build().context("building the thread pool")?;
-    pool.install(|| run_in_pool(&args))
+    crate::cmd::in_pool(args.threads, || run_in_pool(&args))
 }
 
 fn run_in_pool(args: &Args) -> anyhow::Result<()> {

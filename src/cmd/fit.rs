@@ -84,15 +84,7 @@ struct HelperTransformsDoc<'a> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = args.threads {
-        if n == 0 {
-            bail!("--threads must be at least 1");
-        }
-        builder = builder.num_threads(n);
-    }
-    let pool = builder.build().context("building the thread pool")?;
-    pool.install(|| run_in_pool(&args))
+    crate::cmd::in_pool(args.threads, || run_in_pool(&args))
 }
 
 /// The outputs of a command, staged in a temporary sibling of the output folder and moved into
