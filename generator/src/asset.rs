@@ -410,44 +410,6 @@ pub fn iso(t: Vector3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(t), UnitQuaternion::identity())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn dragonleg_is_closed_manifold_and_about_663_vertices() {
-        let cfg = GeneratorConfig::default();
-        let a = build_asset(&cfg).unwrap();
-        a.surface.check_closed_manifold().unwrap();
-        let n = a.surface.vertex_count() as f64;
-        assert!((n - 663.0).abs() <= 66.3, "{n} vertices");
-        assert!(a.surface.volume() > 0.0);
-        let h = a.surface.height();
-        assert!((1.8..2.4).contains(&h), "height {h}");
-        assert_eq!(a.skeleton.dof_count(), 5);
-        assert_eq!(a.muscles.len(), 11);
-        let count: usize = cfg.dofs.iter().map(|d| d.samples).product();
-        assert_eq!(count, 6750);
-        // Skeleton rest positions reproduce the description.
-        let w = a.skeleton.rest_world_transforms();
-        for (j, jd) in cfg.joints.iter().enumerate() {
-            assert!((w[j].translation.vector - v3(jd.position)).norm() < 1e-12);
-        }
-    }
-
-    #[test]
-    fn bad_field_is_named() {
-        let mut cfg = GeneratorConfig::default();
-        cfg.dofs[1].channel = "rotateW".into();
-        let e = build_asset(&cfg).unwrap_err().to_string();
-        assert!(e.contains("dofs[1].channel"), "{e}");
-        let mut cfg = GeneratorConfig::default();
-        cfg.muscles[0].origin.bone = "wing".into();
-        let e = build_asset(&cfg).unwrap_err().to_string();
-        assert!(e.contains("muscles[0].origin"), "{e}");
-    }
-}
-
 /// Merges coincident vertices (bit-identical positions; the first occurrence wins) and drops
 /// triangles that become degenerate. Vertices that are merely close stay apart: a seam that is
 /// not exactly closed is a hole.
@@ -606,4 +568,42 @@ pub fn from_skinned(
 
 fn dofs_push(sk: &mut Skeleton, joint: usize, channel: Channel, lower: f64, upper: f64) {
     sk.dofs.push(Dof { joint, channel, lower, upper });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dragonleg_is_closed_manifold_and_about_663_vertices() {
+        let cfg = GeneratorConfig::default();
+        let a = build_asset(&cfg).unwrap();
+        a.surface.check_closed_manifold().unwrap();
+        let n = a.surface.vertex_count() as f64;
+        assert!((n - 663.0).abs() <= 66.3, "{n} vertices");
+        assert!(a.surface.volume() > 0.0);
+        let h = a.surface.height();
+        assert!((1.8..2.4).contains(&h), "height {h}");
+        assert_eq!(a.skeleton.dof_count(), 5);
+        assert_eq!(a.muscles.len(), 11);
+        let count: usize = cfg.dofs.iter().map(|d| d.samples).product();
+        assert_eq!(count, 6750);
+        // Skeleton rest positions reproduce the description.
+        let w = a.skeleton.rest_world_transforms();
+        for (j, jd) in cfg.joints.iter().enumerate() {
+            assert!((w[j].translation.vector - v3(jd.position)).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn bad_field_is_named() {
+        let mut cfg = GeneratorConfig::default();
+        cfg.dofs[1].channel = "rotateW".into();
+        let e = build_asset(&cfg).unwrap_err().to_string();
+        assert!(e.contains("dofs[1].channel"), "{e}");
+        let mut cfg = GeneratorConfig::default();
+        cfg.muscles[0].origin.bone = "wing".into();
+        let e = build_asset(&cfg).unwrap_err().to_string();
+        assert!(e.contains("muscles[0].origin"), "{e}");
+    }
 }

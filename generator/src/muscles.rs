@@ -62,7 +62,7 @@ mod tests {
         let c = contraction(&m, &bones, &mat);
         assert!((c - (mat.contraction_gain * 0.2).min(mat.max_contraction)).abs() < 1e-12);
         let mut out = [Matrix3::zeros()];
-        rest_shape_inverses(&[m.clone()], &bones, &mat, &mut out);
+        rest_shape_inverses(std::slice::from_ref(&m), &bones, &mat, &mut out);
         assert!((out[0].determinant() - 1.0).abs() < 1e-12);
         let a = out[0].try_inverse().unwrap();
         // Along the fibre the rest length shrinks.
