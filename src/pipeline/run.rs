@@ -297,7 +297,6 @@ fn run_in_pool(
     Ok(record)
 }
 
-
 /// A short text table of a run: examples, vertices, helpers, held-out RMSE with and without
 /// helpers, stage times and the paths written.
 pub fn summary(record: &RunRecord, out: &Path) -> String {
