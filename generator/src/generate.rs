@@ -150,13 +150,12 @@ pub struct Plan {
     pub chunks: Vec<Vec<usize>>,
 }
 
-/// Plans the poses of `cfg` for `skeleton`; `lhs_poses` overrides the sampling with a Latin
-/// hypercube of that many training poses.
-pub fn plan(
+/// Checks `cfg.sampling` (what [`plan`] refuses) without planning, for callers that validate
+/// a configuration before the run (the pipeline).
+pub fn check_sampling(
     cfg: &GeneratorConfig,
-    skeleton: &rig::Skeleton,
     lhs_poses: Option<usize>,
-) -> Result<Plan, GenerateError> {
+) -> Result<(), GenerateError> {
     let s = &cfg.sampling;
     let cerr = |field: &str, reason: &str| GenerateError::Config {
         field: field.into(),
@@ -165,9 +164,29 @@ pub fn plan(
     if s.chunk == 0 {
         return Err(cerr("sampling.chunk", "must be >= 1"));
     }
-    if !(0.0..=1.0).contains(&s.validation_fraction) || !(0.0..=1.0).contains(&s.test_fraction) {
-        return Err(cerr("sampling.validation_fraction", "fractions must be in 0..1"));
+    if !(0.0..=1.0).contains(&s.validation_fraction) {
+        return Err(cerr("sampling.validation_fraction", "must be in 0..1"));
     }
+    if !(0.0..=1.0).contains(&s.test_fraction) {
+        return Err(cerr("sampling.test_fraction", "must be in 0..1"));
+    }
+    match if lhs_poses.is_some() { "lhs" } else { s.mode.as_str() } {
+        "grid" => Ok(()),
+        "lhs" if lhs_poses.unwrap_or(s.poses) == 0 => Err(cerr("sampling.poses", "must be >= 1")),
+        "lhs" => Ok(()),
+        _ => Err(cerr("sampling.mode", "must be \"grid\" or \"lhs\"")),
+    }
+}
+
+/// Plans the poses of `cfg` for `skeleton`; `lhs_poses` overrides the sampling with a Latin
+/// hypercube of that many training poses.
+pub fn plan(
+    cfg: &GeneratorConfig,
+    skeleton: &rig::Skeleton,
+    lhs_poses: Option<usize>,
+) -> Result<Plan, GenerateError> {
+    check_sampling(cfg, lhs_poses)?;
+    let s = &cfg.sampling;
     let limits: Vec<(f64, f64)> = skeleton.dofs.iter().map(|d| (d.lower, d.upper)).collect();
     let counts: Vec<usize> = cfg.dofs.iter().map(|d| d.samples.max(1)).collect();
     let grid_vals: Vec<Vec<f64>> = limits
@@ -178,16 +197,11 @@ pub fn plan(
     let mode = if lhs_poses.is_some() { "lhs" } else { s.mode.as_str() };
     let (train, train_path) = match mode {
         "grid" => sampling::grid(&limits, &counts),
-        "lhs" => {
-            let n = lhs_poses.unwrap_or(s.poses);
-            if n == 0 {
-                return Err(cerr("sampling.poses", "must be >= 1"));
-            }
-            let p = sampling::latin_hypercube(&limits, n, s.seed);
+        _ => {
+            let p = sampling::latin_hypercube(&limits, lhs_poses.unwrap_or(s.poses), s.seed);
             let path = sampling::greedy_path(&p, &limits);
             (p, path)
         }
-        _ => return Err(cerr("sampling.mode", "must be \"grid\" or \"lhs\"")),
     };
     let d = limits.len();
     let k_train = train.len() / d.max(1);

@@ -87,14 +87,15 @@ impl Manifest {
         self.controller.validate().map_err(|e| bad("controller", e.to_string()))?;
         generator::tetgen::validate_switches(&self.generator.meshing.switches)
             .map_err(|e| bad("generator.meshing.switches", e.to_string()))?;
-        // The limb and the pose plan are cheap to build (no meshing): any bad [generator] value
-        // they refuse (DOF limits, joints, muscles, sampling) is reported now, by its dotted key.
-        let asset = generator::asset::build_asset(&self.generator).map_err(|e| match e {
+        // The limb is cheap to build (no meshing) and the sampling is checked without planning:
+        // any bad [generator] value (DOF limits, joints, muscles, sampling) is reported now, by
+        // its dotted key.
+        generator::asset::build_asset(&self.generator).map_err(|e| match e {
             generator::asset::AssetError::Field { field, reason } => {
                 bad(&format!("generator.{field}"), reason)
             }
         })?;
-        generator::generate::plan(&self.generator, &asset.skeleton, None).map_err(|e| match e {
+        generator::generate::check_sampling(&self.generator, None).map_err(|e| match e {
             generator::GenerateError::Config { field, reason } => {
                 bad(&format!("generator.{field}"), reason)
             }
