@@ -231,7 +231,7 @@ pub fn write_header(dir: &Path, h: &WorkHeader) -> Result<(), FormatError> {
 /// Reads `dir/header.json` and checks its schema, version and key.
 pub fn read_header(dir: &Path) -> Result<WorkHeader, FormatError> {
     let p = dir.join(HEADER_FILE);
-    let bytes = std::fs::read(&p).map_err(|e| FormatError::io(&p, e))?;
+    let bytes = crate::io::input::read_input(&p)?;
     let h: WorkHeader = serde_json::from_slice(&bytes)
         .map_err(|e| FormatError::field(&p, "json", e.to_string()))?;
     if h.schema != CHUNKS_SCHEMA {
@@ -273,7 +273,7 @@ pub fn write_plan(dir: &Path, plan: &WorkPlan) -> Result<String, FormatError> {
 /// example once) and returns it.
 pub fn read_plan(dir: &Path, header: &WorkHeader) -> Result<WorkPlan, FormatError> {
     let p = dir.join(PLAN_FILE);
-    let bytes = std::fs::read(&p).map_err(|e| FormatError::io(&p, e))?;
+    let bytes = crate::io::input::read_input(&p)?;
     let h = sha256_hex(&bytes);
     if h != header.plan_file_sha256 {
         return Err(FormatError::field(
@@ -392,7 +392,7 @@ pub fn read_chunk(
     expected: &[usize],
     floats_per_pose: usize,
 ) -> Result<Vec<ChunkPose>, FormatError> {
-    let b = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let b = crate::io::input::read_input(path)?;
     let p = expected.len();
     let size = FIXED + p * (PER_POSE + 4 * floats_per_pose) + TRAILER;
     let err = |field: &str, msg: String| FormatError::field(path, field, msg);

@@ -402,7 +402,7 @@ pub fn parse_sidecar_str(
 
 /// Reads a sidecar file.
 pub fn read_sidecar(path: &Path) -> Result<(ControllerDoc, ParsedControllers), FormatError> {
-    let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
+    let text = crate::io::input::read_input_text(path)?;
     parse_sidecar_str(&text, path)
 }
 

@@ -481,7 +481,7 @@ pub fn parse_glb(path: &Path, bytes: &[u8]) -> Result<Glb, FormatError> {
 
 /// Reads and parses the GLB at `path`.
 pub fn read_glb(path: &Path) -> Result<Glb, FormatError> {
-    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let bytes = crate::io::input::read_input(path)?;
     parse_glb(path, &bytes)
 }
 

@@ -232,7 +232,7 @@ fn sanitize(name: Option<&str>, fallback: String) -> String {
 
 /// Reads a skinned mesh from a `.glb` or `.gltf` file (see the module doc).
 pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
-    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let bytes = crate::io::input::read_input(path)?;
     parse_skinned(path, &bytes)
 }
 

@@ -667,7 +667,7 @@ pub fn parse_exported_glb(path: &Path, bytes: &[u8]) -> Result<ExportedGlb, Form
 
 /// Reads an exported GLB file back.
 pub fn read_exported_glb(path: &Path) -> Result<ExportedGlb, FormatError> {
-    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let bytes = crate::io::input::read_input(path)?;
     parse_exported_glb(path, &bytes)
 }
 

@@ -218,6 +218,6 @@ pub fn parse_manifest(path: &Path, text: &[u8]) -> Result<Manifest, FormatError>
 
 /// Reads `dataset.json` (see [`parse_manifest`]).
 pub fn read_manifest(path: &Path) -> Result<Manifest, FormatError> {
-    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let bytes = crate::io::input::read_input(path)?;
     parse_manifest(path, &bytes)
 }

@@ -5,6 +5,7 @@ pub mod chunks;
 pub mod controller_json;
 pub mod dataset_dir;
 pub mod glb;
+pub mod input;
 pub mod gltf;
 pub mod gltf_export;
 pub mod manifest;

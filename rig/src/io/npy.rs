@@ -105,7 +105,7 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header, FormatError> {
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>, FormatError> {
-    std::fs::read(path).map_err(|e| FormatError::io(path, e))
+    crate::io::input::read_input(path)
 }
 
 fn decode<T>(

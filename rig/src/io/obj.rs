@@ -81,7 +81,7 @@ pub fn parse_obj(path: &Path, text: &str) -> Result<Mesh, FormatError> {
 
 /// Reads an OBJ mesh.
 pub fn read_obj(path: &Path) -> Result<Mesh, FormatError> {
-    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let bytes = crate::io::input::read_input(path)?;
     let text = String::from_utf8_lossy(&bytes);
     parse_obj(path, &text)
 }

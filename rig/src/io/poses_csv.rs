@@ -118,7 +118,7 @@ pub fn read_poses_csv(
     expected_names: &[String],
     expected_rows: usize,
 ) -> Result<Vec<f64>, FormatError> {
-    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let bytes = crate::io::input::read_input(path)?;
     let text =
         std::str::from_utf8(&bytes).map_err(|_| FormatError::field(path, "text", "not UTF-8"))?;
     let (names, values, rows) = parse_poses_csv(path, text)?;

@@ -83,6 +83,6 @@ pub fn parse_rig(path: &Path, text: &[u8]) -> Result<Rig, FormatError> {
 
 /// Reads and validates a rig file.
 pub fn read_rig(path: &Path) -> Result<Rig, FormatError> {
-    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let bytes = crate::io::input::read_input(path)?;
     parse_rig(path, &bytes)
 }

@@ -258,7 +258,7 @@ fn attr_text(v: &AttributeValue) -> String {
 /// `vat.vertexCount` / `vat.frameCount` attributes) and checks its size against them, the
 /// channel set, the sample type (float32) and that every value is finite.
 pub fn read_vat_full(path: &Path) -> Result<Vat, FormatError> {
-    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let bytes = crate::io::input::read_input(path)?;
     parse_vat(path, &bytes)
 }
 
