@@ -3,9 +3,13 @@
 use clap::{Parser, Subcommand};
 
 mod cmd;
-mod pipeline;
 
 /// Build helper bone rigs from examples.
+///
+/// Every command that takes --threads follows one rule: absent or 0 means all cores, more than
+/// the machine has is clamped (with a warning); results never depend on it. Outputs are written
+/// to exclusive temporary names and renamed when complete; an output folder holding files this
+/// program did not write is refused.
 #[derive(Parser, Debug)]
 #[command(name = "helperbones", version, about, long_about = None)]
 struct Cli {

@@ -246,35 +246,46 @@ fn the_corpus_covers_the_listed_failures() {
     }
 }
 
-/// The good path of the staged outputs: `fit` into an existing folder adds its files beside
-/// what is there and leaves no temporary folder.
+/// The staged outputs: `fit` refuses a folder holding the user's files (naming the first one,
+/// leaving it untouched), writes a new folder with no temporary left, and replaces its own
+/// earlier output on a rerun.
 #[test]
-fn fit_into_an_existing_folder_keeps_its_files_and_leaves_no_temporary() {
+fn fit_refuses_a_folder_of_the_users_and_replaces_its_own_output() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = tmp.path().join("ds");
     rig::io::dataset_dir::write_dataset(&ds, &rigcommon::small_dataset(8)).unwrap();
+    let fit = |out: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_helperbones"))
+            .args(["fit", ds.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .args(["--helpers", "1", "--iterations", "2"])
+            .output()
+            .unwrap()
+    };
+    let names = |dir: &Path| -> BTreeSet<String> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect()
+    };
+    let set = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<BTreeSet<_>>();
+    let mine = tmp.path().join("mine");
+    std::fs::create_dir(&mine).unwrap();
+    std::fs::write(mine.join("notes.txt"), "mine").unwrap();
+    std::fs::write(mine.join("rig.json"), "my own rig.json").unwrap();
+    let o = fit(&mine);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("mine/notes.txt: path: not written by helperbones"), "{err}");
+    assert_eq!(std::fs::read_to_string(mine.join("rig.json")).unwrap(), "my own rig.json");
+    assert_eq!(names(&mine), set(&["notes.txt", "rig.json"]));
+
     let out = tmp.path().join("fit");
-    std::fs::create_dir(&out).unwrap();
-    std::fs::write(out.join("notes.txt"), "mine").unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_helperbones"))
-        .args(["fit", ds.to_str().unwrap(), "--out", out.to_str().unwrap()])
-        .args(["--helpers", "1", "--iterations", "2"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let names: BTreeSet<String> = std::fs::read_dir(&out)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    let want: BTreeSet<String> = ["helper_transforms.json", "notes.txt", "report.json", "rig.json"]
-        .into_iter()
-        .map(String::from)
-        .collect();
-    assert_eq!(names, want);
-    let top: BTreeSet<String> = std::fs::read_dir(tmp.path())
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    assert_eq!(top, ["ds", "fit"].into_iter().map(String::from).collect::<BTreeSet<_>>());
-    rig::io::rig_file::read_rig(&out.join("rig.json")).unwrap();
+    for round in 0..2 {
+        let o = fit(&out);
+        assert!(o.status.success(), "round {round}: {}", String::from_utf8_lossy(&o.stderr));
+        let want = [".helperbones-output.json", "fit.json", "report.json", "rig.json"];
+        assert_eq!(names(&out), set(&want));
+        assert_eq!(names(tmp.path()), set(&["ds", "fit", "mine"]), "no temporaries left");
+        rig::io::rig_file::read_rig(&out.join("rig.json")).unwrap();
+    }
 }

@@ -43,9 +43,7 @@ fn fit(dataset: &Path, out: &Path, extra: &[&str]) -> (Value, String) {
     assert!(o.status.success(), "fit failed: {stderr}");
     let report: Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
-    let doc: Value =
-        serde_json::from_slice(&std::fs::read(out.join("helper_transforms.json")).unwrap())
-            .unwrap();
+    let doc: Value = serde_json::from_slice(&std::fs::read(out.join("fit.json")).unwrap()).unwrap();
     let examples: Vec<u64> =
         doc["examples"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
     assert_eq!(report["examples"].as_u64(), Some(examples.len() as u64), "{report}");

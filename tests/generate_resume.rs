@@ -236,8 +236,14 @@ fn unwritable_output_fails_before_the_solve_and_leaves_nothing() {
     let t0 = Instant::now();
     let (ok, _, stderr) = run(command(&cfg, &out, &[]), Duration::from_secs(60));
     assert!(!ok);
-    assert!(stderr.contains(&parent.join("ds.partial").display().to_string()), "{stderr}");
-    assert!(stderr.contains("cannot create the work folder"), "{stderr}");
+    if privileged {
+        // The output path itself cannot be a folder: said before anything else.
+        assert!(stderr.contains(&out.display().to_string()), "{stderr}");
+        assert!(stderr.contains("Not a directory"), "{stderr}");
+    } else {
+        assert!(stderr.contains(&parent.join("ds.partial").display().to_string()), "{stderr}");
+        assert!(stderr.contains("cannot create the work folder"), "{stderr}");
+    }
     // Before the meshing: far quicker than a run (which takes seconds).
     assert!(!stderr.contains("generated"), "{stderr}");
     if !privileged {
@@ -252,7 +258,8 @@ fn unwritable_output_fails_before_the_solve_and_leaves_nothing() {
     std::fs::write(taken.join("notes.txt"), b"mine").unwrap();
     let (ok, _, stderr) = run(command(&cfg, &taken, &[]), Duration::from_secs(60));
     assert!(!ok);
-    assert!(stderr.contains("taken") && stderr.contains("refusing to replace it"), "{stderr}");
+    assert!(stderr.contains("taken/notes.txt: path: not written by helperbones"), "{stderr}");
+    assert_eq!(std::fs::read(taken.join("notes.txt")).unwrap(), b"mine");
     assert!(!tmp.path().join("taken.partial").exists());
 }
 
@@ -261,10 +268,12 @@ fn a_disk_without_room_fails_before_the_solve_and_leaves_nothing() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = write_config(&tmp.path().join("config.toml"), &reduced());
     let out = tmp.path().join("huge");
-    // 10^15 Latin-hypercube poses: about 10^19 bytes, more than any disk here. Sampling them
-    // would take forever, so finishing within the limit shows the check comes first.
+    // 8 x 10^7 Latin-hypercube poses (with the held-out ones near the most a run may have):
+    // about 5 x 10^11 bytes, more than
+    // any disk here. Sampling them would take hours, so finishing within the limit shows the
+    // check comes first.
     let (ok, _, stderr) =
-        run(command(&cfg, &out, &["--poses", "1000000000000000"]), Duration::from_secs(60));
+        run(command(&cfg, &out, &["--poses", "80000000"]), Duration::from_secs(60));
     assert!(!ok);
     assert!(
         stderr.contains("huge.partial") && stderr.contains("not enough free space"),
@@ -291,7 +300,10 @@ fn two_runs_never_share_a_work_folder() {
     let first_done = first.try_wait().unwrap().is_some();
     assert!(!ok || first_done, "a second run used the busy work folder");
     if !first_done {
-        assert!(stderr.contains("another helperbones generate is using"), "{stderr}");
+        assert!(
+            stderr.contains("ds.partial is in use by another helperbones process (pid "),
+            "{stderr}"
+        );
     }
     let o = first.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

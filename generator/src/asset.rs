@@ -138,14 +138,51 @@ fn v3(a: [f64; 3]) -> Vector3<f64> {
     Vector3::new(a[0], a[1], a[2])
 }
 
+/// Checks `[generator.meshing]`'s sizes (the switches are checked by the TetGen wrapper).
+pub fn check_meshing(cfg: &GeneratorConfig) -> Result<(), AssetError> {
+    let sp = cfg.meshing.bone_point_spacing;
+    if !(sp >= MIN_BONE_POINT_SPACING && sp.is_finite()) {
+        return Err(bad(
+            "meshing.bone_point_spacing",
+            format!("{sp}: must be at least {MIN_BONE_POINT_SPACING} m (and finite)"),
+        ));
+    }
+    Ok(())
+}
+
+/// The most rings a surface may have (`[generator.surface] rings`, 2 to this).
+pub const MAX_RINGS: usize = 4096;
+/// The most vertices per ring (`[generator.surface] ring_vertices`, 3 to this).
+pub const MAX_RING_VERTICES: usize = 4096;
+/// The most surface vertices `rings * ring_vertices` may give.
+pub const MAX_SURFACE_VERTICES: usize = 1_000_000;
+/// The smallest `[generator.meshing] bone_point_spacing` (metres): with bones of a few metres
+/// it bounds the seeded interior points to some ten thousand per bone.
+pub const MIN_BONE_POINT_SPACING: f64 = 1e-3;
+
 /// Builds the surface of the generalised cylinder: `rings * ring_vertices + 2` vertices.
 pub fn build_surface(cfg: &GeneratorConfig) -> Result<Mesh, AssetError> {
     let s = &cfg.surface;
     if s.path.len() < 2 {
         return Err(bad("surface.path", "needs at least 2 points"));
     }
-    if s.rings < 2 || s.ring_vertices < 3 {
-        return Err(bad("surface.rings", "need rings >= 2 and ring_vertices >= 3"));
+    if !(2..=MAX_RINGS).contains(&s.rings) {
+        return Err(bad("surface.rings", format!("{}: must be 2 to {MAX_RINGS}", s.rings)));
+    }
+    if !(3..=MAX_RING_VERTICES).contains(&s.ring_vertices) {
+        return Err(bad(
+            "surface.ring_vertices",
+            format!("{}: must be 3 to {MAX_RING_VERTICES}", s.ring_vertices),
+        ));
+    }
+    if s.rings * s.ring_vertices > MAX_SURFACE_VERTICES {
+        return Err(bad(
+            "surface.rings",
+            format!(
+                "{} rings x {} ring_vertices is more than {MAX_SURFACE_VERTICES} surface vertices",
+                s.rings, s.ring_vertices
+            ),
+        ));
     }
     if s.radius.len() < 2 || s.radius[0][0] != 0.0 || s.radius[s.radius.len() - 1][0] != 1.0 {
         return Err(bad("surface.radius", "needs >= 2 entries with fractions from 0 to 1"));
@@ -323,6 +360,7 @@ pub fn build_skeleton(cfg: &GeneratorConfig) -> Result<Skeleton, AssetError> {
 
 /// Builds the whole asset.
 pub fn build_asset(cfg: &GeneratorConfig) -> Result<Asset, AssetError> {
+    check_meshing(cfg)?;
     let surface = build_surface(cfg)?;
     let skeleton = build_skeleton(cfg)?;
     let rest = skeleton.rest_world_transforms();

@@ -47,9 +47,10 @@ pub struct SurfaceDesc {
     /// Radius profile: `[arc-length fraction, radius in metres]`, fractions ascending from 0 to 1.
     /// Default: the DragonLeg's (0.21 m at the hip to 0.04 m at the toe tip).
     pub radius: Vec<[f64; 2]>,
-    /// Rings along the centre line. Default: 37.
+    /// Rings along the centre line, 2 to 4,096 (and rings x ring_vertices at most 1,000,000).
+    /// Default: 37.
     pub rings: usize,
-    /// Vertices per ring. Default: 18 (with 2 cap centres: 668 vertices).
+    /// Vertices per ring, 3 to 4,096. Default: 18 (with 2 cap centres: 668 vertices).
     pub ring_vertices: usize,
     /// Nodes closer than this to the top (metres) are fixed to the root joint. Default: 0.06.
     pub fixed_top: f64,
@@ -198,7 +199,8 @@ pub struct Sampling {
 pub struct Meshing {
     /// TetGen switches (checked; `p` and `Y` are required). Default: "pYq1.414".
     pub switches: String,
-    /// Spacing of the interior points seeded along each bone axis (metres). Default: 0.05.
+    /// Spacing of the interior points seeded along each bone axis (metres), at least 0.001.
+    /// Default: 0.05.
     pub bone_point_spacing: f64,
 }
 

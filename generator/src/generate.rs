@@ -19,7 +19,7 @@ use crate::sampling;
 use crate::tetgen::{tetrahedralize, TetError, TetMesh};
 use nalgebra::{Isometry3, Matrix3, Vector3};
 use rayon::prelude::*;
-use rig::{Dataset, ExampleStatus, Provenance, Role};
+use rig::{Dataset, ExampleStatus, Provenance, Role, SolvedPose};
 
 /// Why generation failed.
 #[derive(Debug, thiserror::Error)]
@@ -99,6 +99,9 @@ pub fn prepare(cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
 
 /// Meshes and sets up a given asset (a procedural one or a user's mesh).
 pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
+    crate::asset::check_meshing(cfg).map_err(|e| match e {
+        AssetError::Field { field, reason } => GenerateError::Config { field, reason },
+    })?;
     if !(cfg.meshing.bone_point_spacing > 0.0) {
         return Err(GenerateError::Config {
             field: "meshing.bone_point_spacing".into(),
@@ -170,6 +173,15 @@ pub fn check_sampling(
     if !(0.0..=1.0).contains(&s.test_fraction) {
         return Err(cerr("sampling.test_fraction", "must be in 0..1"));
     }
+    let n = estimated_pose_count(cfg, lhs_poses);
+    if n > MAX_POSES as f64 {
+        let field =
+            if lhs_poses.is_some() || s.mode == "lhs" { "sampling.poses" } else { "dofs.samples" };
+        return Err(GenerateError::Config {
+            field: field.into(),
+            reason: format!("{n:.0} poses in all: more than the {MAX_POSES} a run may have"),
+        });
+    }
     match if lhs_poses.is_some() { "lhs" } else { s.mode.as_str() } {
         "grid" => Ok(()),
         "lhs" if lhs_poses.unwrap_or(s.poses) == 0 => Err(cerr("sampling.poses", "must be >= 1")),
@@ -224,14 +236,6 @@ pub fn plan(
     push_path(sampling::greedy_path(&val, &limits), k_train);
     push_path(sampling::greedy_path(&test, &limits), k_train + n_val);
     Ok(Plan { poses, roles, chunks })
-}
-
-/// Result of one pose: its surface offsets `(I, 3)` and status.
-#[derive(Clone, Debug, PartialEq)]
-pub struct PoseResult {
-    pub pose: usize,
-    pub offsets: Vec<f32>,
-    pub status: ExampleStatus,
 }
 
 struct PoseSolver<'a> {
@@ -359,7 +363,7 @@ pub fn solve_chunk(
     poses: &[f64],
     chunk: &[usize],
     progress: &(dyn Fn(u64) + Sync),
-) -> Vec<PoseResult> {
+) -> Vec<SolvedPose> {
     let d = prep.asset.skeleton.dof_count();
     let max_step = cfg.solver.max_step.to_radians().max(1e-3);
     let mut solver = PoseSolver::new(prep, cfg);
@@ -376,12 +380,12 @@ pub fn solve_chunk(
             if !st.residual.is_finite() {
                 let offsets = vec![0.0; 3 * prep.model.surface_count];
                 solver.reset();
-                out.push(PoseResult { pose: k, offsets, status: st });
+                out.push(SolvedPose { pose: k, offsets, status: st });
                 progress(1);
                 continue;
             }
         }
-        out.push(PoseResult { pose: k, offsets: solver.offsets(), status: st });
+        out.push(SolvedPose { pose: k, offsets: solver.offsets(), status: st });
         progress(1);
     }
     out
@@ -407,7 +411,7 @@ pub fn generate_prepared(
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Dataset, GenerateError> {
     let plan = plan(cfg, &prep.asset.skeleton, lhs_poses)?;
-    let results: Vec<Vec<PoseResult>> =
+    let results: Vec<Vec<SolvedPose>> =
         plan.chunks.par_iter().map(|c| solve_chunk(prep, cfg, &plan.poses, c, progress)).collect();
     assemble(prep, cfg, plan, results)
 }
@@ -425,7 +429,7 @@ pub fn solve_chunks<E: Send>(
     plan: &Plan,
     which: &[usize],
     progress: &(dyn Fn(u64) + Sync),
-    done: &(dyn Fn(usize, Vec<PoseResult>) -> Result<(), E> + Sync),
+    done: &(dyn Fn(usize, Vec<SolvedPose>) -> Result<(), E> + Sync),
 ) -> Result<(), E> {
     let failed = std::sync::atomic::AtomicBool::new(false);
     which.par_iter().with_max_len(1).try_for_each(|&c| {
@@ -439,6 +443,10 @@ pub fn solve_chunks<E: Send>(
         done(c, r).inspect_err(|_| failed.store(true, std::sync::atomic::Ordering::Relaxed))
     })
 }
+
+/// The most examples (training + validation + test) one run may have: its plan (poses, roles,
+/// chunks) then takes at most about 6 GB.
+pub const MAX_POSES: usize = 100_000_000;
 
 /// The number of examples [`plan`] will make (training poses plus the validation and test
 /// fractions), computed without sampling: for checks (disk space) before any work. Saturates
@@ -478,7 +486,7 @@ pub fn assemble(
     prep: &Prepared,
     cfg: &GeneratorConfig,
     plan: Plan,
-    results: Vec<Vec<PoseResult>>,
+    results: Vec<Vec<SolvedPose>>,
 ) -> Result<Dataset, GenerateError> {
     Ok(assemble_parts(
         prep.asset.surface.clone(),
@@ -499,7 +507,7 @@ pub fn assemble_parts(
     provenance: Provenance,
     poses: Vec<f64>,
     roles: Vec<Role>,
-    results: impl IntoIterator<Item = PoseResult>,
+    results: impl IntoIterator<Item = SolvedPose>,
 ) -> Dataset {
     let k = roles.len();
     let n = 3 * bind.vertex_count();

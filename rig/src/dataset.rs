@@ -38,6 +38,18 @@ pub struct ExampleStatus {
     pub inverted: u32,
 }
 
+/// One solved example: the generator's result for pose `k`, as the chunk files store it and
+/// the dataset is assembled from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SolvedPose {
+    /// Example index `k`.
+    pub pose: usize,
+    /// Solver status.
+    pub status: ExampleStatus,
+    /// Offsets from the bind position, shape `(I, 3)`.
+    pub offsets: Vec<f32>,
+}
+
 impl Default for ExampleStatus {
     fn default() -> Self {
         ExampleStatus { converged: true, residual: 0.0, iterations: 0, inverted: 0 }

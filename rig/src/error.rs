@@ -64,6 +64,25 @@ impl FormatError {
     }
 }
 
+/// An error and its causes on one line, `A: B: C`, each text once (a cause whose text the line
+/// already ends with is not repeated): for messages built from an error, so that the OS's
+/// reason (`No space left on device`) is never dropped.
+pub fn error_chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut line = String::new();
+    let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(c) = cur {
+        let text = c.to_string();
+        if !line.ends_with(&text) {
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(&text);
+        }
+        cur = c.source();
+    }
+    line
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -79,6 +98,19 @@ mod tests {
         assert_eq!(e.source().map(|s| s.to_string()).as_deref(), Some("No such file or directory"));
         let chain = anyhow_like(&e);
         assert_eq!(chain, "/no/such/dataset.json: No such file or directory");
+    }
+
+    #[test]
+    fn a_full_disk_says_so() {
+        let e = FormatError::io(
+            "/out/ds.partial/chunk-000003.bin",
+            std::io::Error::from_raw_os_error(28),
+        );
+        let line = error_chain(&e);
+        assert!(
+            line.starts_with("/out/ds.partial/chunk-000003.bin: No space left on device"),
+            "{line}"
+        );
     }
 
     /// The chain joined by ": " (what the CLI's error line and `anyhow`'s `{:#}` print).

@@ -30,8 +30,8 @@ pub mod render;
 pub mod runtime;
 pub mod skeleton;
 
-pub use dataset::{Dataset, ExampleStatus, MeshSequence, Provenance, Role};
-pub use error::{FormatError, ModelError};
+pub use dataset::{Dataset, ExampleStatus, MeshSequence, Provenance, Role, SolvedPose};
+pub use error::{error_chain, FormatError, ModelError};
 pub use mesh::Mesh;
 pub use model::{Controller, HelperBone, PolyTerm, Rig, SparseWeights};
 pub use skeleton::{Channel, Dof, Joint, Skeleton};

@@ -22,7 +22,7 @@ pub struct Args {
     /// Write the controller JSON sidecar here.
     #[arg(long)]
     pub sidecar: Option<PathBuf>,
-    /// Frames of the baked range-of-motion clip in the GLB (0: no clip).
+    /// Frames of the baked range-of-motion clip in the GLB (0: no clip; at most 100,000).
     #[arg(long, default_value_t = GltfExportConfig::default().clip_frames)]
     pub clip_frames: usize,
     /// Frames per second of the clip.
@@ -33,6 +33,9 @@ pub struct Args {
     #[arg(long)]
     pub preview: Option<PathBuf>,
 }
+
+/// The most frames `--clip-frames` takes.
+pub const MAX_CLIP_FRAMES: usize = 100_000;
 
 /// `RIG` as given, or `RIG/rig.json` when it is a directory.
 pub fn rig_path(rig: &Path) -> PathBuf {
@@ -50,6 +53,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         && args.preview.is_none()
     {
         anyhow::bail!("nothing to export: give --gltf, --maya, --sidecar and/or --preview");
+    }
+    if args.clip_frames > MAX_CLIP_FRAMES {
+        anyhow::bail!("--clip-frames {}: must be 0 to {MAX_CLIP_FRAMES}", args.clip_frames);
+    }
+    if !(args.fps > 0.0 && args.fps <= 1000.0) {
+        anyhow::bail!("--fps {}: must be above 0 and at most 1000", args.fps);
     }
     let path = rig_path(&args.rig);
     let rig = rig::io::rig_file::read_rig(&path)?;

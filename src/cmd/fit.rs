@@ -1,11 +1,13 @@
 //! `helperbones fit INPUT --out DIR`: helper-bone fit of a dataset directory, or (with
 //! `--bones B`) plain skinning decomposition of a mesh sequence (OBJ + NPY).
 //!
-//! Reads and checks the input and fits before it creates anything; the outputs are written into a
-//! temporary sibling of `DIR` and moved into `DIR` at the end (see [`Staged`]), so a failure leaves
-//! no output behind:
-//! - helper mode: `rig.json` (skeleton, bind mesh, helpers, weights; controllers empty),
-//!   `helper_transforms.json` (the fitted `S'_hk` per training example) and `report.json`;
+//! Checks the output folder first (a folder holding files this program did not write is
+//! refused), then reads the input and fits; the outputs are written into an exclusive temporary
+//! folder beside `DIR` and moved into place at the end ([`StagedDir`]), so a failure leaves no
+//! output behind:
+//! - helper mode: the fit folder of [`rig::io::fit_dir`] (`rig.json` without controllers,
+//!   `fit.json` with the fitted `S'_hk` per training example, `report.json`), the same files as
+//!   the pipeline's `fit/`;
 //! - plain mode: `decomposition.json` (weights, per-frame bone transforms, rest bones) and
 //!   `report.json`.
 //!
@@ -17,6 +19,7 @@
 use anyhow::{bail, Context};
 use fitter::{DecomposeConfig, FitConfig, FitData, IterationReport};
 use rig::io::atomic::write_atomic;
+use rig::io::staged::StagedDir;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -27,9 +30,13 @@ pub struct Args {
     /// examples), or with --bones a mesh sequence (a directory with one .obj and one .npy, or
     /// the .obj).
     pub input: PathBuf,
-    /// Output directory (created if missing).
+    /// Output directory (created if missing). An earlier output of `fit` there is replaced; a
+    /// folder holding files this program did not write is refused.
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace earlier outputs even if they were edited since they were written.
+    #[arg(long)]
+    pub force: bool,
     /// Helper bones to insert (helper mode). Default 4.
     #[arg(long)]
     pub helpers: Option<usize>,
@@ -48,7 +55,8 @@ pub struct Args {
     /// Laplacian weight smoothness (default 0).
     #[arg(long)]
     pub smoothness: Option<f64>,
-    /// Worker threads (default: all cores). The result does not depend on it.
+    /// Worker threads: absent or 0 = all cores; more than the machine has is clamped. The
+    /// result does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Also fit training examples whose FEM solve did not converge (skipped by default).
@@ -72,82 +80,13 @@ fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
     Ok(())
 }
 
-#[derive(Serialize)]
-struct HelperTransformsDoc<'a> {
-    schema: &'static str,
-    /// Dataset example index per row, shape `(K,)`.
-    examples: &'a [usize],
-    /// Helper names, shape `(H,)`.
-    helpers: Vec<&'a str>,
-    /// `S'_hk` as `{rotation: [i, j, k, w], translation: [x, y, z]}`, shape `(K, H)` row-major.
-    transforms: &'a [nalgebra::Isometry3<f64>],
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
-    crate::cmd::in_pool(args.threads, || run_in_pool(&args))
-}
-
-/// The outputs of a command, staged in a temporary sibling of the output folder and moved into
-/// place by [`Staged::commit`]; dropped uncommitted (an error), the temporary folder is removed.
-/// So a failed command leaves no output behind, and a half-written file is never seen. Create
-/// it after the inputs are read and the work is done, just before writing.
-pub struct Staged {
-    out: PathBuf,
-    tmp: tempfile::TempDir,
-}
-
-impl Staged {
-    /// Stages outputs for the folder `out` (its parent is created if missing).
-    pub fn new(out: &Path) -> anyhow::Result<Staged> {
-        check_out_dir(out)?;
-        let parent = match out.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("{}: cannot create", parent.display()))?;
-        let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let tmp = tempfile::Builder::new()
-            .prefix(&format!(".{name}.tmp"))
-            .tempdir_in(parent)
-            .with_context(|| format!("{}: cannot create a temporary folder", parent.display()))?;
-        Ok(Staged { out: out.to_path_buf(), tmp })
-    }
-
-    /// Where the outputs are written until [`Staged::commit`].
-    pub fn path(&self) -> &Path {
-        self.tmp.path()
-    }
-
-    /// Moves the outputs into place: renames the temporary folder to `out` if that does not
-    /// exist, else renames each file into it (replacing files of the same name).
-    pub fn commit(self) -> anyhow::Result<()> {
-        if !self.out.exists() {
-            std::fs::rename(self.tmp.path(), &self.out)
-                .with_context(|| format!("{}: cannot create", self.out.display()))?;
-            let _ = self.tmp.keep();
-            return Ok(());
-        }
-        for entry in std::fs::read_dir(self.tmp.path())? {
-            let from = entry?.path();
-            let to = self.out.join(from.file_name().expect("a directory entry has a name"));
-            std::fs::rename(&from, &to)
-                .with_context(|| format!("{}: cannot write", to.display()))?;
-        }
-        Ok(())
-    }
-}
-
-/// An output folder that exists but is not a folder is an error (checked before any work).
-pub fn check_out_dir(out: &Path) -> anyhow::Result<()> {
-    if out.exists() && !out.is_dir() {
-        bail!("{}: the output exists and is not a directory", out.display());
-    }
-    Ok(())
+    helperbones::threads::in_pool(args.threads, || run_in_pool(&args))
 }
 
 fn run_in_pool(args: &Args) -> anyhow::Result<()> {
-    check_out_dir(&args.out)?;
+    // Checked before any work: a folder holding files this program did not write is refused.
+    let staged = StagedDir::new(&args.out, Some("fit"), args.force)?;
     if let Some(bones) = args.bones {
         if args.helpers.is_some() {
             bail!("--helpers and --bones exclude each other: --bones is plain decomposition (no skeleton)");
@@ -174,7 +113,6 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
         );
         let dec = fitter::decompose(&data, &cfg, &mut progress_line)
             .with_context(|| format!("{}", args.input.display()))?;
-        let staged = Staged::new(&args.out)?;
         write_json(&staged.path().join("decomposition.json"), &dec)?;
         write_json(&staged.path().join("report.json"), &dec.report)?;
         staged.commit()?;
@@ -192,15 +130,6 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     let mut cfg = FitConfig::default();
     cfg.examples.keep_not_converged = args.keep_not_converged;
     cfg.examples.keep_inverted = args.keep_inverted;
-    let selection = fitter::select_examples(&ds, rig::Role::Train, None, &cfg.examples);
-    eprintln!("fit: {}", selection.summary());
-    if selection.skipped() > 0 {
-        eprintln!(
-            "fit: pass --keep-not-converged / --keep-inverted to fit the skipped examples too"
-        );
-    }
-    let data = FitData::with_examples(&ds, selection.examples.clone())
-        .with_context(|| format!("{}", args.input.display()))?;
     if let Some(h) = args.helpers {
         cfg.helpers = h;
     }
@@ -214,34 +143,22 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     if let Some(s) = args.smoothness {
         cfg.weights.smoothness = s;
     }
+    cfg.validate().map_err(|e| anyhow::anyhow!("fit settings: {e}"))?;
     eprintln!(
-        "fit: {} ({} vertices, {} training examples, {} joints) with {} helpers",
+        "fit: {} ({} vertices, {} joints) with {} helpers",
         args.input.display(),
-        data.vertex_count(),
-        data.example_count(),
-        data.joint_count(),
+        ds.vertex_count(),
+        ds.skeleton.joint_count(),
         cfg.helpers
     );
-    let fit = fitter::fit_helpers(&data, &cfg, &mut progress_line)
-        .with_context(|| format!("{}", args.input.display()))?;
-    let staged = Staged::new(&args.out)?;
-    rig::io::rig_file::write_rig(&staged.path().join("rig.json"), &fit.rig)?;
-    let doc = HelperTransformsDoc {
-        schema: "helperbones.helper_transforms",
-        examples: &fit.examples,
-        helpers: fit.rig.helpers.iter().map(|h| h.name.as_str()).collect(),
-        transforms: &fit.helper_transforms,
-    };
-    write_json(&staged.path().join("helper_transforms.json"), &doc)?;
-    let mut report = serde_json::to_value(&fit.report).context("serialising the report")?;
-    report["selection"] = serde_json::json!({
-        "considered": selection.considered,
-        "skipped_not_converged": selection.skipped_not_converged,
-        "skipped_inverted": selection.skipped_inverted,
-        "kept_not_converged": selection.kept_not_converged,
-        "kept_inverted": selection.kept_inverted,
-    });
-    write_json(&staged.path().join("report.json"), &report)?;
+    let (fit, selection) =
+        helperbones::pipeline::stages::fit_to_dir(&cfg, &ds, staged.path(), true)
+            .with_context(|| format!("{}", args.input.display()))?;
+    if selection.skipped() > 0 {
+        eprintln!(
+            "fit: pass --keep-not-converged / --keep-inverted to fit the skipped examples too"
+        );
+    }
     staged.commit()?;
     eprintln!(
         "fit: rmse {:.6e} (height {:.4}), max error {:.6e}, {} iterations, {:.2} s -> {}",

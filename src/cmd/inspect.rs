@@ -182,7 +182,9 @@ fn classify(path: &Path) -> anyhow::Result<Kind> {
         bail!("{}: no such file or directory", path.display());
     }
     if path.is_dir() {
-        if path.join(rig::io::manifest::MANIFEST).is_file() {
+        // Any entry named dataset.json makes a dataset (a FIFO or device there is then an
+        // error that says so, not "no .obj file").
+        if std::fs::symlink_metadata(path.join(rig::io::manifest::MANIFEST)).is_ok() {
             return Ok(Kind::Dataset(path.to_path_buf()));
         }
         if path.join("rig.json").is_file() {

@@ -1,14 +1,5 @@
-//! `helperbones merge SHARD_DIR... --out DATASET`: joins the shard folders written by
-//! `helperbones generate --shard i/n` into the dataset, with the same bytes as a run on one
-//! machine.
-//!
-//! Checks, before writing anything: every folder is a chunks folder of the same run (same
-//! header key; else the error names the folder and what differs), the shards are `0..n` of the
-//! same `n`, each exactly once, and together they hold every chunk once, each intact (size,
-//! checksum, key, indices). Chunk `c` belongs to shard `c % n`.
-use anyhow::{bail, Context};
-use generator::generate::{assemble_parts, PoseResult};
-use rig::io::chunks::{self, ShardSpec, WorkHeader};
+//! `helperbones merge SHARD_DIR... --out DATASET`: [`helperbones::engine::merge()`] (the checks
+//! are documented there).
 use std::path::PathBuf;
 
 /// Arguments of `helperbones merge`.
@@ -17,123 +8,23 @@ pub struct Args {
     /// The shard folders (`generate --shard i/n --out SHARD_DIR`), in any order.
     #[arg(required = true)]
     pub shards: Vec<PathBuf>,
-    /// Output dataset directory.
+    /// Output dataset directory. An existing dataset is replaced only with --force; a folder
+    /// holding anything else is refused.
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace an existing dataset at --out (only the files its dataset.json lists).
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let start = std::time::Instant::now();
-    let mut headers: Vec<(PathBuf, WorkHeader)> = Vec::new();
-    for dir in &args.shards {
-        if !dir.is_dir() {
-            bail!("{}: not a folder", dir.display());
-        }
-        let h = chunks::read_header(dir)
-            .with_context(|| format!("{}: not a shard folder", dir.display()))?;
-        headers.push((dir.clone(), h));
-    }
-    let (first_dir, first) = &headers[0];
-    let spec = |h: &WorkHeader| h.shard.unwrap_or(ShardSpec { index: 0, count: 1 });
-    let n = spec(first).count;
-    let mut by_index: Vec<Option<usize>> = vec![None; n];
-    for (s, (dir, h)) in headers.iter().enumerate() {
-        if h.key != first.key {
-            bail!(
-                "{}: not a shard of the same run as {} ({})",
-                dir.display(),
-                first_dir.display(),
-                h.inputs
-                    .differences(
-                        &first.inputs,
-                        &dir.display().to_string(),
-                        &first_dir.display().to_string()
-                    )
-                    .join("; ")
-            );
-        }
-        let sp = spec(h);
-        if sp.count != n {
-            bail!(
-                "{}: shard {sp} of {} shards, but {} is one of {n}",
-                dir.display(),
-                sp.count,
-                first_dir.display()
-            );
-        }
-        if let Some(other) = by_index[sp.index] {
-            bail!(
-                "{} and {} are both shard {sp}: the shards must be disjoint",
-                headers[other].0.display(),
-                dir.display()
-            );
-        }
-        by_index[sp.index] = Some(s);
-    }
-    let plan = chunks::read_plan(first_dir, first)?;
-    for (c, _) in plan.chunks.iter().enumerate() {
-        if by_index[c % n].is_none() {
-            bail!(
-                "shard {}/{n} is missing (no folder given holds it): chunk {c} and every chunk c with c % {n} == {} are not there",
-                c % n,
-                c % n
-            );
-        }
-    }
-    if let Some(i) = by_index.iter().position(|s| s.is_none()) {
-        // A shard with no chunks (n > chunks) still has to be given, so that n is checked.
-        bail!("shard {i}/{n} is missing (no folder given holds it)");
-    }
-    let key =
-        first.key_bytes().map_err(|e| anyhow::anyhow!("{}: key: {e}", first_dir.display()))?;
-    let mut results: Vec<PoseResult> = Vec::with_capacity(plan.roles.len());
-    for (dir, h) in &headers {
-        let sp = spec(h);
-        if h.plan_file_sha256 != first.plan_file_sha256 {
-            bail!(
-                "{}: plan.json differs from {}'s (sha256 {} vs {})",
-                dir.display(),
-                first_dir.display(),
-                h.plan_file_sha256,
-                first.plan_file_sha256
-            );
-        }
-        let files = chunks::list_chunks(dir)?;
-        if let Some((c, p)) = files.iter().find(|(c, _)| *c >= plan.chunks.len() || !sp.owns(*c)) {
-            bail!(
-                "{}: chunk {c} is not shard {sp}'s (chunk c belongs to shard c % {n}): the shards must be disjoint",
-                p.display()
-            );
-        }
-        let mut have = vec![false; plan.chunks.len()];
-        for (c, path) in files {
-            let poses = chunks::read_chunk(&path, &key, c, &plan.chunks[c], h.floats_per_pose)
-                .with_context(|| {
-                    format!("shard {sp}: rerun `helperbones generate --shard {sp}` for it")
-                })?;
-            have[c] = true;
-            results.extend(poses.into_iter().map(|p| PoseResult {
-                pose: p.pose,
-                offsets: p.offsets,
-                status: p.status,
-            }));
-        }
-        if let Some(c) = (0..plan.chunks.len()).find(|&c| sp.owns(c) && !have[c]) {
-            bail!(
-                "{}: chunk {c} ({}) is missing: shard {sp} did not finish; rerun `helperbones generate --shard {sp}` for it",
-                dir.display(),
-                chunks::chunk_file_name(c)
-            );
-        }
-    }
-    let k = plan.roles.len();
-    let ds =
-        assemble_parts(plan.bind, plan.skeleton, plan.provenance, plan.poses, plan.roles, results);
-    rig::io::dataset_dir::write_dataset(&args.out, &ds)
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    let m = helperbones::engine::merge(&args.shards, &args.out, args.force)?;
     println!(
-        "merged {n} shards, {} chunks, {k} poses in {:.1} s -> {}",
-        first.chunks,
+        "merged {} shards, {} chunks, {} poses in {:.1} s -> {}",
+        m.shards,
+        m.chunks,
+        m.poses,
         start.elapsed().as_secs_f64(),
         args.out.display()
     );

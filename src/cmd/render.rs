@@ -21,14 +21,14 @@ pub struct Args {
     /// The DOF to sweep (`joint.rotateX` etc.).
     #[arg(long, default_value = "knee.rotateX")]
     pub dof: String,
-    /// Poses besides the bind pose: the examples nearest to 1/N, 2/N, ..., 1 of the way from 0
-    /// to the DOF's farther limit, the other DOFs as close to 0 as possible.
+    /// Poses besides the bind pose (1 to 32): the examples nearest to 1/N, 2/N, ..., 1 of the
+    /// way from 0 to the DOF's farther limit, the other DOFs as close to 0 as possible.
     #[arg(long, default_value_t = 4)]
     pub count: usize,
     /// Show these example indices instead (comma-separated), after the bind pose.
     #[arg(long, value_delimiter = ',')]
     pub examples: Vec<usize>,
-    /// Panel height in pixels.
+    /// Panel height in pixels (64 to 4096).
     #[arg(long, default_value_t = 480)]
     pub height: u32,
     /// Colour scale: the signed distance (mm) shown fully red / blue (larger ones saturate).
@@ -127,6 +127,15 @@ fn draw_outline(image: &mut Image, mask: &Image) {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if !(1..=32).contains(&args.count) {
+        bail!("--count {}: must be 1 to 32", args.count);
+    }
+    if !(64..=4096).contains(&args.height) {
+        bail!("--height {}: must be 64 to 4096", args.height);
+    }
+    if args.examples.len() > 32 {
+        bail!("--examples: {} given, at most 32", args.examples.len());
+    }
     let ds = rig::io::dataset_dir::read_dataset(&args.dataset)?;
     let names = ds.skeleton.dof_names();
     let Some(d) = names.iter().position(|n| *n == args.dof) else {
@@ -280,7 +289,7 @@ fn annotate(
     scale_mm: f64,
 ) -> anyhow::Result<Image> {
     use plotters::prelude::*;
-    crate::pipeline::study::register_bundled_font()?;
+    helperbones::pipeline::study::register_bundled_font()?;
     let (top, bottom) = (30u32, 56u32);
     let (w, h) = (strip.width, strip.height + top + bottom);
     let mut out = Image::filled(w, h, BACKGROUND);

@@ -1,6 +1,6 @@
 //! `helperbones run [pipeline.toml] [--out DIR]`: run the pipeline's stages in order, reusing
 //! every stage whose configuration and inputs are unchanged, and write `DIR/run.json`.
-use crate::pipeline::{run_pipeline, Manifest, RunOptions};
+use helperbones::pipeline::{run_pipeline, Manifest, RunOptions};
 use std::path::PathBuf;
 
 /// Arguments of `helperbones run`.
@@ -12,7 +12,8 @@ pub struct Args {
     /// The run folder (stage outputs, `run.json`).
     #[arg(long, default_value = "out/run")]
     pub out: PathBuf,
-    /// Worker threads (default: one per core). Outputs are identical for any count.
+    /// Worker threads: absent or 0 = all cores; more than the machine has is clamped. Outputs
+    /// are identical for any count.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Rerun every stage, even those whose outputs are cached.
@@ -61,12 +62,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         record: "run.json".into(),
     };
     let record = run_pipeline(&manifest, Some(&args.manifest), &base, &opts)?;
-    println!("{}", crate::pipeline::run::summary(&record, &args.out));
+    println!("{}", helperbones::pipeline::run::summary(&record, &args.out));
     if let Some(md) = &args.report_md {
         if let Some(parent) = md.parent() {
             std::fs::create_dir_all(parent).ok();
         }
-        rig::io::atomic::write_atomic(md, crate::pipeline::run::markdown(&record).as_bytes())?;
+        rig::io::atomic::write_atomic(
+            md,
+            helperbones::pipeline::run::markdown(&record).as_bytes(),
+        )?;
         println!("  wrote {}", md.display());
     }
     Ok(())

@@ -1,6 +1,6 @@
 //! `helperbones study [pipeline.toml] [--out DIR]`: the error-versus-examples study of the
 //! manifest's `[study]` table (the dataset from `[generator]`, cached like `run`'s).
-use crate::pipeline::{run_pipeline, Manifest, RunOptions};
+use helperbones::pipeline::{run_pipeline, Manifest, RunOptions};
 use std::path::PathBuf;
 
 /// Arguments of `helperbones study`.
@@ -13,7 +13,7 @@ pub struct Args {
     /// whose cached dataset is then reused.
     #[arg(long, default_value = "out/study")]
     pub out: PathBuf,
-    /// Worker threads (default: one per core).
+    /// Worker threads: absent or 0 = all cores; more than the machine has is clamped.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Rerun even when cached.

@@ -1,6 +1,6 @@
 //! `helperbones verify run.json`: redo a recorded run from scratch in a temporary folder and check
 //! every hash. Exits 0 when everything matches, 1 when something differs, 2 on an error.
-use crate::pipeline::verify::verify;
+use helperbones::pipeline::verify::verify;
 use std::path::PathBuf;
 
 /// Arguments of `helperbones verify`.
@@ -8,7 +8,8 @@ use std::path::PathBuf;
 pub struct Args {
     /// The run record written by `helperbones run`.
     pub run_json: PathBuf,
-    /// Worker threads for the redo (default: one per core).
+    /// Worker threads for the redo: absent or 0 = all cores; more than the machine has is
+    /// clamped.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Redo into this folder and keep it (default: a temporary folder, removed afterwards).
@@ -21,6 +22,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for (path, problem) in &report.changed_inputs {
         println!("input changed: {path}: {problem}");
     }
+    for (path, problem) in &report.on_disk {
+        println!("output changed on disk: {path}: {problem}");
+    }
     for (path, recorded, redone) in &report.mismatches {
         println!("output differs: {path}: recorded {recorded}, redone {redone}");
     }
@@ -32,8 +36,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Ok(())
     } else {
         println!(
-            "verify: FAILED: {} inputs changed, {} outputs differ, {} identical",
+            "verify: FAILED: {} inputs changed, {} outputs changed on disk, {} outputs differ, {} identical",
             report.changed_inputs.len(),
+            report.on_disk.len(),
             report.mismatches.len(),
             report.matched
         );

@@ -123,10 +123,40 @@ fn record_path(out: &Path, name: &str) -> PathBuf {
     cache_dir(out).join(format!("{name}.json"))
 }
 
-/// The recorded outputs of `name` in `out`, if its record exists and reads.
+/// The recorded outputs of `name` in `out`, if its record exists and reads. A record naming
+/// an output outside `OUT/DIR/` (absolute, `..`, not under its own folder) is not trusted: a
+/// warning is printed, its unsafe entries are dropped and it is marked so that the stage
+/// reruns (`key` cleared).
 pub fn load_record(out: &Path, name: &str) -> Option<StageRecord> {
-    let bytes = std::fs::read(record_path(out, name)).ok()?;
-    serde_json::from_slice(&bytes).ok()
+    let path = record_path(out, name);
+    let bytes = rig::io::input::read_input_limited(&path, 1 << 28, "a stage record").ok()?;
+    let mut r: StageRecord = serde_json::from_slice(&bytes).ok()?;
+    let inside = |rel: &str| {
+        rig::io::atomic::is_safe_relative(rel)
+            && (r.dir.is_empty() || rel.starts_with(&format!("{}/", r.dir)))
+    };
+    let bad: Vec<String> = r.outputs.keys().filter(|k| !inside(k)).cloned().collect();
+    if !rig::io::atomic::is_safe_relative(&r.dir) && !r.dir.is_empty() {
+        eprintln!(
+            "warning: {}: dir {:?} is not a folder inside the run: record ignored, the stage reruns",
+            path.display(),
+            r.dir
+        );
+        return None;
+    }
+    if !bad.is_empty() {
+        eprintln!(
+            "warning: {}: output {:?} is not inside {}: record not trusted, the stage reruns",
+            path.display(),
+            bad[0],
+            out.join(&r.dir).display()
+        );
+        for k in &bad {
+            r.outputs.remove(k);
+        }
+        r.key.clear();
+    }
+    Some(r)
 }
 
 /// True if every recorded output exists and every non-volatile one has its recorded hash.
@@ -161,9 +191,14 @@ pub fn run_stage(
     std::fs::create_dir_all(&cache)
         .with_context(|| format!("{}: cannot create", cache.display()))?;
     let tmp = cache.join(format!("tmp-{}", spec.name));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp)
-            .with_context(|| format!("{}: cannot remove", tmp.display()))?;
+    if std::fs::symlink_metadata(&tmp).is_ok() {
+        // The run's own scratch folder (under `.cache/`, locked by this run).
+        if std::fs::symlink_metadata(&tmp).is_ok_and(|m| m.file_type().is_symlink()) {
+            std::fs::remove_file(&tmp)
+        } else {
+            std::fs::remove_dir_all(&tmp)
+        }
+        .with_context(|| format!("{}: cannot remove", tmp.display()))?;
     }
     std::fs::create_dir_all(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
     let start = Instant::now();
@@ -171,17 +206,34 @@ pub fn run_stage(
     let seconds = start.elapsed().as_secs_f64();
 
     // Retire the previous outputs (record first, so that a crash here means "run again").
+    // Only paths inside OUT/DIR/ (see `load_record`), and only regular files, are removed.
     let old = load_record(out, spec.name);
     let _ = std::fs::remove_file(record_path(out, spec.name));
-    if let Some(old) = old {
-        for rel in old.outputs.keys() {
-            let _ = std::fs::remove_file(out.join(rel));
-        }
-    }
     let dest = out.join(spec.dir);
     let mut files = Vec::new();
     list_files(&tmp, Path::new(""), &mut files)?;
     files.sort();
+    let old_outputs: std::collections::BTreeSet<String> =
+        old.iter().flat_map(|o| o.outputs.keys().cloned()).collect();
+    for rel in &files {
+        let rel_s = rel.iter().map(|c| c.to_string_lossy()).collect::<Vec<_>>().join("/");
+        let key_rel =
+            if spec.dir.is_empty() { rel_s.clone() } else { format!("{}/{}", spec.dir, rel_s) };
+        let to = dest.join(rel);
+        if std::fs::symlink_metadata(&to).is_ok() && !old_outputs.contains(&key_rel) {
+            anyhow::bail!(
+                "{}: not written by an earlier run of stage `{}`: refusing to replace it (move it away)",
+                to.display(),
+                spec.name
+            );
+        }
+    }
+    for rel in &old_outputs {
+        let p = out.join(rel);
+        if std::fs::symlink_metadata(&p).is_ok_and(|m| m.is_file() || m.file_type().is_symlink()) {
+            let _ = std::fs::remove_file(&p);
+        }
+    }
     let mut outputs = BTreeMap::new();
     let mut volatile = Vec::new();
     for rel in &files {

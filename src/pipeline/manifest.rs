@@ -47,8 +47,15 @@ pub enum ManifestError {
 impl Manifest {
     /// Reads and parses the manifest at `path`.
     pub fn load(path: &Path) -> Result<Manifest, ManifestError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ManifestError::Io { path: path.into(), source })?;
+        let text = rig::io::input::read_input_text(path).map_err(|e| match e {
+            rig::FormatError::Io { path, source } => ManifestError::Io { path, source },
+            other => ManifestError::Key {
+                path: path.into(),
+                line: 0,
+                key: "file".into(),
+                message: other.to_string(),
+            },
+        })?;
         let m = Manifest::parse(&text, path)?;
         m.validate(path)?;
         Ok(m)

@@ -10,6 +10,7 @@
 //! - [`study`]: error against the number of examples, per helper count; CSV + PNG + SVG.
 pub mod cache;
 pub mod manifest;
+pub mod progress;
 pub mod run;
 pub mod stages;
 pub mod study;

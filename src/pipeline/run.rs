@@ -96,8 +96,7 @@ pub struct RunRecord {
 impl RunRecord {
     /// Reads `run.json`.
     pub fn load(path: &Path) -> anyhow::Result<RunRecord> {
-        let bytes =
-            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let bytes = rig::io::input::read_input(path)?;
         let r: RunRecord = serde_json::from_slice(&bytes)
             .with_context(|| format!("{}: not a run record", path.display()))?;
         if r.schema != "helperbones.run" || r.version != 1 {
@@ -168,6 +167,29 @@ fn closure(selected: &[String]) -> anyhow::Result<Vec<&'static str>> {
     Ok(ALL_STAGES.iter().copied().filter(|s| want.contains(s)).collect())
 }
 
+/// Refuses a run folder that holds anything but a run's own files (`run.json`, `.cache/`, the
+/// stage folders): a folder of the user's is never written into.
+fn check_run_folder(out: &Path) -> anyhow::Result<()> {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        if out.exists() && !out.is_dir() {
+            anyhow::bail!("{}: exists and is not a directory", out.display());
+        }
+        return Ok(());
+    };
+    let mut names: Vec<String> = entries
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .collect();
+    names.sort();
+    if names.is_empty() || names.iter().any(|n| n == ".cache") {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "{}: not written by helperbones run: refusing to use {} as a run folder (it holds files of its own; choose a new or empty --out)",
+        out.join(&names[0]).display(),
+        out.display()
+    )
+}
+
 /// Runs the selected stages of `manifest` into `opts.out` and writes `OUT/run.json`.
 /// `manifest_path` (if any) is hashed as an input; `base_dir` resolves relative paths.
 pub fn run_pipeline(
@@ -176,10 +198,7 @@ pub fn run_pipeline(
     base_dir: &Path,
     opts: &RunOptions,
 ) -> anyhow::Result<RunRecord> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.threads.unwrap_or(0))
-        .build()
-        .context("cannot start the worker threads")?;
+    let pool = crate::threads::pool(opts.threads)?;
     pool.install(|| {
         run_in_pool(manifest, manifest_path, base_dir, opts, pool.current_num_threads())
     })
@@ -194,8 +213,14 @@ fn run_in_pool(
 ) -> anyhow::Result<RunRecord> {
     let start = Instant::now();
     let out = opts.out.as_path();
-    std::fs::create_dir_all(out)
+    check_run_folder(out)?;
+    let cache = super::cache::cache_dir(out);
+    std::fs::create_dir_all(&cache)
         .with_context(|| format!("{}: cannot create the run folder", out.display()))?;
+    let _lock = rig::io::lock::DirLock::acquire(
+        &cache.join("lock"),
+        &format!("run folder {}", out.display()),
+    )?;
     let base_dir = std::fs::canonicalize(base_dir).unwrap_or_else(|_| base_dir.to_path_buf());
     let order = closure(&opts.stages)?;
     let mut done: BTreeMap<&str, StageRecord> = BTreeMap::new();

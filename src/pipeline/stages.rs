@@ -76,59 +76,29 @@ pub fn generator_inputs(_cfg: &GeneratorConfig, _base: &Path) -> Vec<PathBuf> {
 }
 
 /// `generate`: solves every pose of `[generator]` and writes the dataset folder; an interrupted
-/// stage resumes from its finished chunks (see `cmd::generate`).
+/// stage resumes from its finished chunks (see [`crate::engine`]).
 pub fn generate(cfg: &GeneratorConfig, _base: &Path, out: &Path) -> anyhow::Result<StageOutput> {
-    let done = std::sync::atomic::AtomicU64::new(0);
     let start = std::time::Instant::now();
-    let last = std::sync::Mutex::new(0u64);
-    let progress = |n: u64| {
-        let d = done.fetch_add(n, std::sync::atomic::Ordering::Relaxed) + n;
-        let mut l = last.lock().unwrap_or_else(|e| e.into_inner());
-        let t = start.elapsed().as_secs();
-        if t >= *l + 10 {
-            *l = t;
-            eprintln!("      generate: {d} poses solved, {t} s");
-        }
-    };
-    // Resumable: finished chunks wait in `OUT.partial/` beside the stage folder until it is done.
-    let prep = generator::generate::prepare(cfg)?;
-    let (ds, _) = crate::cmd::generate::generate_dataset(
-        &prep,
-        cfg,
-        None,
+    let total = generator::generate::estimated_pose_count(cfg, None) as u64;
+    let bar = super::progress::bar(total, "generate", "poses");
+    let req = crate::engine::GenerateRequest {
+        config: cfg,
+        lhs_poses: None,
         out,
-        "built-in DragonLeg ([generator])",
-        &progress,
-    )?;
-    let (train, validation, test) = ds.role_counts();
-    let not_converged = ds.status.iter().filter(|s| !s.converged).count();
-    let inverted: u64 = ds.status.iter().map(|s| s.inverted as u64).sum();
-    let max_residual = ds.status.iter().map(|s| s.residual).fold(0.0, f64::max);
-    let iterations: u64 = ds.status.iter().map(|s| s.iterations as u64).sum();
-    Ok(StageOutput {
-        figures: serde_json::json!({
-            "examples": ds.example_count(), "train": train, "validation": validation, "test": test,
-            "vertices": ds.vertex_count(), "triangles": ds.bind.triangle_count(), "dofs": ds.dof_count(),
-            "height": ds.bind.height(), "not_converged": not_converged, "inverted_elements": inverted,
-            "max_residual": max_residual, "mean_iterations": iterations as f64 / ds.example_count().max(1) as f64,
-            "generate_seconds": start.elapsed().as_secs_f64(),
-        }),
-        volatile: vec![],
-    })
-}
-
-/// What the fit stage hands to the controller stage besides the rig (`fit/fit.json`): the fit
-/// examples and their helper transforms, and the report with its timings zeroed (the real one,
-/// with timings, is `fit/report.json`).
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FitState {
-    /// Fit examples (dataset indices), shape `(K,)`.
-    pub examples: Vec<usize>,
-    /// Helper rest-to-pose transforms `S'_hk`, shape `(K, H)`.
-    pub helper_transforms: Vec<nalgebra::Isometry3<f64>>,
-    /// The fit's report, timings zeroed.
-    pub report: fitter::FitReport,
+        mesh_source: "built-in DragonLeg ([generator])".into(),
+        shard: None,
+        force: false,
+    };
+    let progress = |n: u64| bar.inc(n);
+    let (_, generated) =
+        crate::engine::generate(&req, || Ok(generator::generate::prepare(cfg)?), &progress)?;
+    bar.finish_and_clear();
+    let crate::engine::Generated::Dataset(ds, _) = generated else {
+        anyhow::bail!("the generate stage made no dataset");
+    };
+    let mut figures = crate::engine::summary_figures(&ds);
+    figures["generate_seconds"] = serde_json::json!(start.elapsed().as_secs_f64());
+    Ok(StageOutput { figures, volatile: vec![] })
 }
 
 /// Fits the train examples of `ds` (or those of `examples`) that `cfg.examples` lets through
@@ -157,23 +127,46 @@ pub fn fit_dataset(
     Ok((fitter::fit_helpers(&data, cfg, &mut progress)?, selection))
 }
 
-/// `fit`: reads the dataset, writes `rig.json` (no controllers), `fit.json` and `report.json`.
+/// The fit report as `report.json` holds it: the fitter's report plus `selection`.
+pub fn report_json(
+    report: &fitter::FitReport,
+    selection: &fitter::Selection,
+) -> anyhow::Result<serde_json::Value> {
+    let mut v = serde_json::to_value(report)?;
+    v["selection"] = serde_json::json!({
+        "considered": selection.considered,
+        "skipped_not_converged": selection.skipped_not_converged,
+        "skipped_inverted": selection.skipped_inverted,
+        "kept_not_converged": selection.kept_not_converged,
+        "kept_inverted": selection.kept_inverted,
+    });
+    Ok(v)
+}
+
+/// Fits `ds` with `cfg` (see [`fit_dataset`]) and writes the fit folder into `dir`
+/// ([`rig::io::fit_dir`]): what `helperbones fit` and the `fit` stage both do.
+pub fn fit_to_dir(
+    cfg: &FitterConfig,
+    ds: &rig::Dataset,
+    dir: &Path,
+    verbose: bool,
+) -> anyhow::Result<(fitter::HelperFit, fitter::Selection)> {
+    let (fit, selection) = fit_dataset(ds, None, cfg, verbose)?;
+    let record = rig::io::fit_dir::FitRecord::new(
+        &fit.rig,
+        fit.examples.clone(),
+        fit.helper_transforms.clone(),
+    );
+    let report = report_json(&fit.report, &selection)?;
+    rig::io::fit_dir::write_fit_dir(dir, &fit.rig, &record, &report)?;
+    Ok((fit, selection))
+}
+
+/// `fit`: reads the dataset, writes the fit folder (`rig.json` without controllers, `fit.json`,
+/// `report.json`).
 pub fn fit(cfg: &FitterConfig, dataset: &Path, out: &Path) -> anyhow::Result<StageOutput> {
     let ds = read_dataset(dataset)?;
-    let (fit, selection) = fit_dataset(&ds, None, cfg, true)?;
-    rig::io::rig_file::write_rig(&out.join(RIG_FILE), &fit.rig)?;
-    write_json(&out.join("report.json"), &fit.report)?;
-    let mut report = fit.report.clone();
-    report.seconds = 0.0;
-    for h in &mut report.history {
-        h.seconds = 0.0;
-    }
-    let state = FitState {
-        examples: fit.examples.clone(),
-        helper_transforms: fit.helper_transforms.clone(),
-        report,
-    };
-    write_json(&out.join("fit.json"), &state)?;
+    let (fit, selection) = fit_to_dir(cfg, &ds, out, true)?;
     let r = &fit.report;
     Ok(StageOutput {
         figures: serde_json::json!({
@@ -197,22 +190,39 @@ fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    serde_json::from_slice(&bytes)
-        .with_context(|| format!("{}: not what the fit stage writes", path.display()))
-}
-
-/// Reads what the fit stage wrote in `dir` back into a [`fitter::HelperFit`].
+/// Reads a fit folder ([`rig::io::fit_dir`]) back into a [`fitter::HelperFit`].
 pub fn read_fit(dir: &Path) -> anyhow::Result<fitter::HelperFit> {
-    let rig = rig::io::rig_file::read_rig(&dir.join(RIG_FILE))?;
-    let state: FitState = read_json(&dir.join("fit.json"))?;
+    let (rig, record, mut report) = rig::io::fit_dir::read_fit_dir(dir)?;
+    if let Some(m) = report.as_object_mut() {
+        m.remove("selection");
+    }
+    let report: fitter::FitReport = serde_json::from_value(report).with_context(|| {
+        let p = dir.join(rig::io::fit_dir::REPORT_FILE);
+        format!("{}: not the report of a helper fit", p.display())
+    })?;
     Ok(fitter::HelperFit {
         rig,
-        helper_transforms: state.helper_transforms,
-        examples: state.examples,
-        report: state.report,
+        helper_transforms: record.helper_transforms,
+        examples: record.examples,
+        report,
     })
+}
+
+/// Builds the controllers of `fit` on `ds` and writes `rig.json` (with controllers) and
+/// `controller.json` (the report, timing zeroed) into `dir`: what `helperbones controller` and
+/// the `controller` stage both do. Returns the report with its timing.
+pub fn controller_to_dir(
+    cfg: &ControllerConfig,
+    ds: &rig::Dataset,
+    fit: &fitter::HelperFit,
+    dir: &Path,
+) -> anyhow::Result<fitter::controller::ControllerReport> {
+    let (rig, report) = fitter::controller::build_controllers(ds, fit, cfg)?;
+    rig::io::rig_file::write_rig(&dir.join(RIG_FILE), &rig)?;
+    let mut zeroed = report.clone();
+    zeroed.seconds = 0.0;
+    write_json(&dir.join("controller.json"), &zeroed)?;
+    Ok(report)
 }
 
 /// `controller`: reads the dataset and the fit, writes `rig.json` with controllers and
@@ -225,11 +235,7 @@ pub fn controller(
 ) -> anyhow::Result<StageOutput> {
     let ds = read_dataset(dataset)?;
     let fit = read_fit(fit_dir)?;
-    let (rig, mut report) = fitter::controller::build_controllers(&ds, &fit, cfg)?;
-    rig::io::rig_file::write_rig(&out.join(RIG_FILE), &rig)?;
-    let seconds = report.seconds;
-    report.seconds = 0.0;
-    write_json(&out.join("controller.json"), &report)?;
+    let report = controller_to_dir(cfg, &ds, &fit, out)?;
     let nonzero: usize = report.helpers.iter().map(|h| h.nonzeros.iter().sum::<usize>()).sum();
     Ok(StageOutput {
         figures: serde_json::json!({
@@ -237,7 +243,7 @@ pub fn controller(
             "nonzero_per_helper": report.helpers.iter().map(|h| h.nonzeros).collect::<Vec<_>>(),
             "selection_role": report.selection_role, "selection_rmse": report.selection_rmse,
             "train_rmse": report.train_rmse, "train_rmse_free_helpers": report.train_rmse_free_helpers,
-            "controller_seconds": seconds,
+            "controller_seconds": report.seconds,
         }),
         volatile: vec![],
     })
@@ -255,12 +261,13 @@ pub fn eval(
 ) -> anyhow::Result<StageOutput> {
     let ds = read_dataset(dataset)?;
     let rig = rig::io::rig_file::read_rig(&rig_dir.join(RIG_FILE))?;
-    let opts = crate::cmd::eval::EvalOptions {
+    let opts = crate::evaluate::EvalOptions {
         lbs_baseline: cfg.lbs_baseline,
         maps: cfg.maps,
         weights: weights.clone(),
     };
-    let (_, summary) = crate::cmd::eval::eval_to_dir(&rig, &ds, out, &opts)?;
+    let (_, summary) = crate::evaluate::eval_to_dir(&rig, &ds, out, &opts)
+        .with_context(|| format!("{} on {}", rig_dir.display(), dataset.display()))?;
     Ok(StageOutput { figures: serde_json::to_value(&summary)?, volatile: vec![] })
 }
 

@@ -17,13 +17,16 @@ pub struct VerifyReport {
     pub changed_inputs: Vec<(String, String)>,
     /// Outputs that differ: `(path, recorded, redone)` (`"missing"` when absent).
     pub mismatches: Vec<(String, String, String)>,
+    /// Outputs whose file in the run folder, as it is on disk now, is not the one `run.json`
+    /// records (tampered, truncated, removed): `(path, problem)`.
+    pub on_disk: Vec<(String, String)>,
     /// Wall time of the redo (s).
     pub seconds: f64,
 }
 
 impl VerifyReport {
     pub fn passed(&self) -> bool {
-        self.changed_inputs.is_empty() && self.mismatches.is_empty()
+        self.changed_inputs.is_empty() && self.mismatches.is_empty() && self.on_disk.is_empty()
     }
 }
 
@@ -47,6 +50,22 @@ pub fn verify(
             Err(e) => {
                 report.changed_inputs.push((path.clone(), format!("{:#}", anyhow::Error::from(e))))
             }
+        }
+    }
+    // The deliverables as they are on disk now: every recorded output, volatile ones included
+    // (their bytes are recorded too; only a redo may give other timings).
+    let run_dir = run_json.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
+    for (path, hash) in &record.outputs {
+        if !rig::io::atomic::is_safe_relative(path) {
+            report.on_disk.push((path.clone(), "not a path inside the run folder".into()));
+            continue;
+        }
+        match sha256_file(&run_dir.join(path)) {
+            Ok(h) if &h == hash => {}
+            Ok(h) => {
+                report.on_disk.push((path.clone(), format!("sha256 {h}, run.json records {hash}")))
+            }
+            Err(e) => report.on_disk.push((path.clone(), format!("{:#}", anyhow::Error::from(e)))),
         }
     }
     if !report.changed_inputs.is_empty() {

@@ -10,7 +10,7 @@
 //!   skeleton, poses, roles, chunks, provenance), so that merging needs no config and no
 //!   meshing;
 //! - `chunk-NNNNNN.bin`, one per finished chunk `c` (six decimal digits), written to a temporary
-//!   name (`.chunk-NNNNNN.bin.tmp`), fsynced and renamed, then the folder is fsynced.
+//!   name (`.chunk-NNNNNN.bin.hbtmp.PID.HOST.RANDOM`, see [`crate::io::atomic`]), fsynced and renamed, then the folder is fsynced.
 //!
 //! Chunk file layout (little-endian), `P` poses of `F = 3 I` floats each:
 //!
@@ -29,7 +29,7 @@
 //! [`read_chunk`] trusts nothing: size, magic, checksum, key, chunk index, pose indices and
 //! float count must all match what the caller expects, else it returns an error naming the file
 //! and the field (a torn or corrupt file is recomputed by the caller, never used).
-use crate::dataset::{ExampleStatus, Provenance, Role};
+use crate::dataset::{ExampleStatus, Provenance, Role, SolvedPose};
 use crate::error::FormatError;
 use crate::io::atomic::{sha256_hex, write_atomic};
 use crate::mesh::Mesh;
@@ -207,17 +207,6 @@ pub struct WorkPlan {
     pub provenance: Provenance,
 }
 
-/// One solved pose of a chunk.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ChunkPose {
-    /// Example index `k`.
-    pub pose: usize,
-    /// Solver status.
-    pub status: ExampleStatus,
-    /// Offsets from the bind position, shape `(I, 3)`.
-    pub offsets: Vec<f32>,
-}
-
 /// Writes `header.json` into `dir` (atomically).
 pub fn write_header(dir: &Path, h: &WorkHeader) -> Result<(), FormatError> {
     let p = dir.join(HEADER_FILE);
@@ -334,7 +323,7 @@ pub fn encode_chunk(
     key: &[u8; 32],
     c: usize,
     floats_per_pose: usize,
-    poses: &[ChunkPose],
+    poses: &[SolvedPose],
 ) -> Vec<u8> {
     let p = poses.len();
     let mut b = Vec::with_capacity(FIXED + p * (PER_POSE + 4 * floats_per_pose) + TRAILER);
@@ -368,7 +357,7 @@ pub fn write_chunk(
     key: &[u8; 32],
     c: usize,
     floats_per_pose: usize,
-    poses: &[ChunkPose],
+    poses: &[SolvedPose],
 ) -> Result<PathBuf, FormatError> {
     let path = dir.join(chunk_file_name(c));
     if let Some(r) = poses.iter().find(|r| r.offsets.len() != floats_per_pose) {
@@ -391,7 +380,7 @@ pub fn read_chunk(
     c: usize,
     expected: &[usize],
     floats_per_pose: usize,
-) -> Result<Vec<ChunkPose>, FormatError> {
+) -> Result<Vec<SolvedPose>, FormatError> {
     let b = crate::io::input::read_input(path)?;
     let p = expected.len();
     let size = FIXED + p * (PER_POSE + 4 * floats_per_pose) + TRAILER;
@@ -443,7 +432,7 @@ pub fn read_chunk(
             .chunks_exact(4)
             .map(|w| f32::from_bits(u32::from_le_bytes(w.try_into().expect("4 bytes"))))
             .collect();
-        out.push(ChunkPose {
+        out.push(SolvedPose {
             pose: k,
             status: ExampleStatus {
                 converged: flags == 1,
@@ -470,14 +459,17 @@ pub fn list_chunks(dir: &Path) -> Result<Vec<(usize, PathBuf)>, FormatError> {
     Ok(out)
 }
 
-/// Removes the temporary files (`.NAME.tmp`) an interrupted writer left in `dir`; returns
-/// their paths.
+/// Removes the temporary files an interrupted writer left in the work folder `dir`
+/// (`.NAME.hbtmp.*`, see [`crate::io::atomic`], and `.NAME.tmp` of earlier versions); returns
+/// their paths. Only for a work folder this process holds the lock of: every temporary in it is
+/// then stale, whichever process made it.
 pub fn remove_temp_files(dir: &Path) -> Result<Vec<PathBuf>, FormatError> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).map_err(|e| FormatError::io(dir, e))? {
         let e = e.map_err(|e| FormatError::io(dir, e))?;
         let name = e.file_name().to_string_lossy().into_owned();
-        if name.starts_with('.') && name.ends_with(".tmp") {
+        let temp = name.ends_with(".tmp") || crate::io::atomic::temp_owner(&name).is_some();
+        if name.starts_with('.') && temp && e.file_type().is_ok_and(|t| t.is_file()) {
             std::fs::remove_file(e.path()).map_err(|err| FormatError::io(e.path(), err))?;
             out.push(e.path());
         }
@@ -497,9 +489,9 @@ pub fn sync_dir(dir: &Path) {
 mod tests {
     use super::*;
 
-    fn poses() -> Vec<ChunkPose> {
+    fn poses() -> Vec<SolvedPose> {
         vec![
-            ChunkPose {
+            SolvedPose {
                 pose: 7,
                 status: ExampleStatus {
                     converged: true,
@@ -509,7 +501,7 @@ mod tests {
                 },
                 offsets: vec![0.5, -0.25, 1e-30, 3.0, f32::MIN_POSITIVE, -0.0],
             },
-            ChunkPose {
+            SolvedPose {
                 pose: 3,
                 status: ExampleStatus {
                     converged: false,

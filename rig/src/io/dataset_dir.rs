@@ -4,9 +4,10 @@
 //! `shapes.exr` (float32 offsets `v_ik - u_i` in the Houdini VAT soft-body layout, see
 //! [`super::vat`]).
 //!
-//! [`write_dataset`] builds the whole directory under a temporary sibling name
-//! (`.NAME.tmp-PID`) and renames it into place only when complete; an existing dataset at
-//! `dir` is replaced only then (a non-empty directory that is not a dataset is refused).
+//! [`write_dataset`] builds the whole directory in an exclusive temporary folder beside it
+//! ([`crate::io::staged::StagedDir`]) and renames it into place only when complete; an existing
+//! dataset at `dir` is replaced only then, and only the files its manifest lists (a folder
+//! holding anything else is refused, naming the entry).
 //! [`read_dataset`] checks every file's size and sha256 against the manifest, every count,
 //! shape and value, and that the files agree with each other; the error names the file and
 //! the field.
@@ -16,21 +17,17 @@ use crate::io::atomic::sha256_file;
 use crate::io::gltf::{read_skinned, write_bind_glb};
 use crate::io::manifest::*;
 use crate::io::poses_csv::{read_poses_csv, write_poses_csv};
-use crate::io::vat::{layout, read_vat, write_vat, VatAttr};
+use crate::io::staged::StagedDir;
+use crate::io::vat::{layout, read_vat_expecting, write_vat, VatAttr};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-fn sibling(dir: &Path, tag: &str) -> Result<PathBuf, FormatError> {
-    let name = dir
-        .file_name()
-        .ok_or_else(|| FormatError::field(dir, "path", "a dataset directory needs a name"))?
-        .to_string_lossy()
-        .into_owned();
-    Ok(dir.with_file_name(format!(".{name}.{tag}-{}", std::process::id())))
-}
-
-/// Writes `ds` as a dataset directory at `dir` (see the module doc).
-pub fn write_dataset(dir: &Path, ds: &Dataset) -> Result<(), FormatError> {
+/// Writes `ds` as a dataset directory at `dir` (see the module doc): staged in an exclusive
+/// temporary folder and renamed into place when complete. An existing dataset at `dir` is
+/// replaced (only the files its manifest lists); a folder holding anything else is refused,
+/// naming the first foreign entry ([`crate::io::staged::check_output_dir`]); a dataset whose
+/// files changed since they were written is replaced only with `force`.
+pub fn write_dataset_with(dir: &Path, ds: &Dataset, force: bool) -> Result<(), FormatError> {
     ds.validate().map_err(|e| FormatError::model(dir, e))?;
     if ds.example_count() == 0 {
         return Err(FormatError::field(dir, "examples", "a dataset needs at least one example"));
@@ -45,30 +42,14 @@ pub fn write_dataset(dir: &Path, ds: &Dataset) -> Result<(), FormatError> {
     if let Some(k) = ds.status.iter().position(|s| !s.residual.is_finite()) {
         return Err(FormatError::field(dir, format!("examples[{k}].residual"), "not finite"));
     }
-    if dir.exists() {
-        if !dir.is_dir() {
-            return Err(FormatError::field(dir, "path", "exists and is not a directory"));
-        }
-        let is_dataset = dir.join(MANIFEST).is_file();
-        let empty = std::fs::read_dir(dir).map_err(|e| FormatError::io(dir, e))?.next().is_none();
-        if !is_dataset && !empty {
-            return Err(FormatError::field(
-                dir,
-                "path",
-                "exists, is not empty and holds no dataset.json: refusing to replace it",
-            ));
-        }
-    }
-    let tmp = sibling(dir, "tmp")?;
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| FormatError::io(&tmp, e))?;
-    }
-    std::fs::create_dir_all(&tmp).map_err(|e| FormatError::io(&tmp, e))?;
-    let result = write_into(&tmp, ds).and_then(|()| swap_in(&tmp, dir));
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    result
+    let staged = StagedDir::new(dir, None, force)?;
+    write_into(staged.path(), ds)?;
+    staged.commit()
+}
+
+/// [`write_dataset_with`] without `force`.
+pub fn write_dataset(dir: &Path, ds: &Dataset) -> Result<(), FormatError> {
+    write_dataset_with(dir, ds, false)
 }
 
 fn write_into(tmp: &Path, ds: &Dataset) -> Result<(), FormatError> {
@@ -153,24 +134,6 @@ fn write_into(tmp: &Path, ds: &Dataset) -> Result<(), FormatError> {
     Ok(())
 }
 
-fn swap_in(tmp: &Path, dir: &Path) -> Result<(), FormatError> {
-    if dir.exists() {
-        let old = sibling(dir, "old")?;
-        if old.exists() {
-            std::fs::remove_dir_all(&old).map_err(|e| FormatError::io(&old, e))?;
-        }
-        std::fs::rename(dir, &old).map_err(|e| FormatError::io(dir, e))?;
-        if let Err(e) = std::fs::rename(tmp, dir) {
-            let _ = std::fs::rename(&old, dir);
-            return Err(FormatError::io(dir, e));
-        }
-        std::fs::remove_dir_all(&old).map_err(|e| FormatError::io(&old, e))?;
-    } else {
-        std::fs::rename(tmp, dir).map_err(|e| FormatError::io(dir, e))?;
-    }
-    Ok(())
-}
-
 /// Checks the size and sha256 of each file listed in the manifest; exactly the three data
 /// files must be listed.
 pub fn verify_files(dir: &Path, m: &Manifest) -> Result<(), FormatError> {
@@ -209,6 +172,44 @@ pub fn verify_files(dir: &Path, m: &Manifest) -> Result<(), FormatError> {
                     entry.sha256
                 ),
             ));
+        }
+    }
+    Ok(())
+}
+
+/// How far (radians) a pose value may lie outside its DOF's limits: the limits are stored in
+/// degrees in `dataset.json` and in `bind.glb`, so a value the generator drew at a limit may
+/// differ from the limit read back by a rounding; 1e-6 rad (0.00006 degrees) is far above that
+/// and far below any real excursion.
+pub const POSE_LIMIT_TOLERANCE: f64 = 1e-6;
+
+/// Every pose value must lie within its DOF's limits (within [`POSE_LIMIT_TOLERANCE`]); the
+/// error names the example, the row of `poses.csv` and the DOF.
+fn check_pose_limits(
+    path: &Path,
+    skeleton: &crate::Skeleton,
+    names: &[String],
+    poses: &[f64],
+) -> Result<(), FormatError> {
+    let d = skeleton.dof_count();
+    if d == 0 {
+        return Ok(());
+    }
+    for (k, pose) in poses.chunks_exact(d).enumerate() {
+        for (n, &v) in pose.iter().enumerate() {
+            let dof = &skeleton.dofs[n];
+            if !(v >= dof.lower - POSE_LIMIT_TOLERANCE && v <= dof.upper + POSE_LIMIT_TOLERANCE) {
+                return Err(FormatError::field(
+                    path,
+                    format!("row {} (example {k}), {}", k + 2, names[n]),
+                    format!(
+                        "{v} rad ({:.3} degrees) is outside the DOF's limits [{}, {}] degrees",
+                        v.to_degrees(),
+                        dof.lower.to_degrees(),
+                        dof.upper.to_degrees()
+                    ),
+                ));
+            }
         }
     }
     Ok(())
@@ -272,8 +273,9 @@ pub fn read_dataset(dir: &Path) -> Result<Dataset, FormatError> {
     }
     let k = m.counts.examples;
     let poses = read_poses_csv(&dir.join(POSES_FILE), &names, k)?;
+    check_pose_limits(&dir.join(POSES_FILE), &skeleton, &names, &poses)?;
     let shapes_path = dir.join(SHAPES_FILE);
-    let (vi, vk, offsets) = read_vat(&shapes_path)?;
+    let (vi, vk, offsets) = read_vat_expecting(&shapes_path, m.counts.vertices, k)?;
     if vi != m.counts.vertices {
         return Err(count_err("vertices", m.counts.vertices, SHAPES_FILE, vi));
     }

@@ -9,6 +9,39 @@ use crate::io::atomic::write_atomic_with;
 use std::io::Write;
 use std::path::Path;
 
+/// The most characters of input an error line quotes.
+pub const QUOTE_LIMIT: usize = 200;
+
+/// `s` cut to [`QUOTE_LIMIT`] characters (with `...` when cut).
+fn cut(s: &str) -> String {
+    if s.chars().count() <= QUOTE_LIMIT {
+        return s.to_string();
+    }
+    let mut t: String = s.chars().take(QUOTE_LIMIT).collect();
+    t.push_str("...");
+    t
+}
+
+/// `["a", "b", ...]` cut to about [`QUOTE_LIMIT`] characters, with the count of the rest.
+fn quote_list<S: AsRef<str>>(items: &[S]) -> String {
+    let mut out = String::from("[");
+    for (i, it) in items.iter().enumerate() {
+        let q = format!("{:?}", it.as_ref());
+        if out.len() + q.len() > QUOTE_LIMIT {
+            let q: String = q.chars().take(QUOTE_LIMIT.saturating_sub(out.len()).max(8)).collect();
+            out.push_str(&q);
+            out.push_str(&format!("... and {} more]", items.len() - i - 1));
+            return out;
+        }
+        if i > 0 {
+            out.push_str(", ");
+        }
+        out.push_str(&q);
+    }
+    out.push(']');
+    out
+}
+
 /// Writes `poses` (shape `(K, D)`, radians; `K = rows`) under the header `names` (`D` names).
 pub fn write_poses_csv(
     path: &Path,
@@ -95,14 +128,14 @@ pub fn parse_poses_csv(
                 FormatError::field(
                     path,
                     format!("{} column {}", field(), names[c]),
-                    format!("{cell:?} is not a number"),
+                    format!("{:?} is not a number", cut(cell)),
                 )
             })?;
             if !x.is_finite() {
                 return Err(FormatError::field(
                     path,
                     format!("{} column {}", field(), names[c]),
-                    format!("{cell} is not finite"),
+                    format!("{} is not finite", cut(cell)),
                 ));
             }
             values.push(x);
@@ -113,6 +146,9 @@ pub fn parse_poses_csv(
 
 /// Reads `poses.csv` and checks the header against `expected_names` and the row count against
 /// `expected_rows`; returns the values, shape `(K, D)`.
+///
+/// Errors quote at most [`QUOTE_LIMIT`] characters of the input (a header of ten million
+/// columns gives a short line, not a 100 MB one).
 pub fn read_poses_csv(
     path: &Path,
     expected_names: &[String],
@@ -126,12 +162,18 @@ pub fn read_poses_csv(
         let missing: Vec<&String> = expected_names.iter().filter(|n| !names.contains(n)).collect();
         let extra: Vec<&String> = names.iter().filter(|n| !expected_names.contains(n)).collect();
         let msg = if missing.is_empty() && extra.is_empty() {
-            format!("columns {names:?} are not in the DOF order {expected_names:?}")
+            format!(
+                "columns {} are not in the DOF order {}",
+                quote_list(&names),
+                quote_list(expected_names)
+            )
         } else {
             format!(
-                "{} columns, expected {}; missing {missing:?}, unexpected {extra:?}",
+                "{} columns, expected {}; missing {}, unexpected {}",
                 names.len(),
-                expected_names.len()
+                expected_names.len(),
+                quote_list(&missing),
+                quote_list(&extra)
             )
         };
         return Err(FormatError::field(path, "header", msg));

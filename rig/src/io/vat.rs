@@ -394,6 +394,59 @@ fn check_claimed_size(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
     Ok(())
 }
 
+/// Reads a 3-vector VAT that must hold `frames` frames of `vertices` vertices (what a
+/// dataset's manifest declares): the header's data window and channels are checked against
+/// that *before* any pixel is decoded, so a small file that claims (or decompresses to) a huge
+/// image costs nothing: a dataset's `shapes.exr` is never decoded beyond what `dataset.json`
+/// declares.
+pub fn read_vat_expecting(
+    path: &Path,
+    vertices: usize,
+    frames: usize,
+) -> Result<(usize, usize, Vec<f32>), FormatError> {
+    let bytes = crate::io::input::read_input(path)?;
+    let err = |field: &str, msg: String| FormatError::field(path, field, msg);
+    let meta = std::panic::catch_unwind(|| {
+        exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(&bytes), false)
+    });
+    let meta = match meta {
+        Ok(Ok(m)) => m,
+        Ok(Err(e)) => return Err(err("exr", format!("not a readable OpenEXR file: {e}"))),
+        Err(_) => {
+            return Err(err("exr", "the OpenEXR decoder failed on this file (corrupt?)".into()))
+        }
+    };
+    let (w, rows) = layout(vertices);
+    let want_h = frames.checked_mul(rows).ok_or_else(|| err("dataWindow", "too large".into()))?;
+    if meta.headers.len() != 1 {
+        return Err(err("layers", format!("{} layers, expected 1", meta.headers.len())));
+    }
+    let h = &meta.headers[0];
+    if (h.layer_size.0, h.layer_size.1) != (w, want_h) {
+        return Err(err(
+            "dataWindow",
+            format!(
+                "{} x {} pixels, but dataset.json declares {vertices} vertices x {frames} examples ({w} x {want_h} in the VAT layout)",
+                h.layer_size.0, h.layer_size.1
+            ),
+        ));
+    }
+    if h.channels.bytes_per_pixel != 12 {
+        return Err(err(
+            "channels",
+            format!(
+                "{} bytes per pixel, expected R, G, B float32 (12)",
+                h.channels.bytes_per_pixel
+            ),
+        ));
+    }
+    let v = parse_vat(path, &bytes)?;
+    if v.components != 3 {
+        return Err(err("channels", "expected R, G, B (a 3-vector per vertex)".into()));
+    }
+    Ok((v.vertex_count, v.frames, v.values))
+}
+
 /// Reads a 3-vector VAT: `(vertex_count, frames, values (F, I, 3))`.
 pub fn read_vat(path: &Path) -> Result<(usize, usize, Vec<f32>), FormatError> {
     let v = read_vat_full(path)?;

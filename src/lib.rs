@@ -1,0 +1,15 @@
+//! helperbones as a library: what the `helperbones` binary's commands and the `pipeline.toml`
+//! runner share. Each command (`src/cmd/*.rs`) turns its flags into a config and calls the same
+//! function the pipeline stage calls:
+//!
+//! - [`engine`]: the resumable, shardable generation work folder (`generate`, `merge`);
+//! - [`evaluate`]: held-out scoring written to a folder (`eval.json`, error maps);
+//! - [`pipeline`]: the manifest, the content-keyed stage cache, `run.json`, `verify`, `study`;
+//! - [`threads`]: the worker-thread rule of every command.
+//!
+//! The walk of a `[generator]` table: `pipeline::stages::generate` (or `cmd::generate`) ->
+//! [`engine::generate`] -> `generator` (plan, solve) and `rig::io` (chunks, dataset writer).
+pub mod engine;
+pub mod evaluate;
+pub mod pipeline;
+pub mod threads;
