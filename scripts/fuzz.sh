@@ -31,7 +31,7 @@ mkdir -p logs
 
 run_one() {
   local t=$1 features=()
-  # pipeline_toml compiles the binary's modules in and needs its dependencies.
+  # pipeline_toml fuzzes the helperbones library (feature pipeline).
   [ "$t" = pipeline_toml ] && features=(--features pipeline)
   mkdir -p "corpus-work/$t" "artifacts/$t"
   local before start end

@@ -9,7 +9,9 @@
 //!
 //! The walk of a `[generator]` table: `pipeline::stages::generate` (or `cmd::generate`) ->
 //! [`engine::generate`] -> `generator` (plan, solve) and `rig::io` (chunks, dataset writer).
+pub mod bulge;
 pub mod engine;
 pub mod evaluate;
+pub mod inspect;
 pub mod pipeline;
 pub mod threads;

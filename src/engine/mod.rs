@@ -52,7 +52,7 @@ pub struct GenerateRequest<'a> {
 #[derive(Debug)]
 pub enum Generated {
     /// The whole dataset, written to `out`.
-    Dataset(rig::Dataset, ChunkCounts),
+    Dataset(Box<rig::Dataset>, ChunkCounts),
     /// One shard folder: its pose count.
     Shard(usize, ChunkCounts),
 }
@@ -77,7 +77,7 @@ pub fn generate(
         let generated = match req.shard {
             None => {
                 let (ds, counts) = w.dataset(&prep, req, plan, progress)?;
-                Generated::Dataset(ds, counts)
+                Generated::Dataset(Box::new(ds), counts)
             }
             Some(shard) => {
                 let (n, counts) = w.shard(&prep, req, plan, shard, progress)?;

@@ -123,6 +123,11 @@ fn record_path(out: &Path, name: &str) -> PathBuf {
     cache_dir(out).join(format!("{name}.json"))
 }
 
+/// A stage record's bytes, if they are one.
+pub fn parse_record(bytes: &[u8]) -> Option<StageRecord> {
+    serde_json::from_slice(bytes).ok()
+}
+
 /// The recorded outputs of `name` in `out`, if its record exists and reads. A record naming
 /// an output outside `OUT/DIR/` (absolute, `..`, not under its own folder) is not trusted: a
 /// warning is printed, its unsafe entries are dropped and it is marked so that the stage
@@ -130,7 +135,7 @@ fn record_path(out: &Path, name: &str) -> PathBuf {
 pub fn load_record(out: &Path, name: &str) -> Option<StageRecord> {
     let path = record_path(out, name);
     let bytes = rig::io::input::read_input_limited(&path, 1 << 28, "a stage record").ok()?;
-    let mut r: StageRecord = serde_json::from_slice(&bytes).ok()?;
+    let mut r = parse_record(&bytes)?;
     let inside = |rel: &str| {
         rig::io::atomic::is_safe_relative(rel)
             && (r.dir.is_empty() || rel.starts_with(&format!("{}/", r.dir)))

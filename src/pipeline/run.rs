@@ -20,8 +20,68 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// A stage of the pipeline (see the module doc's graph).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Stage {
+    Generate,
+    Fit,
+    Controller,
+    Eval,
+    Export,
+    Study,
+}
+
 /// Every stage, in order.
-pub const ALL_STAGES: [&str; 6] = ["generate", "fit", "controller", "eval", "export", "study"];
+pub const ALL_STAGES: [Stage; 6] =
+    [Stage::Generate, Stage::Fit, Stage::Controller, Stage::Eval, Stage::Export, Stage::Study];
+
+impl Stage {
+    /// Its name in `--stages`, `run.json` and the cache: `generate`, `fit`, ...
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Generate => "generate",
+            Stage::Fit => "fit",
+            Stage::Controller => "controller",
+            Stage::Eval => "eval",
+            Stage::Export => "export",
+            Stage::Study => "study",
+        }
+    }
+
+    /// The stage named `name`.
+    pub fn parse(name: &str) -> Option<Stage> {
+        ALL_STAGES.into_iter().find(|s| s.name() == name)
+    }
+
+    /// The stages whose outputs it reads.
+    pub fn upstream(self) -> &'static [Stage] {
+        match self {
+            Stage::Generate => &[],
+            Stage::Fit => &[Stage::Generate],
+            Stage::Controller => &[Stage::Generate, Stage::Fit],
+            Stage::Eval => &[Stage::Generate, Stage::Controller],
+            Stage::Export => &[Stage::Controller],
+            Stage::Study => &[Stage::Generate],
+        }
+    }
+
+    /// Its output folder under the run folder.
+    pub fn folder(self) -> &'static str {
+        match self {
+            Stage::Generate => "dataset",
+            Stage::Fit => "fit",
+            Stage::Controller | Stage::Eval => "rig",
+            Stage::Export => "export",
+            Stage::Study => "study",
+        }
+    }
+}
+
+impl std::fmt::Display for Stage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
 
 /// How to run.
 #[derive(Clone, Debug)]
@@ -46,7 +106,7 @@ impl RunOptions {
     /// The stages `helperbones run` runs for `manifest`: all five, and the study when
     /// `[study] enabled = true`.
     pub fn default_stages(manifest: &Manifest) -> Vec<String> {
-        let mut s: Vec<String> = ALL_STAGES[..5].iter().map(|s| s.to_string()).collect();
+        let mut s: Vec<String> = ALL_STAGES[..5].iter().map(|s| s.name().to_string()).collect();
         if manifest.study.enabled {
             s.push("study".into());
         }
@@ -125,44 +185,22 @@ pub fn git_commit(dir: &Path) -> Option<String> {
     (s.len() == 40 && s.bytes().all(|b| b.is_ascii_hexdigit())).then_some(s)
 }
 
-fn upstream(stage: &str) -> &'static [&'static str] {
-    match stage {
-        "fit" => &["generate"],
-        "controller" => &["generate", "fit"],
-        "eval" => &["generate", "controller"],
-        "export" => &["controller"],
-        "study" => &["generate"],
-        _ => &[],
-    }
-}
-
-fn folder(stage: &str) -> &'static str {
-    match stage {
-        "generate" => "dataset",
-        "fit" => "fit",
-        "controller" | "eval" => "rig",
-        "export" => "export",
-        "study" => "study",
-        _ => "",
-    }
-}
-
 /// The stages to run, closed under "reads", in pipeline order.
-fn closure(selected: &[String]) -> anyhow::Result<Vec<&'static str>> {
+fn closure(selected: &[String]) -> anyhow::Result<Vec<Stage>> {
     let mut want = std::collections::BTreeSet::new();
-    fn add(s: &str, want: &mut std::collections::BTreeSet<&'static str>) -> anyhow::Result<()> {
-        let Some(&name) = ALL_STAGES.iter().find(|&&x| x == s) else {
-            anyhow::bail!("unknown stage `{s}`: expected one of {}", ALL_STAGES.join(", "));
-        };
-        if want.insert(name) {
-            for u in upstream(name) {
-                add(u, want)?;
+    fn add(s: Stage, want: &mut std::collections::BTreeSet<Stage>) {
+        if want.insert(s) {
+            for &u in s.upstream() {
+                add(u, want);
             }
         }
-        Ok(())
     }
-    for s in selected {
-        add(s, &mut want)?;
+    for name in selected {
+        let Some(s) = Stage::parse(name) else {
+            let names: Vec<&str> = ALL_STAGES.iter().map(|s| s.name()).collect();
+            anyhow::bail!("unknown stage `{name}`: expected one of {}", names.join(", "));
+        };
+        add(s, &mut want);
     }
     Ok(ALL_STAGES.iter().copied().filter(|s| want.contains(s)).collect())
 }
@@ -223,48 +261,50 @@ fn run_in_pool(
     )?;
     let base_dir = std::fs::canonicalize(base_dir).unwrap_or_else(|_| base_dir.to_path_buf());
     let order = closure(&opts.stages)?;
-    let mut done: BTreeMap<&str, StageRecord> = BTreeMap::new();
-    for (n, &name) in order.iter().enumerate() {
-        let inputs: Vec<&StageRecord> = upstream(name).iter().map(|u| &done[u]).collect();
-        let dir_of = |s: &str| out.join(folder(s));
-        let (config, external) = match name {
-            "generate" => (
+    let mut done: BTreeMap<Stage, StageRecord> = BTreeMap::new();
+    for (n, &stage) in order.iter().enumerate() {
+        let name = stage.name();
+        let inputs: Vec<&StageRecord> = stage.upstream().iter().map(|u| &done[u]).collect();
+        let dir_of = |s: Stage| out.join(s.folder());
+        let (config, external) = match stage {
+            Stage::Generate => (
                 serde_json::to_value(&manifest.generator)?,
                 stages::generator_inputs(&manifest.generator, &base_dir),
             ),
-            "fit" => (serde_json::to_value(&manifest.fitter)?, vec![]),
-            "controller" => (serde_json::to_value(&manifest.controller)?, vec![]),
-            "eval" => (
+            Stage::Fit => (serde_json::to_value(&manifest.fitter)?, vec![]),
+            Stage::Controller => (serde_json::to_value(&manifest.controller)?, vec![]),
+            Stage::Eval => (
                 serde_json::json!({"eval": manifest.eval, "lbs_weights": manifest.fitter.weights}),
                 vec![],
             ),
-            "export" => (serde_json::to_value(&manifest.export)?, vec![]),
-            "study" => (
+            Stage::Export => (serde_json::to_value(&manifest.export)?, vec![]),
+            Stage::Study => (
                 serde_json::json!({"study": manifest.study, "fitter": manifest.fitter, "controller": manifest.controller}),
                 vec![],
             ),
-            _ => unreachable!(),
         };
-        let spec = StageSpec { name, dir: folder(name), config, inputs, external };
+        let spec = StageSpec { name, dir: stage.folder(), config, inputs, external };
         if opts.verbose {
             eprintln!("[{}/{}] {name} ...", n + 1, order.len());
         }
-        let record = run_stage(out, &spec, opts.force, |tmp| match name {
-            "generate" => stages::generate(&manifest.generator, &base_dir, tmp),
-            "fit" => stages::fit(&manifest.fitter, &dir_of("generate"), tmp),
-            "controller" => {
-                stages::controller(&manifest.controller, &dir_of("generate"), &dir_of("fit"), tmp)
-            }
-            "eval" => stages::eval(
-                &manifest.eval,
-                &manifest.fitter.weights,
-                &dir_of("generate"),
-                &dir_of("controller"),
+        let record = run_stage(out, &spec, opts.force, |tmp| match stage {
+            Stage::Generate => stages::generate(&manifest.generator, &base_dir, tmp),
+            Stage::Fit => stages::fit(&manifest.fitter, &dir_of(Stage::Generate), tmp),
+            Stage::Controller => stages::controller(
+                &manifest.controller,
+                &dir_of(Stage::Generate),
+                &dir_of(Stage::Fit),
                 tmp,
             ),
-            "export" => stages::export(&manifest.export, &dir_of("controller"), tmp),
-            "study" => study::study_stage(manifest, &dir_of("generate"), tmp),
-            _ => unreachable!(),
+            Stage::Eval => stages::eval(
+                &manifest.eval,
+                &manifest.fitter.weights,
+                &dir_of(Stage::Generate),
+                &dir_of(Stage::Controller),
+                tmp,
+            ),
+            Stage::Export => stages::export(&manifest.export, &dir_of(Stage::Controller), tmp),
+            Stage::Study => study::study_stage(manifest, &dir_of(Stage::Generate), tmp),
         })?;
         if opts.verbose {
             if record.cached {
@@ -277,7 +317,7 @@ fn run_in_pool(
                 );
             }
         }
-        done.insert(name, record);
+        done.insert(stage, record);
     }
     let stages: Vec<StageRecord> = order.iter().map(|s| done.remove(s).unwrap()).collect();
     let work_done = stages.iter().any(|s| !s.cached);
@@ -490,9 +530,12 @@ mod tests {
     fn closure_adds_upstream_in_order() {
         assert_eq!(
             closure(&["eval".into()]).unwrap(),
-            vec!["generate", "fit", "controller", "eval"]
+            vec![Stage::Generate, Stage::Fit, Stage::Controller, Stage::Eval]
         );
-        assert_eq!(closure(&["study".into()]).unwrap(), vec!["generate", "study"]);
+        assert_eq!(closure(&["study".into()]).unwrap(), vec![Stage::Generate, Stage::Study]);
+        for s in ALL_STAGES {
+            assert_eq!(Stage::parse(s.name()), Some(s));
+        }
         assert!(closure(&["nope".into()])
             .unwrap_err()
             .to_string()

@@ -70,6 +70,20 @@ pub fn write_fit_dir(
     write_json(&dir.join(REPORT_FILE), report)
 }
 
+/// Parses `fit.json` (schema and version checked); `path` names the file in errors.
+pub fn parse_fit_record(path: &Path, bytes: &[u8]) -> Result<FitRecord, FormatError> {
+    let record: FitRecord = serde_json::from_slice(bytes)
+        .map_err(|e| FormatError::field(path, "json", e.to_string()))?;
+    if record.schema != FIT_SCHEMA || record.version != 1 {
+        return Err(FormatError::field(
+            path,
+            "schema",
+            format!("{:?} v{}, expected {FIT_SCHEMA:?} v1", record.schema, record.version),
+        ));
+    }
+    Ok(record)
+}
+
 /// Reads a fit folder: the rig, the record (checked against the rig: helper names, transform
 /// count) and the report.
 pub fn read_fit_dir(dir: &Path) -> Result<(Rig, FitRecord, serde_json::Value), FormatError> {

@@ -89,11 +89,17 @@ fn top_level(rel: &str) -> &str {
     rel.split('/').next().unwrap_or(rel)
 }
 
-/// The listed files of a folder with an [`OUTPUT_MARKER`]: `(command, files)`.
+/// The record of a folder with an [`OUTPUT_MARKER`], if it is valid.
 fn read_marker(dir: &Path) -> Option<OutputMarker> {
     let p = dir.join(OUTPUT_MARKER);
     let bytes = crate::io::input::read_input_limited(&p, 1 << 26, "an output record").ok()?;
-    let m: OutputMarker = serde_json::from_slice(&bytes).ok()?;
+    parse_marker(&bytes)
+}
+
+/// Parses an [`OUTPUT_MARKER`]'s bytes: `None` unless it is a valid record whose every path is
+/// a plain relative one.
+pub fn parse_marker(bytes: &[u8]) -> Option<OutputMarker> {
+    let m: OutputMarker = serde_json::from_slice(bytes).ok()?;
     let safe = m.files.keys().all(|k| crate::io::atomic::is_safe_relative(k));
     (m.schema == OUTPUT_SCHEMA && m.version == 1 && safe).then_some(m)
 }

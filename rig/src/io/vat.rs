@@ -405,9 +405,19 @@ pub fn read_vat_expecting(
     frames: usize,
 ) -> Result<(usize, usize, Vec<f32>), FormatError> {
     let bytes = crate::io::input::read_input(path)?;
+    parse_vat_expecting(path, &bytes, vertices, frames)
+}
+
+/// [`read_vat_expecting`] on the file's bytes; `path` names the file in errors.
+pub fn parse_vat_expecting(
+    path: &Path,
+    bytes: &[u8],
+    vertices: usize,
+    frames: usize,
+) -> Result<(usize, usize, Vec<f32>), FormatError> {
     let err = |field: &str, msg: String| FormatError::field(path, field, msg);
     let meta = std::panic::catch_unwind(|| {
-        exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(&bytes), false)
+        exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
     });
     let meta = match meta {
         Ok(Ok(m)) => m,
@@ -440,7 +450,7 @@ pub fn read_vat_expecting(
             ),
         ));
     }
-    let v = parse_vat(path, &bytes)?;
+    let v = parse_vat(path, bytes)?;
     if v.components != 3 {
         return Err(err("channels", "expected R, G, B (a 3-vector per vertex)".into()));
     }
