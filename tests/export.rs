@@ -12,7 +12,7 @@
 mod export_support;
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
-use rig::io::gltf_export::{range_of_motion, read_exported_glb};
+use rig::io::gltf::export::{range_of_motion, read_exported_glb};
 use rig::model::{Controller, HelperBone, PolyTerm, Rig, SparseWeights};
 use rig::runtime::RigWorkspace;
 use rig::skeleton::{Channel, Dof};

@@ -1,7 +1,7 @@
 //! Shared by the targets: runs one input through a reader.
 //!
-//! libfuzzer-sys's panic hook aborts on any panic, but two readers (`vat`, `gltf`) wrap
-//! third-party decoders in `catch_unwind` and turn their panics into errors on purpose. So the
+//! libfuzzer-sys's panic hook aborts on any panic, but a reader (`vat`) wraps a third-party
+//! decoder in `catch_unwind` and turns its panics into errors on purpose. So the
 //! hook is replaced by one that only remembers the message, and the input counts as a crash
 //! (abort, with the message) only when a panic escapes the reader. `FUZZ_STRICT=1` also
 //! aborts on panics that a reader caught.

@@ -1,5 +1,5 @@
 //! Skinned glTF/GLB meshes (a user's asset, a dataset's `bind.glb`):
-//! `rig::io::gltf::parse_skinned`. The path is in a folder that does not exist, so external
+//! `rig::io::gltf::parse_skinned` (through the same container reader as `glb`). The path is in a folder that does not exist, so external
 //! buffer URIs fail to open instead of reading files of this machine.
 #![no_main]
 use libfuzzer_sys::fuzz_target;

@@ -5,8 +5,8 @@ mod export_support;
 use export_support::{have_node, repo_root, rig, rig_with};
 use nalgebra::{Matrix3, Matrix4, Quaternion, UnitQuaternion, Vector3};
 use rig::io::controller_json;
-use rig::io::glb::parse_glb;
-use rig::io::gltf_export::{
+use rig::io::gltf::container::parse_glb;
+use rig::io::gltf::export::{
     export_glb, parse_exported_glb, range_of_motion, write_glb, GltfExportConfig,
 };
 use rig::model::{Rig, SparseWeights};
@@ -257,7 +257,7 @@ fn weights_and_controllers_round_trip() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("r.glb");
     write_glb(&p, &r, &GltfExportConfig::default()).unwrap();
-    let back = rig::io::gltf_export::read_exported_glb(&p).unwrap();
+    let back = rig::io::gltf::export::read_exported_glb(&p).unwrap();
     assert_eq!(back.controllers.controllers, r.controllers);
     let sp = dir.path().join("r.json");
     controller_json::write_sidecar(&sp, &r).unwrap();

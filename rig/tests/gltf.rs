@@ -136,7 +136,7 @@ fn out_of_range_accessors_and_views_are_errors() {
     let p = dir.path().join("bind.glb");
     let ds = small_dataset(1);
     write_bind_glb(&p, &ds.bind, &ds.skeleton, None).unwrap();
-    let g = rig::io::glb::read_glb(&p).unwrap();
+    let g = rig::io::gltf::container::read_glb(&p).unwrap();
     let mut j = g.json.clone();
     j["accessors"][0]["count"] = 100000.into();
     std::fs::write(&p, repack(&j, &g.bin)).unwrap();

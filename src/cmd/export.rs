@@ -4,7 +4,7 @@
 //! controller JSON sidecar (schema `helperbones.controllers` v1).
 use anyhow::Context;
 use rig::io::controller_json;
-use rig::io::gltf_export::{self, GltfExportConfig};
+use rig::io::gltf::export::{self as gltf_export, GltfExportConfig};
 use rig::io::maya::{self, MayaConfig};
 use std::path::{Path, PathBuf};
 

@@ -50,7 +50,7 @@ pub struct ExportConfig {
     /// Write `export/rig.controllers.json` (the controllers' JSON sidecar). Default: true.
     pub sidecar: bool,
     /// glTF settings (`clip_frames`, `fps`). Default: see the type.
-    pub glb: rig::io::gltf_export::GltfExportConfig,
+    pub glb: rig::io::gltf::export::GltfExportConfig,
     /// Maya settings (`centimetres_per_unit`, `digits`). Default: see the type.
     pub mel: rig::io::maya::MayaConfig,
 }
@@ -269,7 +269,7 @@ pub fn export(cfg: &ExportConfig, rig_dir: &Path, out: &Path) -> anyhow::Result<
     let rig = rig::io::rig_file::read_rig(&rig_dir.join(RIG_FILE))?;
     let mut files = Vec::new();
     if cfg.gltf {
-        rig::io::gltf_export::write_glb(&out.join("rig.glb"), &rig, &cfg.glb)?;
+        rig::io::gltf::export::write_glb(&out.join("rig.glb"), &rig, &cfg.glb)?;
         files.push("rig.glb");
     }
     if cfg.maya {

@@ -27,9 +27,9 @@
 //!   one hemisphere (consecutive keys have a non-negative dot product).
 //!   `animations[0].extras.helperbones = {"dof_names": [...], "poses": [[...], ...]}` holds the
 //!   pose (radians) of every frame.
+use super::container::{parse_glb, AccessorType, Container, GlbBuilder, Target};
 use crate::error::FormatError;
 use crate::io::controller_json::{self, ControllerDoc, ParsedControllers};
-use crate::io::glb::{parse_glb, AccessorType, Glb, GlbBuilder, Target};
 use crate::model::{Rig, SparseWeights};
 use crate::runtime::helper_local;
 use crate::skeleton::Skeleton;
@@ -511,7 +511,7 @@ fn get<'a>(v: &'a Value, key: &str, field: &str, path: &Path) -> Result<&'a Valu
 
 /// Reads an exported GLB back: the skin, the weights, the controllers, the clip's poses.
 pub fn parse_exported_glb(path: &Path, bytes: &[u8]) -> Result<ExportedGlb, FormatError> {
-    let glb: Glb = parse_glb(path, bytes)?;
+    let glb: Container = parse_glb(path, bytes)?;
     let root = &glb.json;
     let skin = glb.item("skins", 0)?;
     let extras =

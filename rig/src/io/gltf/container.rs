@@ -1,13 +1,17 @@
-//! A small, general GLB (binary glTF 2.0) container: a builder that packs typed arrays into one
-//! binary buffer (4-byte aligned buffer views, accessors with min/max) next to a raw
-//! `serde_json` document, and a checked parser of the header, JSON chunk and BIN chunk.
+//! The glTF 2.0 container, both ways: the one reader of GLB and `.gltf` files that every glTF
+//! reader of this crate goes through ([`parse`], [`Container`]: the JSON, the BIN chunk, the
+//! buffers, buffer views and accessors, every offset and count checked), and a builder that
+//! packs typed arrays into one binary buffer (4-byte aligned buffer views, accessors with
+//! min/max) next to a raw `serde_json` document ([`GlbBuilder`]).
 //!
-//! The builder knows nothing about meshes or skins: callers add nodes, meshes, skins,
+//! Neither knows about meshes or skins: the builder's callers add nodes, meshes, skins,
 //! animations and `extras` as JSON through [`GlbBuilder::push`] and [`GlbBuilder::json_mut`],
-//! referring to the accessor indices that the typed pushes return.
+//! referring to the accessor indices that the typed pushes return; the readers
+//! ([`super::skinned`], [`super::export`]) walk [`Container::json`] and read accessors.
+//! External buffers are resolved by [`super::uri`]; images are never read.
 //!
 //! ```
-//! use rig::io::glb::{AccessorType, GlbBuilder, Target};
+//! use rig::io::gltf::container::{parse_glb, AccessorType, GlbBuilder, Target};
 //! let mut b = GlbBuilder::new();
 //! let pos = b.push_f32(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0], AccessorType::Vec3, Some(Target::ArrayBuffer), true);
 //! let idx = b.push_u16(&[0, 1, 2], AccessorType::Scalar, Some(Target::ElementArrayBuffer), false);
@@ -16,7 +20,7 @@
 //! b.push("scenes", serde_json::json!({"nodes": [node]}));
 //! b.json_mut().insert("scene".into(), 0.into());
 //! let bytes = b.to_bytes(std::path::Path::new("tri.glb")).unwrap();
-//! let glb = rig::io::glb::parse_glb(std::path::Path::new("tri.glb"), &bytes).unwrap();
+//! let glb = parse_glb(std::path::Path::new("tri.glb"), &bytes).unwrap();
 //! assert_eq!(glb.accessor_f32(pos).unwrap().1.len(), 9);
 //! ```
 use crate::error::FormatError;
@@ -389,22 +393,137 @@ impl GlbBuilder {
     }
 }
 
-/// A parsed GLB: the JSON document and the BIN chunk (empty when absent).
+/// Where the bytes of one `buffers[i]` are.
 #[derive(Clone, Debug)]
-pub struct Glb {
-    /// The file, for error messages.
+enum BufferData {
+    /// The GLB's BIN chunk (`buffers[0]` of a GLB, without a `uri`).
+    Bin,
+    /// Read from the file its `uri` names, or decoded from a `data:` URI.
+    Loaded(Vec<u8>),
+}
+
+#[derive(Clone, Debug)]
+struct Buffer {
+    data: BufferData,
+    /// `byteLength`: the bytes past it (padding) are never read.
+    len: usize,
+}
+
+/// A parsed glTF document (a GLB or a `.gltf` JSON file): the JSON, the GLB's BIN chunk and the
+/// bytes of every buffer. Every reader of this crate reads glTF through it: the buffers are
+/// loaded and every buffer view is checked against its buffer when it is parsed, and the
+/// accessors are checked (type, component type, counts, strides, offsets, all overflow-safe)
+/// when they are read.
+#[derive(Clone, Debug)]
+pub struct Container {
+    /// The file, for error messages (external buffers are resolved against its folder).
     pub path: PathBuf,
+    /// The document; a JSON object.
     pub json: Value,
+    /// The GLB's BIN chunk (empty when absent, and for a `.gltf`).
     pub bin: Vec<u8>,
+    buffers: Vec<Buffer>,
+}
+
+/// The packed values of one accessor (see [`Container::accessor`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AccessorData {
+    pub ty: AccessorType,
+    pub component: ComponentType,
+    /// The accessor's `normalized` flag.
+    pub normalized: bool,
+    /// Elements.
+    pub count: usize,
+    /// `count * components` little-endian values, packed (byteStride removed).
+    pub bytes: Vec<u8>,
+}
+
+impl AccessorData {
+    /// The values as floats: FLOAT as is; integers mapped to [0, 1] (unsigned) or [-1, 1]
+    /// (signed) when the accessor is normalized or `normalize_integers` is set (glTF's
+    /// `WEIGHTS_n` are normalized by definition), else converted. Non-finite values are kept.
+    pub fn floats(&self, normalize_integers: bool) -> Vec<f32> {
+        let norm = self.normalized || normalize_integers;
+        let b = &self.bytes;
+        match self.component {
+            ComponentType::F32 => {
+                b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+            }
+            ComponentType::U8 => {
+                b.iter().map(|&x| if norm { x as f32 * 255f32.recip() } else { x as f32 }).collect()
+            }
+            ComponentType::I8 => b
+                .iter()
+                .map(|&x| {
+                    let x = x as i8 as f32;
+                    if norm {
+                        (x * 127f32.recip()).max(-1.0)
+                    } else {
+                        x
+                    }
+                })
+                .collect(),
+            ComponentType::U16 => b
+                .chunks_exact(2)
+                .map(|c| {
+                    let x = u16::from_le_bytes([c[0], c[1]]) as f32;
+                    if norm {
+                        x * 65535f32.recip()
+                    } else {
+                        x
+                    }
+                })
+                .collect(),
+            ComponentType::I16 => b
+                .chunks_exact(2)
+                .map(|c| {
+                    let x = i16::from_le_bytes([c[0], c[1]]) as f32;
+                    if norm {
+                        (x * 32767f32.recip()).max(-1.0)
+                    } else {
+                        x
+                    }
+                })
+                .collect(),
+            ComponentType::U32 => b
+                .chunks_exact(4)
+                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f32)
+                .collect(),
+        }
+    }
+
+    /// The values of an unsigned integer accessor (U8, U16, U32) as u32; `None` for other
+    /// component types.
+    pub fn unsigned(&self) -> Option<Vec<u32>> {
+        let b = &self.bytes;
+        Some(match self.component {
+            ComponentType::U8 => b.iter().map(|&x| x as u32).collect(),
+            ComponentType::U16 => {
+                b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]]) as u32).collect()
+            }
+            ComponentType::U32 => {
+                b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+            }
+            _ => return None,
+        })
+    }
+}
+
+/// One buffer view's bytes and stride.
+#[derive(Clone, Copy, Debug)]
+pub struct View<'a> {
+    /// `[byteOffset, byteOffset + byteLength)` of its buffer.
+    pub bytes: &'a [u8],
+    pub stride: Option<usize>,
 }
 
 fn u32_at(b: &[u8], at: usize) -> u32 {
     u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
 }
 
-/// Parses and checks a GLB: magic, version 2, total length, JSON chunk first, optional BIN
-/// chunk, every chunk inside the file, `buffers[0].byteLength` within the BIN chunk.
-pub fn parse_glb(path: &Path, bytes: &[u8]) -> Result<Glb, FormatError> {
+/// Splits and checks a GLB: magic, version 2, total length, JSON chunk first, optional BIN
+/// chunk, every chunk inside the file. Returns the JSON and the BIN chunk (empty when absent).
+fn glb_chunks(path: &Path, bytes: &[u8]) -> Result<(Value, Vec<u8>), FormatError> {
     let err = |field: &str, msg: String| FormatError::field(path, field, msg);
     if bytes.len() < 20 {
         return Err(err("header", format!("{} bytes is too short for a GLB", bytes.len())));
@@ -446,12 +565,7 @@ pub fn parse_glb(path: &Path, bytes: &[u8]) -> Result<Glb, FormatError> {
         let data = &bytes[start..end];
         match (chunk, ty) {
             (0, CHUNK_JSON) => {
-                let v: Value =
-                    serde_json::from_slice(data).map_err(|e| err("json", e.to_string()))?;
-                if !v.is_object() {
-                    return Err(err("json", "the JSON chunk is not an object".into()));
-                }
-                json = Some(v);
+                json = Some(serde_json::from_slice(data).map_err(|e| err("json", e.to_string()))?)
             }
             (0, _) => return Err(err("chunk 0", "the first chunk must be JSON".into())),
             (1, CHUNK_BIN) => bin = data.to_vec(),
@@ -461,33 +575,115 @@ pub fn parse_glb(path: &Path, bytes: &[u8]) -> Result<Glb, FormatError> {
         chunk += 1;
     }
     let json = json.ok_or_else(|| err("chunk 0", "no JSON chunk".into()))?;
-    if let Some(buf) = json.get("buffers").and_then(|b| b.get(0)) {
-        if buf.get("uri").is_none() {
-            let n = buf
-                .get("byteLength")
-                .and_then(Value::as_u64)
-                .ok_or_else(|| err("buffers[0].byteLength", "missing".into()))?
-                as usize;
-            if n > bin.len() {
-                return Err(err(
-                    "buffers[0].byteLength",
-                    format!("{n} bytes, but the BIN chunk has {}", bin.len()),
-                ));
-            }
-        }
-    }
-    Ok(Glb { path: path.to_path_buf(), json, bin })
+    Ok((json, bin))
 }
 
-/// Reads and parses the GLB at `path`.
-pub fn read_glb(path: &Path) -> Result<Glb, FormatError> {
+/// Parses a GLB or a `.gltf` (JSON) file, told apart by the GLB magic; see [`Container`].
+/// `path` names the file in errors, and external buffers are resolved against its folder.
+pub fn parse(path: &Path, bytes: &[u8]) -> Result<Container, FormatError> {
+    if bytes.starts_with(b"glTF") {
+        return parse_glb(path, bytes);
+    }
+    let json: Value = serde_json::from_slice(bytes).map_err(|e| {
+        FormatError::field(path, "json", format!("neither a GLB nor glTF JSON: {e}"))
+    })?;
+    Container::new(path, json, None)
+}
+
+/// Parses a GLB (see [`parse`]); anything else is an error.
+pub fn parse_glb(path: &Path, bytes: &[u8]) -> Result<Container, FormatError> {
+    let (json, bin) = glb_chunks(path, bytes)?;
+    Container::new(path, json, Some(bin))
+}
+
+/// Reads and parses the GLB or `.gltf` file at `path` (see [`parse`]).
+pub fn read(path: &Path) -> Result<Container, FormatError> {
+    let bytes = crate::io::input::read_input(path)?;
+    parse(path, &bytes)
+}
+
+/// Reads and parses the GLB at `path` (see [`parse_glb`]).
+pub fn read_glb(path: &Path) -> Result<Container, FormatError> {
     let bytes = crate::io::input::read_input(path)?;
     parse_glb(path, &bytes)
 }
 
-impl Glb {
+/// A non-negative integer that fits `usize`.
+fn as_index(v: &Value) -> Option<usize> {
+    v.as_u64().and_then(|x| usize::try_from(x).ok())
+}
+
+impl Container {
+    /// Checks the document (`asset.version` 2.x), loads every buffer (`bin` is the GLB's BIN
+    /// chunk, `None` for a `.gltf`) and checks every buffer view.
+    fn new(path: &Path, json: Value, bin: Option<Vec<u8>>) -> Result<Self, FormatError> {
+        let err = |field: String, msg: String| FormatError::field(path, field, msg);
+        if !json.is_object() {
+            return Err(err("json".into(), "the document is not a JSON object".into()));
+        }
+        let version = json
+            .pointer("/asset/version")
+            .and_then(Value::as_str)
+            .ok_or_else(|| err("asset.version".into(), "missing: not a glTF document".into()))?;
+        if version.split('.').next() != Some("2") {
+            return Err(err(
+                "asset.version".into(),
+                format!("{version:?}: only glTF 2.x is supported"),
+            ));
+        }
+        let is_glb = bin.is_some();
+        let bin = bin.unwrap_or_default();
+        let mut buffers = Vec::new();
+        let list = match json.get("buffers") {
+            None => &[][..],
+            Some(v) => v.as_array().ok_or_else(|| err("buffers".into(), "not an array".into()))?,
+        };
+        for (i, b) in list.iter().enumerate() {
+            let len = b.get("byteLength").and_then(as_index).ok_or_else(|| {
+                err(format!("buffers[{i}].byteLength"), "missing or not a byte count".into())
+            })?;
+            let data = match b.get("uri") {
+                None if i == 0 && is_glb => {
+                    if len > bin.len() {
+                        return Err(err(
+                            "buffers[0].byteLength".into(),
+                            format!("{len} bytes, but the BIN chunk has {}", bin.len()),
+                        ));
+                    }
+                    BufferData::Bin
+                }
+                None => {
+                    return Err(err(
+                        format!("buffers[{i}].uri"),
+                        "missing (only buffers[0] of a GLB may refer to its BIN chunk)".into(),
+                    ))
+                }
+                Some(Value::String(uri)) => {
+                    BufferData::Loaded(super::uri::load_buffer(path, i, uri, len)?)
+                }
+                Some(_) => return Err(err(format!("buffers[{i}].uri"), "not a string".into())),
+            };
+            buffers.push(Buffer { data, len });
+        }
+        let c = Container { path: path.to_path_buf(), json, bin, buffers };
+        for v in 0..c.items("bufferViews")?.len() {
+            c.view(v)?;
+        }
+        Ok(c)
+    }
+
     fn err(&self, field: String, msg: impl Into<String>) -> FormatError {
         FormatError::field(&self.path, field, msg)
+    }
+
+    /// The top-level array `key` (empty when absent).
+    pub fn items(&self, key: &str) -> Result<&[Value], FormatError> {
+        match self.json.get(key) {
+            None => Ok(&[]),
+            Some(v) => {
+                v.as_array().map(Vec::as_slice).ok_or_else(|| self.err(key.into(), "not an array"))
+            }
+        }
     }
 
     /// Element `index` of the top-level array `key`.
@@ -498,13 +694,57 @@ impl Glb {
             .ok_or_else(|| self.err(format!("{key}[{index}]"), "missing"))
     }
 
-    /// Raw component bytes of accessor `index`: its type, component type, normalized flag, count
-    /// and the `count * components` values' bytes, packed (byteStride removed). Sparse
-    /// accessors and buffers outside the BIN chunk are errors.
-    pub fn accessor_bytes(
-        &self,
-        index: usize,
-    ) -> Result<(AccessorType, ComponentType, bool, usize, Vec<u8>), FormatError> {
+    /// The bytes of `buffers[index]` (its `byteLength` of them), if it exists.
+    pub fn buffer(&self, index: usize) -> Option<&[u8]> {
+        let b = self.buffers.get(index)?;
+        match &b.data {
+            BufferData::Bin => self.bin.get(..b.len),
+            BufferData::Loaded(v) => v.get(..b.len),
+        }
+    }
+
+    /// Buffer view `index`, checked against its buffer.
+    pub fn view(&self, index: usize) -> Result<View<'_>, FormatError> {
+        let f = |s: &str| format!("bufferViews[{index}].{s}");
+        let v = self.item("bufferViews", index)?;
+        let b = v
+            .get("buffer")
+            .and_then(as_index)
+            .ok_or_else(|| self.err(f("buffer"), "missing or not an index"))?;
+        let data = self
+            .buffer(b)
+            .ok_or_else(|| self.err(f("buffer"), format!("buffers[{b}] does not exist")))?;
+        let off = match v.get("byteOffset") {
+            None => 0,
+            Some(x) => as_index(x).ok_or_else(|| self.err(f("byteOffset"), "not a byte count"))?,
+        };
+        let len = v
+            .get("byteLength")
+            .and_then(as_index)
+            .ok_or_else(|| self.err(f("byteLength"), "missing or not a byte count"))?;
+        let end = off.checked_add(len).filter(|&e| e <= data.len()).ok_or_else(|| {
+            self.err(
+                format!("bufferViews[{index}]"),
+                format!(
+                    "[{off}, +{len}) runs past its buffer (buffers[{b}], {} bytes)",
+                    data.len()
+                ),
+            )
+        })?;
+        let stride = match v.get("byteStride") {
+            None => None,
+            Some(x) => {
+                Some(as_index(x).ok_or_else(|| self.err(f("byteStride"), "not a byte count"))?)
+            }
+        };
+        Ok(View { bytes: &data[off..end], stride })
+    }
+
+    /// Accessor `index`: its type, component type, normalized flag, count and the `count *
+    /// components` values' bytes, packed (byteStride removed). Sparse accessors are errors; an
+    /// accessor without a buffer view is zeros (as the spec says), at most as many bytes as
+    /// the buffers have (or 1 MiB).
+    pub fn accessor(&self, index: usize) -> Result<AccessorData, FormatError> {
         let f = |s: &str| format!("accessors[{index}].{s}");
         let acc = self.item("accessors", index)?;
         let ty_s = acc
@@ -521,58 +761,38 @@ impl Glb {
             .ok_or_else(|| self.err(f("componentType"), format!("unknown code {code}")))?;
         let count = acc
             .get("count")
-            .and_then(Value::as_u64)
-            .ok_or_else(|| self.err(f("count"), "missing"))? as usize;
+            .and_then(as_index)
+            .ok_or_else(|| self.err(f("count"), "missing or not a count"))?;
         let normalized = acc.get("normalized").and_then(Value::as_bool).unwrap_or(false);
         if acc.get("sparse").is_some() {
             return Err(self.err(f("sparse"), "sparse accessors are not supported"));
         }
         let elem = ty.components() * ct.size();
         let total = count.checked_mul(elem).ok_or_else(|| self.err(f("count"), "too large"))?;
-        let Some(view_i) = acc.get("bufferView").and_then(Value::as_u64) else {
+        let data = |bytes| AccessorData { ty, component: ct, normalized, count, bytes };
+        let Some(view_v) = acc.get("bufferView") else {
             // All zeros, as the spec says; but the count is unchecked input, so a huge one
             // must not become a huge allocation: no more zeros than the file has bytes.
-            if total > self.bin.len().max(1 << 20) {
+            let have: usize =
+                (0..self.buffers.len()).filter_map(|b| self.buffer(b)).map(<[u8]>::len).sum();
+            if total > have.max(1 << 20) {
                 return Err(self.err(
                     f("count"),
                     format!("{count} elements without a bufferView: implausibly many"),
                 ));
             }
-            return Ok((ty, ct, normalized, count, vec![0; total]));
+            return Ok(data(vec![0; total]));
         };
-        let view = self.item("bufferViews", view_i as usize)?;
-        let vf = |s: &str| format!("bufferViews[{view_i}].{s}");
-        let buffer = view.get("buffer").and_then(Value::as_u64).unwrap_or(0);
-        let has_uri = self
-            .json
-            .get("buffers")
-            .and_then(|b| b.get(buffer as usize))
-            .and_then(|b| b.get("uri"))
-            .is_some();
-        if buffer != 0 || has_uri {
-            return Err(
-                self.err(vf("buffer"), "only the GLB's own BIN chunk (buffer 0) is supported")
-            );
-        }
-        let v_off = view.get("byteOffset").and_then(Value::as_u64).unwrap_or(0) as usize;
-        let v_len = view
-            .get("byteLength")
-            .and_then(Value::as_u64)
-            .ok_or_else(|| self.err(vf("byteLength"), "missing"))? as usize;
-        if v_off.checked_add(v_len).is_none_or(|e| e > self.bin.len()) {
-            return Err(self.err(
-                vf("byteLength"),
-                format!(
-                    "view [{v_off}, +{v_len}) runs past the BIN chunk ({} bytes)",
-                    self.bin.len()
-                ),
-            ));
-        }
-        let a_off = acc.get("byteOffset").and_then(Value::as_u64).unwrap_or(0) as usize;
-        let stride = view.get("byteStride").and_then(Value::as_u64).map_or(elem, |s| s as usize);
+        let view_i = as_index(view_v).ok_or_else(|| self.err(f("bufferView"), "not an index"))?;
+        let view = self.view(view_i)?;
+        let a_off = match acc.get("byteOffset") {
+            None => 0,
+            Some(x) => as_index(x).ok_or_else(|| self.err(f("byteOffset"), "not a byte count"))?,
+        };
+        let stride = view.stride.unwrap_or(elem);
         if stride < elem {
             return Err(self.err(
-                vf("byteStride"),
+                format!("bufferViews[{view_i}].byteStride"),
                 format!("stride {stride} is smaller than the element ({elem} bytes)"),
             ));
         }
@@ -583,100 +803,46 @@ impl Glb {
                 .and_then(|n| n.checked_add(a_off))
                 .and_then(|n| n.checked_add(elem))
                 .unwrap_or(usize::MAX);
-            if need > v_len {
+            if need > view.bytes.len() {
                 return Err(self.err(
                     f("count"),
-                    format!("{count} elements need {need} bytes, the buffer view has {v_len}"),
+                    format!(
+                        "{count} elements need {need} bytes, bufferViews[{view_i}] has {}",
+                        view.bytes.len()
+                    ),
                 ));
             }
         }
-        let base = &self.bin[v_off..v_off + v_len];
         let mut out = Vec::with_capacity(total);
         for e in 0..count {
             let s = a_off + e * stride;
-            out.extend_from_slice(&base[s..s + elem]);
+            out.extend_from_slice(&view.bytes[s..s + elem]);
         }
-        Ok((ty, ct, normalized, count, out))
+        Ok(data(out))
     }
 
-    /// Accessor `index` as floats: FLOAT as is, normalized integers mapped to [0, 1] / [-1, 1],
-    /// other integers converted. Returns the type and `count * components` values; a non-finite
+    /// Accessor `index` as floats (see [`AccessorData::floats`], integers normalized only when
+    /// the accessor says so). Returns the type and `count * components` values; a non-finite
     /// value is an error.
     pub fn accessor_f32(&self, index: usize) -> Result<(AccessorType, Vec<f32>), FormatError> {
-        let (ty, ct, normalized, _count, bytes) = self.accessor_bytes(index)?;
-        let out: Vec<f32> =
-            match ct {
-                ComponentType::F32 => bytes
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect(),
-                ComponentType::U8 => bytes
-                    .iter()
-                    .map(|&x| if normalized { x as f32 / 255.0 } else { x as f32 })
-                    .collect(),
-                ComponentType::I8 => bytes
-                    .iter()
-                    .map(|&x| {
-                        if normalized {
-                            (x as i8 as f32 / 127.0).max(-1.0)
-                        } else {
-                            x as i8 as f32
-                        }
-                    })
-                    .collect(),
-                ComponentType::U16 => bytes
-                    .chunks_exact(2)
-                    .map(|c| {
-                        let x = u16::from_le_bytes([c[0], c[1]]);
-                        if normalized {
-                            x as f32 / 65535.0
-                        } else {
-                            x as f32
-                        }
-                    })
-                    .collect(),
-                ComponentType::I16 => bytes
-                    .chunks_exact(2)
-                    .map(|c| {
-                        let x = i16::from_le_bytes([c[0], c[1]]);
-                        if normalized {
-                            (x as f32 / 32767.0).max(-1.0)
-                        } else {
-                            x as f32
-                        }
-                    })
-                    .collect(),
-                ComponentType::U32 => bytes
-                    .chunks_exact(4)
-                    .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f32)
-                    .collect(),
-            };
+        let a = self.accessor(index)?;
+        let out = a.floats(false);
         if let Some(p) = out.iter().position(|x| !x.is_finite()) {
             return Err(self.err(format!("accessors[{index}]"), format!("value {p} is not finite")));
         }
-        Ok((ty, out))
+        Ok((a.ty, out))
     }
 
     /// Accessor `index` of unsigned integers (U8, U16, U32) as u32. Returns the type and values.
     pub fn accessor_u32(&self, index: usize) -> Result<(AccessorType, Vec<u32>), FormatError> {
-        let (ty, ct, _n, _count, bytes) = self.accessor_bytes(index)?;
-        let out = match ct {
-            ComponentType::U8 => bytes.iter().map(|&x| x as u32).collect(),
-            ComponentType::U16 => {
-                bytes.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]]) as u32).collect()
-            }
-            ComponentType::U32 => bytes
-                .chunks_exact(4)
-                .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
-            other => {
-                return Err(self.err(
-                    format!("accessors[{index}].componentType"),
-                    format!("{other:?} is not an unsigned integer type"),
-                ))
-            }
-        };
-        Ok((ty, out))
+        let a = self.accessor(index)?;
+        let out = a.unsigned().ok_or_else(|| {
+            self.err(
+                format!("accessors[{index}].componentType"),
+                format!("{:?} is not an unsigned integer type", a.component),
+            )
+        })?;
+        Ok((a.ty, out))
     }
 }
 
@@ -739,7 +905,7 @@ mod tests {
         let (b, ..) = triangle();
         let p = Path::new("t.glb");
         let bytes = b.to_bytes(p).unwrap();
-        let msg = |r: Result<Glb, FormatError>| r.unwrap_err().to_string();
+        let msg = |r: Result<Container, FormatError>| r.unwrap_err().to_string();
         assert!(msg(parse_glb(p, &bytes[..bytes.len() - 4])).contains("header.length"));
         let mut bad = bytes.clone();
         bad[0] = b'x';

@@ -1,0 +1,18 @@
+//! glTF 2.0: one container reader and everything built on it.
+//!
+//! - [`container`]: the GLB / `.gltf` container, both ways: the one reader (JSON, BIN chunk,
+//!   buffers, buffer views, accessors, all checked) that every reader below goes through, and
+//!   the GLB builder that every writer below uses.
+//! - [`uri`]: external buffers (`buffers[i].uri`): which references are followed and how much
+//!   is read.
+//! - [`bind`]: the dataset's `bind.glb` (writer, and its exact f64 data).
+//! - [`skinned`]: the reader of skinned meshes (a user's asset, a dataset's `bind.glb`).
+//! - [`export`]: the exported rig (`rig.glb`): writer and reader.
+pub mod bind;
+pub mod container;
+pub mod export;
+pub mod skinned;
+pub mod uri;
+
+pub use bind::{write_bind_glb, BIND_SCHEMA};
+pub use skinned::{parse_skinned, read_skinned, SkinnedMesh};
