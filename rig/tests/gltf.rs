@@ -1,5 +1,7 @@
 //! glTF: bind.glb round trip and reading the shared sample models.
 mod common;
+#[path = "export_support/mod.rs"]
+mod export_support;
 use common::*;
 use rig::io::gltf::{read_skinned, write_bind_glb};
 use rig::SparseWeights;
@@ -152,4 +154,97 @@ fn out_of_range_accessors_and_views_are_errors() {
     std::fs::write(&p, repack(&j, &g.bin)).unwrap();
     let e = read_skinned(&p).unwrap_err().to_string();
     assert!(e.contains("extras.helperbones.positions") && e.contains("vertex 1"), "{e}");
+}
+
+/// A chain of 6 joints up a cylinder and weights over up to 6 of them per vertex (two sets of
+/// `JOINTS_n`/`WEIGHTS_n`), the falloff uneven so that f32 rounding matters.
+fn six_joint_bind() -> (rig::Mesh, rig::skeleton::Skeleton, SparseWeights) {
+    use nalgebra::{UnitQuaternion, Vector3};
+    use rig::skeleton::{Joint, Skeleton};
+    let mesh = cylinder(9, 12);
+    let joints = (0..6usize)
+        .map(|k| Joint {
+            name: format!("j{k}"),
+            parent: k.checked_sub(1),
+            translation: Vector3::new(0.0, if k == 0 { 0.0 } else { 0.4 }, 0.0),
+            orient: UnitQuaternion::from_euler_angles(0.0, 0.1 * k as f64, 0.0),
+        })
+        .collect();
+    let skeleton = Skeleton { joints, dofs: Vec::new() };
+    let n = mesh.vertex_count();
+    let (mut bones, mut weights) = (Vec::new(), Vec::new());
+    for i in 0..n {
+        let y = mesh.positions[i].y;
+        let raw: Vec<f64> = (0..6)
+            .map(|k| 1.0 / (0.05 + (y - 0.4 * k as f64).powi(2)) * (1.0 + 0.1 * k as f64))
+            .collect();
+        let sum: f64 = raw.iter().sum();
+        bones.extend(0..6u32);
+        weights.extend(raw.iter().map(|w| w / sum));
+    }
+    (mesh, skeleton, SparseWeights { influences: 6, bones, weights })
+}
+
+#[test]
+fn bind_glb_keeps_every_influence_in_several_sets() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("bind.glb");
+    let (mesh, skeleton, w) = six_joint_bind();
+    write_bind_glb(&p, &mesh, &skeleton, Some(&w)).unwrap();
+    let s = read_skinned(&p).unwrap();
+    assert!(s.exact);
+    let r = s.weights.unwrap();
+    assert_eq!(r.influences, 8);
+    r.validate(mesh.vertex_count(), 6, 1e-12).unwrap();
+    for i in 0..mesh.vertex_count() {
+        let mut ours: Vec<(u32, f64)> = w.vertex(i).collect();
+        ours.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        let theirs: Vec<(u32, f64)> = r.vertex(i).filter(|x| x.1 > 0.0).collect();
+        assert_eq!(theirs.len(), 6, "vertex {i}");
+        for ((a, x), (b, y)) in ours.iter().zip(&theirs) {
+            assert_eq!(a, b, "vertex {i}");
+            assert!((x - y).abs() < 1e-6, "vertex {i}: {x} vs {y}");
+        }
+    }
+}
+
+#[test]
+fn bind_glb_with_weights_passes_the_khronos_validator() {
+    if !export_support::have_node("bind_glb_with_weights_passes_the_khronos_validator") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (mesh, skeleton, w) = six_joint_bind();
+    let six = dir.path().join("six.glb");
+    write_bind_glb(&six, &mesh, &skeleton, Some(&w)).unwrap();
+    // Two influences of a two-joint skeleton (one set), and none.
+    let ds = small_dataset(1);
+    let n = ds.bind.vertex_count();
+    let mut bones = Vec::new();
+    let mut weights = Vec::new();
+    for i in 0..n {
+        let t = (ds.bind.positions[i].y / 2.0).clamp(0.0, 1.0) * 0.9 + 0.05;
+        bones.extend([0, 1]);
+        weights.extend([1.0 - t, t]);
+    }
+    let two = dir.path().join("two.glb");
+    let sw = SparseWeights { influences: 2, bones, weights };
+    write_bind_glb(&two, &ds.bind, &ds.skeleton, Some(&sw)).unwrap();
+    let none = dir.path().join("none.glb");
+    write_bind_glb(&none, &ds.bind, &ds.skeleton, None).unwrap();
+    let out = std::process::Command::new("bash")
+        .arg(export_support::repo_root().join("scripts/check-gltf.sh"))
+        .args(["validate", six.to_str().unwrap(), two.to_str().unwrap(), none.to_str().unwrap()])
+        .output()
+        .expect("bash runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "glTF-Validator reported errors or warnings");
+    let mut files = 0;
+    for line in text.lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!((v["errors"].as_u64(), v["warnings"].as_u64()), (Some(0), Some(0)), "{line}");
+        files += 1;
+    }
+    assert_eq!(files, 3);
 }

@@ -4,14 +4,16 @@
 //! `bind.glb`: joint nodes `0..J` in skeleton order with their rest translation/rotation, a
 //! skin over them with inverse bind matrices `W_j(0)^-1`, and the mesh node `J` at the scene
 //! root (no transform) with `POSITION` (float32) and triangle indices; with weights, also
-//! `JOINTS_n`/`WEIGHTS_n` (sets of 4; float weights summing to 1 in f32, the remainder on the
-//! largest) and the node's `skin`. Because glTF stores float32, the exact f64 data ride along in
+//! `JOINTS_n`/`WEIGHTS_n` (`ceil(K / 4)` sets of 4, packed by [`super::weights`], the rule of
+//! the exported rig: sorted, largest first, float weights summing to 1 in f32) and the node's
+//! `skin`. Because glTF stores float32, the exact f64 data ride along in
 //! the root `extras.helperbones` object: `{"schema": "helperbones.bind", "version": 1,
 //! "positions": [x0, y0, z0, x1, ...] (I*3), "skeleton": Skeleton}` (the skeleton with its DOF
 //! channels and limits in radians). [`super::read_skinned`] uses them when present and checks
 //! that they agree with the float32 data, so a dataset's bind mesh and skeleton round-trip
 //! bit-identically.
 use super::container::{AccessorType, GlbBuilder, Target};
+use super::weights::{gltf_weight_sets, sets_for};
 use crate::error::FormatError;
 use crate::mesh::Mesh;
 use crate::model::SparseWeights;
@@ -30,36 +32,6 @@ fn iso_to_f32_matrix(t: &Isometry3<f64>) -> [f32; 16] {
         *o = *v as f32;
     }
     out
-}
-
-/// Per-vertex weights split into sets of 4 as float32 that sum to 1 in f32 (the remainder on
-/// the largest), and joint indices; unused slots have joint 0, weight 0. Returns `(sets,
-/// joints (I, 4*sets), weights (I, 4*sets))`.
-pub fn gltf_weight_sets(w: &SparseWeights) -> (usize, Vec<u32>, Vec<f32>) {
-    let k = w.influences;
-    let sets = k.div_ceil(4).max(1);
-    let slots = sets * 4;
-    let n = w.vertex_count();
-    let mut joints = vec![0u32; n * slots];
-    let mut weights = vec![0.0f32; n * slots];
-    for i in 0..n {
-        let mut largest = (0usize, -1.0f64);
-        for (s, (b, x)) in w.vertex(i).enumerate() {
-            if x > 0.0 {
-                joints[i * slots + s] = b;
-                weights[i * slots + s] = x as f32;
-                if x > largest.1 {
-                    largest = (s, x);
-                }
-            }
-        }
-        if largest.1 > 0.0 {
-            let others: f32 =
-                (0..slots).filter(|&s| s != largest.0).map(|s| weights[i * slots + s]).sum();
-            weights[i * slots + largest.0] = 1.0 - others;
-        }
-    }
-    (sets, joints, weights)
 }
 
 /// Writes `bind.glb` (see the module doc) atomically. `weights` bone indices must be joints of
@@ -110,7 +82,8 @@ pub fn write_bind_glb(
     };
     let mut attributes = json!({"POSITION": pos_acc});
     if let Some(w) = weights {
-        let (sets, joints, wts) = gltf_weight_sets(w);
+        let sets = sets_for(w);
+        let (joints, wts) = gltf_weight_sets(w, sets);
         let n = mesh.vertex_count();
         for s in 0..sets {
             let pick = |v: usize, c: usize| v * sets * 4 + s * 4 + c;

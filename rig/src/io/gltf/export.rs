@@ -16,9 +16,10 @@
 //!   `inverseBindMatrices` = `W_j(0)^-1` for the primaries and `B_h^-1` for the helpers.
 //! - `skin.extras.helperbones` = the controller document of [`crate::io::controller_json`]
 //!   (the same object as the JSON sidecar).
-//! - Weights: at most 4 influences per vertex (the largest, renormalised), sorted by weight,
-//!   f32 values that sum to 1 exactly as f32 and within one f32 ulp as f64 (the remainder goes
-//!   on the largest); unused slots are joint 0 with weight 0. `JOINTS_0` is u8 up to 256 bones,
+//! - Weights: at most 4 influences per vertex (the largest, renormalised), packed by
+//!   [`super::weights::gltf_weights`] (the rule `bind.glb` uses too): sorted by weight, f32
+//!   values that sum to 1 exactly as f32 and within one f32 ulp as f64 (the remainder goes on
+//!   the largest); unused slots are joint 0 with weight 0. `JOINTS_0` is u8 up to 256 bones,
 //!   else u16.
 //! - Animation `range_of_motion` ([`GltfExportConfig::clip_frames`] frames at
 //!   [`GltfExportConfig::fps`]): the path of [`range_of_motion`]; per frame the rotation of every
@@ -28,6 +29,7 @@
 //!   `animations[0].extras.helperbones = {"dof_names": [...], "poses": [[...], ...]}` holds the
 //!   pose (radians) of every frame.
 use super::container::{parse_glb, AccessorType, Container, GlbBuilder, Target};
+pub use super::weights::gltf_weights;
 use crate::error::FormatError;
 use crate::io::controller_json::{self, ControllerDoc, ParsedControllers};
 use crate::model::{Rig, SparseWeights};
@@ -98,91 +100,6 @@ pub fn range_of_motion(skeleton: &Skeleton, frames: usize) -> Vec<f64> {
         }
     }
     out
-}
-
-/// At most 4 influences per vertex as glTF wants them: joint indices `(I, 4)` and f32 weights
-/// `(I, 4)`, sorted by weight (largest first), duplicate bones merged, renormalised in f64,
-/// converted to f32 with the remainder on the largest so that the four f32 values sum to 1;
-/// unused slots are joint 0, weight 0. A vertex whose weights are all zero gets joint 0 weight 1.
-pub fn gltf_weights(weights: &SparseWeights) -> (Vec<u32>, Vec<f32>) {
-    let n = weights.vertex_count();
-    let mut joints = vec![0u32; n * 4];
-    let mut out = vec![0f32; n * 4];
-    let mut slots: Vec<(u32, f64)> = Vec::with_capacity(weights.influences);
-    for i in 0..n {
-        slots.clear();
-        for (b, w) in weights.vertex(i) {
-            if w > 0.0 {
-                match slots.iter_mut().find(|s| s.0 == b) {
-                    Some(s) => s.1 += w,
-                    None => slots.push((b, w)),
-                }
-            }
-        }
-        // Largest first; ties by bone index so the output is deterministic.
-        slots.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        slots.truncate(4);
-        let sum: f64 = slots.iter().map(|s| s.1).sum();
-        if slots.is_empty() || sum <= 0.0 {
-            out[i * 4] = 1.0;
-            continue;
-        }
-        let mut f = [0f32; 4];
-        for (s, &(b, w)) in slots.iter().enumerate() {
-            joints[i * 4 + s] = b;
-            f[s] = (w / sum) as f32;
-        }
-        f[0] = fix_largest(&f);
-        out[i * 4..i * 4 + 4].copy_from_slice(&f);
-    }
-    (joints, out)
-}
-
-/// The f32 value of the largest weight that makes the four weights sum to 1 and keeps it the
-/// largest: exactly 1 in f32 (left to right, as the Khronos validator sums them) with an f64
-/// sum within 2e-7 of 1 when a value within 8 ulps does that (usually), else the value with
-/// the f64 sum closest to 1 (then the f32 sum is within one f32 ulp of 1). The validator
-/// allows 2e-7 per non-zero weight.
-fn fix_largest(f: &[f32; 4]) -> f32 {
-    let rest64 = f[1] as f64 + f[2] as f64 + f[3] as f64;
-    let guess = (1.0 - rest64) as f32;
-    let mut best = guess;
-    let mut best_key = (true, f64::INFINITY);
-    let mut c = guess;
-    for _ in 0..8 {
-        c = next_down(c);
-    }
-    for _ in 0..17 {
-        if c < f[1] {
-            c = next_up(c);
-            continue;
-        }
-        let f32sum = ((c + f[1]) + f[2]) + f[3];
-        let err = (c as f64 + rest64 - 1.0).abs();
-        // Exact in f32 first (the validator sums in f32), then the closest in f64.
-        let key = (f32sum != 1.0 || err > 2e-7, err);
-        if key < best_key {
-            best = c;
-            best_key = key;
-        }
-        c = next_up(c);
-    }
-    best
-}
-
-fn next_up(x: f32) -> f32 {
-    if x.is_nan() || x == f32::INFINITY {
-        return x;
-    }
-    if x == 0.0 {
-        return f32::from_bits(1);
-    }
-    let b = x.to_bits();
-    f32::from_bits(if x > 0.0 { b + 1 } else { b - 1 })
-}
-
-fn next_down(x: f32) -> f32 {
-    -next_up(-x)
 }
 
 /// `[x, y, z, w]`, each clamped to [-1, 1]: a unit quaternion's component can round to
@@ -674,41 +591,6 @@ pub fn read_exported_glb(path: &Path) -> Result<ExportedGlb, FormatError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn weights_sum_to_one_in_f32() {
-        let w = SparseWeights {
-            influences: 6,
-            bones: vec![3, 1, 2, 5, 4, 1, 0, 0, 0, 0, 0, 0],
-            weights: vec![0.1, 0.2, 0.3, 0.15, 0.05, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        };
-        let (j, f) = gltf_weights(&w);
-        // Vertex 0: bone 1 merged (0.4), then 2 (0.3), 5 (0.15), 3 (0.1); 4 dropped.
-        assert_eq!(&j[0..4], &[1, 2, 5, 3]);
-        let s: f32 = f[0..4].iter().sum();
-        assert_eq!(s, 1.0);
-        assert!(f[0] >= f[1] && f[1] >= f[2] && f[2] >= f[3]);
-        // Vertex 1 had no weight: joint 0, weight 1.
-        assert_eq!((&j[4..8], &f[4..8]), (&[0, 0, 0, 0][..], &[1.0, 0.0, 0.0, 0.0][..]));
-        // Many random-ish vertices: f32 sums exactly 1, f64 sums within 1e-7.
-        for k in 1..2000u32 {
-            let a = (k as f64 * 0.6180339887).fract();
-            let b = (k as f64 * 0.41421356).fract() * (1.0 - a);
-            let c = (k as f64 * 0.7320508).fract() * (1.0 - a - b);
-            let w = SparseWeights {
-                influences: 4,
-                bones: vec![0, 1, 2, 3],
-                weights: vec![a, b, c, 1.0 - a - b - c],
-            };
-            let (_, f) = gltf_weights(&w);
-            let s32: f32 = f.iter().sum();
-            let s64: f64 = f.iter().map(|&x| x as f64).sum();
-            assert!((s64 - 1.0).abs() <= 2e-7, "{k}: {s64}");
-            // The validator sums in f32 and allows 2e-7 per non-zero weight.
-            assert!((s32 - 1.0).abs() <= f32::EPSILON, "{k}: {f:?}");
-            assert!(f.windows(2).all(|p| p[0] >= p[1]), "{k}: not sorted {f:?}");
-        }
-    }
 
     #[test]
     fn range_of_motion_starts_at_rest_and_reaches_limits() {

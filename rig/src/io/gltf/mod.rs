@@ -5,6 +5,7 @@
 //!   the GLB builder that every writer below uses.
 //! - [`uri`]: external buffers (`buffers[i].uri`): which references are followed and how much
 //!   is read.
+//! - [`weights`]: the one rule by which skin weights become `JOINTS_n`/`WEIGHTS_n`.
 //! - [`bind`]: the dataset's `bind.glb` (writer, and its exact f64 data).
 //! - [`skinned`]: the reader of skinned meshes (a user's asset, a dataset's `bind.glb`).
 //! - [`export`]: the exported rig (`rig.glb`): writer and reader.
@@ -13,6 +14,7 @@ pub mod container;
 pub mod export;
 pub mod skinned;
 pub mod uri;
+pub mod weights;
 
 pub use bind::{write_bind_glb, BIND_SCHEMA};
 pub use skinned::{parse_skinned, read_skinned, SkinnedMesh};
