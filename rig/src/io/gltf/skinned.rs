@@ -271,6 +271,39 @@ fn mode_name(mode: u64) -> &'static str {
     }
 }
 
+/// Topological order of joints with parents `joint_parent`, stable in skin order: what
+/// repeated passes over the joints (each placing, in skin order, every joint whose parent is
+/// placed) give, computed directly: a joint lands in its parent's pass when it comes after the
+/// parent, else in the next pass. `None` if the parents have a cycle.
+fn joint_order(joint_parent: &[Option<usize>]) -> Option<Vec<usize>> {
+    let jcount = joint_parent.len();
+    let mut pass: Vec<Option<usize>> = vec![None; jcount];
+    let mut up = Vec::new();
+    for j in 0..jcount {
+        up.clear();
+        let mut at = Some(j);
+        while let Some(k) = at {
+            if pass[k].is_some() {
+                break;
+            }
+            up.push(k);
+            if up.len() > jcount {
+                return None;
+            }
+            at = joint_parent[k];
+        }
+        for &k in up.iter().rev() {
+            pass[k] = Some(match joint_parent[k] {
+                None => 0,
+                Some(p) => pass[p].unwrap_or(0) + usize::from(p > k),
+            });
+        }
+    }
+    let mut order: Vec<usize> = (0..jcount).collect();
+    order.sort_by_key(|&j| (pass[j], j));
+    Some(order)
+}
+
 fn read_document(c: &Container) -> Result<SkinnedMesh, FormatError> {
     let path = c.path.as_path();
     let err = |field: String, msg: String| FormatError::field(path, field, msg);
@@ -400,33 +433,8 @@ fn read_document(c: &Container) -> Result<SkinnedMesh, FormatError> {
             None
         })
         .collect();
-    // Topological order, stable in skin order: what repeated passes over the skin's joints
-    // (placing each joint whose parent is placed) give, computed directly. A joint lands in
-    // its parent's pass when it comes after the parent, else in the next pass.
-    let mut pass: Vec<Option<usize>> = vec![None; jcount];
-    let mut up = Vec::new();
-    for j in 0..jcount {
-        up.clear();
-        let mut at = Some(j);
-        while let Some(k) = at {
-            if pass[k].is_some() {
-                break;
-            }
-            up.push(k);
-            if up.len() > jcount {
-                return Err(err("skins".into(), "joint hierarchy has a cycle".into()));
-            }
-            at = joint_parent[k];
-        }
-        for &k in up.iter().rev() {
-            pass[k] = Some(match joint_parent[k] {
-                None => 0,
-                Some(p) => pass[p].unwrap_or(0) + usize::from(p > k),
-            });
-        }
-    }
-    let mut order: Vec<usize> = (0..jcount).collect();
-    order.sort_by_key(|&j| (pass[j], j));
+    let order = joint_order(&joint_parent)
+        .ok_or_else(|| err("skins".into(), "joint hierarchy has a cycle".into()))?;
     // Place the bind pose in the scene's world frame: with the file's node pose at the bind
     // pose, `W_root * IBM_root` is the transform from the mesh's bind space to the world (e.g.
     // a Z-up to Y-up node above the armature). Applied to the mesh and every joint when it is
@@ -763,6 +771,84 @@ mod tests {
                 Err(e) => assert!(e.to_string().contains("t.glb"), "{e}"),
                 Ok(s) => panic!("{key} = {value} accepted: {s:?}"),
             }
+        }
+    }
+
+    #[test]
+    fn trs_matrices_match_the_gltf_crate_bit_for_bit() {
+        let bits = |m: [[f32; 4]; 4]| m.map(|c| c.map(f32::to_bits));
+        for k in 1..500u32 {
+            let f = |a: f64| ((k as f64 * a).sin() * 3.0) as f32;
+            let t = [f(1.1), f(2.3), f(0.7)];
+            let q = [f(0.3), f(1.7), f(2.9), f(0.5)];
+            let n = q.iter().map(|x| x * x).sum::<f32>().sqrt();
+            let q = q.map(|x| x / n);
+            let s = [1.0 + f(0.13).abs(), 1.0, 0.5 + f(0.41).abs()];
+            let theirs =
+                gltf::scene::Transform::Decomposed { translation: t, rotation: q, scale: s }
+                    .matrix();
+            assert_eq!(bits(trs_matrix(t, q, s)), bits(theirs), "{k}");
+        }
+    }
+
+    #[test]
+    fn joint_order_is_what_repeated_passes_give() {
+        // The former algorithm: passes over the joints until all are placed.
+        fn passes(parent: &[Option<usize>]) -> Vec<usize> {
+            let mut order = Vec::new();
+            let mut placed = vec![false; parent.len()];
+            while order.len() < parent.len() {
+                for j in 0..parent.len() {
+                    if !placed[j] && parent[j].is_none_or(|p| placed[p]) {
+                        placed[j] = true;
+                        order.push(j);
+                    }
+                }
+            }
+            order
+        }
+        let mut seed = 12345u64;
+        let mut next = |m: usize| {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 33) as usize % m
+        };
+        for trial in 0..300 {
+            let n = 1 + next(40);
+            // A random forest: a random rank per joint, parents of lower rank.
+            let mut rank: Vec<usize> = (0..n).collect();
+            for i in (1..n).rev() {
+                rank.swap(i, next(i + 1));
+            }
+            let parent: Vec<Option<usize>> = (0..n)
+                .map(|j| {
+                    let lower: Vec<usize> = (0..n).filter(|&p| rank[p] < rank[j]).collect();
+                    (!lower.is_empty() && next(5) > 0).then(|| lower[next(lower.len())])
+                })
+                .collect();
+            assert_eq!(joint_order(&parent).unwrap(), passes(&parent), "trial {trial}: {parent:?}");
+        }
+        assert_eq!(joint_order(&[Some(1), Some(0)]), None);
+    }
+
+    #[test]
+    fn node_cycles_and_two_parents_are_errors() {
+        for (children, want) in [
+            (json!([[1], [0]]), "cycle"),
+            (json!([[2], [2], []]), "a child of both nodes[0] and nodes[1]"),
+            (json!([[7], []]), "nodes[0].children: 7 is not an index of nodes"),
+        ] {
+            let bytes = triangle_glb(|j| {
+                let nodes: Vec<Value> = children
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|c| json!({"children": c}))
+                    .chain([json!({"mesh": 0})])
+                    .collect();
+                j.insert("nodes".into(), Value::Array(nodes));
+            });
+            let e = parse_skinned(Path::new("t.glb"), &bytes).unwrap_err().to_string();
+            assert!(e.contains("t.glb") && e.contains(want), "{e}");
         }
     }
 }
