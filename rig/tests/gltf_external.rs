@@ -115,7 +115,7 @@ fn within_20s<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
 
 #[cfg(unix)]
 #[test]
-fn devices_and_fifos_are_refused_without_reading_or_blocking() {
+fn devices_are_refused_without_reading() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().to_path_buf();
     // /dev/zero through a symlink, and through `../` (the relative path reaches it).
@@ -129,6 +129,13 @@ fn devices_and_fifos_are_refused_without_reading_or_blocking() {
             "{e}"
         );
     }
+}
+
+#[cfg(unix)]
+#[test]
+fn fifos_are_refused_without_blocking() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_path_buf();
     let fifo = d.join("pipe.bin");
     let made = std::process::Command::new("mkfifo").arg(&fifo).status();
     assert!(made.map(|s| s.success()).unwrap_or(false), "mkfifo failed");
