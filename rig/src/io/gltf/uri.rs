@@ -161,7 +161,7 @@ fn decode_data_uri(rest: &str, byte_length: usize) -> Result<Vec<u8>, DataError>
     let comma = rest
         .find(',')
         .ok_or_else(|| DataError::Uri("a data: URI without ',' before its data".into()))?;
-    let (meta, payload) = (&rest[..comma], rest[comma + 1..].as_bytes());
+    let (meta, payload) = (&rest[..comma], &rest.as_bytes()[comma + 1..]);
     if !meta.to_ascii_lowercase().ends_with(";base64") {
         return Err(DataError::Uri(format!(
             "data:{meta},...: only base64 data: URIs are supported (data:...;base64,...)"
