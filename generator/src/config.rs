@@ -1,6 +1,8 @@
 //! Configuration of `helperbones generate`: the asset description (surface, joints, bones,
 //! DOFs, muscles, materials) and the sampling, meshing and solver settings. One TOML file holds
 //! all of it; the built-in default is `data/dragonleg.toml`. Angles are degrees in the file.
+use crate::asset::AssetError;
+use crate::generate::GenerateError;
 use serde::{Deserialize, Serialize};
 
 /// The default configuration file (the DragonLeg), compiled in.
@@ -33,6 +35,51 @@ pub struct GeneratorConfig {
 impl Default for GeneratorConfig {
     fn default() -> Self {
         toml::from_str(DRAGONLEG_TOML).expect("data/dragonleg.toml parses (tested)")
+    }
+}
+
+impl GeneratorConfig {
+    /// Checks every value the generator would refuse, without meshing or solving: the TetGen
+    /// switches, the procedural limb (surface, joints, DOF limits, bones, muscles: built, which
+    /// is cheap), the sampling and the FEM settings ([`Self::validate_fem`]). The error names the
+    /// dotted key within this configuration (`sampling.chunk`, `dofs[2].lower`; under
+    /// `pipeline.toml`'s `[generator]` table prefix it with `generator.`) in a
+    /// [`GenerateError::Config`].
+    pub fn validate(&self) -> Result<(), GenerateError> {
+        crate::tetgen::validate_switches(&self.meshing.switches).map_err(|e| {
+            GenerateError::Config { field: "meshing.switches".into(), reason: e.to_string() }
+        })?;
+        crate::asset::build_asset(self).map_err(|e| match e {
+            AssetError::Field { field, reason } => GenerateError::Config { field, reason },
+        })?;
+        crate::generate::check_sampling(self, None)?;
+        self.validate_fem()
+    }
+
+    /// The meshing and material values that meshing a limb needs (what
+    /// [`crate::generate::prepare_asset`] refuses, also for a user's mesh):
+    /// `meshing.bone_point_spacing`, `materials.volume_guard`, `materials.volume_guard_below`.
+    pub fn validate_fem(&self) -> Result<(), GenerateError> {
+        if !(self.meshing.bone_point_spacing > 0.0) {
+            return Err(GenerateError::Config {
+                field: "meshing.bone_point_spacing".into(),
+                reason: "must be positive".into(),
+            });
+        }
+        let m = &self.materials;
+        if !(m.volume_guard >= 0.0 && m.volume_guard.is_finite()) {
+            return Err(GenerateError::Config {
+                field: "materials.volume_guard".into(),
+                reason: format!("must be finite and >= 0, got {}", m.volume_guard),
+            });
+        }
+        if !(m.volume_guard_below > 0.0 && m.volume_guard_below <= 1.0) {
+            return Err(GenerateError::Config {
+                field: "materials.volume_guard_below".into(),
+                reason: format!("must be in (0, 1], got {}", m.volume_guard_below),
+            });
+        }
+        Ok(())
     }
 }
 
@@ -174,7 +221,7 @@ fn default_volume_guard_below() -> f64 {
 pub struct Sampling {
     /// `"grid"` (the full grid of the DOFs' `samples`) or `"lhs"` (Latin hypercube of `poses`).
     /// Default: "grid".
-    pub mode: String,
+    pub mode: SamplingMode,
     /// Number of training poses in `lhs` mode. Default: 64.
     pub poses: usize,
     /// Seed of the `lhs` training poses. Default: 1.
@@ -190,6 +237,17 @@ pub struct Sampling {
     /// pose from the previous one. Fixed, so results do not depend on the thread count.
     /// Default: 75.
     pub chunk: usize,
+}
+
+/// How the training poses are chosen (`sampling.mode`); spelled `"grid"` and `"lhs"` in the
+/// file and in the JSON that cache keys hash.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SamplingMode {
+    /// The full grid of the DOFs' `samples` between their limits.
+    Grid,
+    /// A Latin hypercube of `sampling.poses` poses, seeded by `sampling.seed`.
+    Lhs,
 }
 
 /// TetGen settings.
@@ -217,4 +275,51 @@ pub struct SolverConfig {
     /// Newton steps with the projected exact tangent instead of the warped-stiffness fixed
     /// point. Default: false.
     pub newton: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The mode keeps its file spelling (existing TOML stays valid; the JSON that cache keys
+    /// hash is unchanged); an unknown one is refused when parsing.
+    #[test]
+    fn sampling_mode_spelling() {
+        assert_eq!(serde_json::to_string(&SamplingMode::Grid).unwrap(), "\"grid\"");
+        assert_eq!(serde_json::to_string(&SamplingMode::Lhs).unwrap(), "\"lhs\"");
+        let mut t = toml::Table::try_from(GeneratorConfig::default()).unwrap();
+        t["sampling"]["mode"] = toml::Value::String("lhs".into());
+        let c: GeneratorConfig = toml::from_str(&toml::to_string(&t).unwrap()).unwrap();
+        assert_eq!(c.sampling.mode, SamplingMode::Lhs);
+        t["sampling"]["mode"] = toml::Value::String("random".into());
+        assert!(toml::from_str::<GeneratorConfig>(&toml::to_string(&t).unwrap()).is_err());
+    }
+
+    /// `validate` accepts the default and names the dotted key of a bad value of each kind it
+    /// covers: switches, asset (DOF limits), sampling, FEM settings.
+    #[test]
+    fn validate_names_the_key() {
+        let ok = GeneratorConfig::default();
+        ok.validate().unwrap();
+        let field = |c: &GeneratorConfig| match c.validate() {
+            Err(GenerateError::Config { field, .. }) => field,
+            other => panic!("expected a config error, got {other:?}"),
+        };
+        let mut c = ok.clone();
+        c.meshing.switches = "pYz".into();
+        assert_eq!(field(&c), "meshing.switches");
+        let mut c = ok.clone();
+        c.dofs[0].lower = c.dofs[0].upper + 1.0;
+        assert!(field(&c).starts_with("dofs[0]"), "{}", field(&c));
+        let mut c = ok.clone();
+        c.sampling.chunk = 0;
+        assert_eq!(field(&c), "sampling.chunk");
+        let mut c = ok.clone();
+        c.sampling.mode = SamplingMode::Lhs;
+        c.sampling.poses = 0;
+        assert_eq!(field(&c), "sampling.poses");
+        let mut c = ok.clone();
+        c.materials.volume_guard_below = 0.0;
+        assert_eq!(field(&c), "materials.volume_guard_below");
+    }
 }

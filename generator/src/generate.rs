@@ -11,7 +11,7 @@
 //!    (continuation), and the first pose of a chunk continues from the bind pose. The chunking
 //!    does not depend on the thread count, so neither does the output.
 use crate::asset::{build_asset, Asset, AssetError};
-use crate::config::GeneratorConfig;
+use crate::config::{GeneratorConfig, SamplingMode};
 use crate::fem::model::{FemModel, ModelSetupError};
 use crate::fem::solve::{solve_pose, SolveSettings, Workspace};
 use crate::muscles::rest_shape_inverses;
@@ -99,25 +99,7 @@ pub fn prepare(cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
 
 /// Meshes and sets up a given asset (a procedural one or a user's mesh).
 pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
-    if !(cfg.meshing.bone_point_spacing > 0.0) {
-        return Err(GenerateError::Config {
-            field: "meshing.bone_point_spacing".into(),
-            reason: "must be positive".into(),
-        });
-    }
-    let m = &cfg.materials;
-    if !(m.volume_guard >= 0.0 && m.volume_guard.is_finite()) {
-        return Err(GenerateError::Config {
-            field: "materials.volume_guard".into(),
-            reason: format!("must be finite and >= 0, got {}", m.volume_guard),
-        });
-    }
-    if !(m.volume_guard_below > 0.0 && m.volume_guard_below <= 1.0) {
-        return Err(GenerateError::Config {
-            field: "materials.volume_guard_below".into(),
-            reason: format!("must be in (0, 1], got {}", m.volume_guard_below),
-        });
-    }
+    cfg.validate_fem()?;
     let interior = bone_points(&asset, cfg.meshing.bone_point_spacing);
     // Every seeded point must be inside the surface (winding number 1), else TetGen drops it.
     for p in &interior {
@@ -170,11 +152,22 @@ pub fn check_sampling(
     if !(0.0..=1.0).contains(&s.test_fraction) {
         return Err(cerr("sampling.test_fraction", "must be in 0..1"));
     }
-    match if lhs_poses.is_some() { "lhs" } else { s.mode.as_str() } {
-        "grid" => Ok(()),
-        "lhs" if lhs_poses.unwrap_or(s.poses) == 0 => Err(cerr("sampling.poses", "must be >= 1")),
-        "lhs" => Ok(()),
-        _ => Err(cerr("sampling.mode", "must be \"grid\" or \"lhs\"")),
+    match train_mode(cfg, lhs_poses) {
+        SamplingMode::Grid => Ok(()),
+        SamplingMode::Lhs if lhs_poses.unwrap_or(s.poses) == 0 => {
+            Err(cerr("sampling.poses", "must be >= 1"))
+        }
+        SamplingMode::Lhs => Ok(()),
+    }
+}
+
+/// The sampling of the training poses: `cfg.sampling.mode`, or a Latin hypercube when
+/// `lhs_poses` overrides it.
+fn train_mode(cfg: &GeneratorConfig, lhs_poses: Option<usize>) -> SamplingMode {
+    if lhs_poses.is_some() {
+        SamplingMode::Lhs
+    } else {
+        cfg.sampling.mode
     }
 }
 
@@ -194,10 +187,9 @@ pub fn plan(
         .zip(&counts)
         .map(|(&(lo, hi), &n)| sampling::grid_values(lo, hi, n))
         .collect();
-    let mode = if lhs_poses.is_some() { "lhs" } else { s.mode.as_str() };
-    let (train, train_path) = match mode {
-        "grid" => sampling::grid(&limits, &counts),
-        _ => {
+    let (train, train_path) = match train_mode(cfg, lhs_poses) {
+        SamplingMode::Grid => sampling::grid(&limits, &counts),
+        SamplingMode::Lhs => {
             let p = sampling::latin_hypercube(&limits, lhs_poses.unwrap_or(s.poses), s.seed);
             let path = sampling::greedy_path(&p, &limits);
             (p, path)
@@ -387,31 +379,6 @@ pub fn solve_chunk(
     out
 }
 
-/// Generates the dataset of `cfg` on the current rayon pool. `lhs_poses` overrides the sampling
-/// with a Latin hypercube of that many training poses. `progress(n)` is called as `n` more poses
-/// finish (from worker threads).
-pub fn generate(
-    cfg: &GeneratorConfig,
-    lhs_poses: Option<usize>,
-    progress: &(dyn Fn(u64) + Sync),
-) -> Result<Dataset, GenerateError> {
-    let prep = prepare(cfg)?;
-    generate_prepared(&prep, cfg, lhs_poses, progress)
-}
-
-/// [`generate`] for an already prepared limb.
-pub fn generate_prepared(
-    prep: &Prepared,
-    cfg: &GeneratorConfig,
-    lhs_poses: Option<usize>,
-    progress: &(dyn Fn(u64) + Sync),
-) -> Result<Dataset, GenerateError> {
-    let plan = plan(cfg, &prep.asset.skeleton, lhs_poses)?;
-    let results: Vec<Vec<PoseResult>> =
-        plan.chunks.par_iter().map(|c| solve_chunk(prep, cfg, &plan.poses, c, progress)).collect();
-    assemble(prep, cfg, plan, results)
-}
-
 /// Solves the chunks `which` (indices into `plan.chunks`) on the current rayon pool and hands
 /// each one's results to `done(chunk, results)` as soon as it finishes (from a worker thread,
 /// in no particular order). A chunk's results depend only on the chunk, so they are the same
@@ -445,7 +412,7 @@ pub fn solve_chunks<E: Send>(
 /// instead of overflowing.
 pub fn estimated_pose_count(cfg: &GeneratorConfig, lhs_poses: Option<usize>) -> f64 {
     let s = &cfg.sampling;
-    let train = if lhs_poses.is_some() || s.mode == "lhs" {
+    let train = if train_mode(cfg, lhs_poses) == SamplingMode::Lhs {
         lhs_poses.unwrap_or(s.poses) as f64
     } else {
         cfg.dofs.iter().map(|d| d.samples.max(1) as f64).product()
@@ -462,15 +429,6 @@ pub fn provenance(cfg: &GeneratorConfig) -> Provenance {
         seed: cfg.sampling.seed,
         tool_version: rig::TOOL_VERSION.to_string(),
     }
-}
-
-/// The total number of poses `plan` would solve (for a progress bar).
-pub fn pose_count(
-    cfg: &GeneratorConfig,
-    skeleton: &rig::Skeleton,
-    lhs_poses: Option<usize>,
-) -> Result<usize, GenerateError> {
-    Ok(plan(cfg, skeleton, lhs_poses)?.roles.len())
 }
 
 /// The dataset from the plan and every chunk's results (in any order).
