@@ -22,15 +22,22 @@ impl Default for WeightConfig {
 }
 
 impl WeightConfig {
+    /// Checks the values, naming a bad one `weights.<key>`.
     pub fn validate(&self) -> Result<(), FitError> {
+        self.validate_at("weights")
+    }
+
+    /// [`Self::validate`] for the table at the dotted key `table` (`fitter.weights`,
+    /// `controller.weights`): a bad value is named `<table>.<key>`.
+    pub fn validate_at(&self, table: &str) -> Result<(), FitError> {
         if self.influences == 0 {
             return Err(FitError::ZeroInfluences(0));
         }
         if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
-            return Err(FitError::Config(format!(
-                "weights.smoothness must be finite and >= 0, found {}",
-                self.smoothness
-            )));
+            return Err(FitError::config(
+                format!("{table}.smoothness"),
+                format!("must be finite and >= 0, found {}", self.smoothness),
+            ));
         }
         Ok(())
     }
@@ -90,16 +97,18 @@ impl Default for FitConfig {
 }
 
 impl FitConfig {
+    /// Checks the values the fit would refuse; a bad one is named by its dotted key in
+    /// `pipeline.toml`'s `[fitter]` table (`fitter.tolerance`, `fitter.weights.smoothness`).
     pub fn validate(&self) -> Result<(), FitError> {
-        self.weights.validate()?;
+        self.weights.validate_at("fitter.weights")?;
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
-            return Err(FitError::Config(format!(
-                "tolerance must be finite and >= 0, found {}",
-                self.tolerance
-            )));
+            return Err(FitError::config(
+                "fitter.tolerance",
+                format!("must be finite and >= 0, found {}", self.tolerance),
+            ));
         }
         if self.transform_sweeps == 0 {
-            return Err(FitError::Config("transform_sweeps must be at least 1".into()));
+            return Err(FitError::config("fitter.transform_sweeps", "must be at least 1"));
         }
         Ok(())
     }
@@ -141,19 +150,21 @@ impl Default for DecomposeConfig {
 }
 
 impl DecomposeConfig {
+    /// Checks the values the decomposition would refuse; a bad one is named
+    /// `decompose.<key>`.
     pub fn validate(&self) -> Result<(), FitError> {
-        self.weights.validate()?;
+        self.weights.validate_at("decompose.weights")?;
         if self.bones == 0 {
             return Err(FitError::ZeroBones);
         }
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
-            return Err(FitError::Config(format!(
-                "tolerance must be finite and >= 0, found {}",
-                self.tolerance
-            )));
+            return Err(FitError::config(
+                "decompose.tolerance",
+                format!("must be finite and >= 0, found {}", self.tolerance),
+            ));
         }
         if self.transform_sweeps == 0 {
-            return Err(FitError::Config("transform_sweeps must be at least 1".into()));
+            return Err(FitError::config("decompose.transform_sweeps", "must be at least 1"));
         }
         Ok(())
     }

@@ -95,27 +95,33 @@ impl Default for ControllerConfig {
 }
 
 impl ControllerConfig {
+    /// Checks the values the controller stage would refuse; a bad one is named by its dotted
+    /// key in `pipeline.toml`'s `[controller]` table (`controller.path_length`,
+    /// `controller.lasso.max_sweeps`, `controller.weights.smoothness`).
     pub fn validate(&self) -> Result<(), FitError> {
-        self.weights.validate()?;
+        self.weights.validate_at("controller.weights")?;
         if self.path_length == 0 {
-            return Err(FitError::Config("controller.path_length must be at least 1".into()));
+            return Err(FitError::config("controller.path_length", "must be at least 1"));
         }
         if !(self.lambda_min_ratio > 0.0 && self.lambda_min_ratio < 1.0) {
-            return Err(FitError::Config(format!(
-                "controller.lambda_min_ratio must be in (0, 1), found {}",
-                self.lambda_min_ratio
-            )));
+            return Err(FitError::config(
+                "controller.lambda_min_ratio",
+                format!("must be in (0, 1), found {}", self.lambda_min_ratio),
+            ));
         }
         if !(self.selection_tolerance.is_finite() && self.selection_tolerance >= 0.0) {
-            return Err(FitError::Config(format!(
-                "controller.selection_tolerance must be finite and >= 0, found {}",
-                self.selection_tolerance
-            )));
+            return Err(FitError::config(
+                "controller.selection_tolerance",
+                format!("must be finite and >= 0, found {}", self.selection_tolerance),
+            ));
         }
-        if self.lasso.max_sweeps == 0 || self.lasso.tolerance.is_nan() || self.lasso.tolerance < 0.0
-        {
-            return Err(FitError::Config(
-                "controller.lasso: max_sweeps must be >= 1 and tolerance >= 0".into(),
+        if self.lasso.max_sweeps == 0 {
+            return Err(FitError::config("controller.lasso.max_sweeps", "must be at least 1"));
+        }
+        if self.lasso.tolerance.is_nan() || self.lasso.tolerance < 0.0 {
+            return Err(FitError::config(
+                "controller.lasso.tolerance",
+                format!("must be >= 0, found {}", self.lasso.tolerance),
             ));
         }
         Ok(())
@@ -196,9 +202,10 @@ pub fn build_controllers_with<S: Sample>(
     let (jn, hn, dn) = (skeleton.joint_count(), rig0.helpers.len(), skeleton.dof_count());
     let kt = train.example_count();
     if train.examples != fit.examples {
-        return Err(FitError::Config(
-            "controller stage: train data must hold the fit's examples".into(),
-        ));
+        return Err(FitError::Input {
+            what: "controller-stage training data",
+            reason: "it must hold the fit's examples, in the fit's order".into(),
+        });
     }
     if fit.helper_transforms.len() != kt * hn {
         return Err(FitError::Shape {

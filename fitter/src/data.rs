@@ -86,7 +86,9 @@ impl<'a, S: Sample> FitData<'a, S> {
         offsets: &'a [S],
         examples: Vec<usize>,
     ) -> Result<Self, FitError> {
-        skeleton.validate().map_err(|e| FitError::Config(format!("skeleton: {e}")))?;
+        skeleton
+            .validate()
+            .map_err(|e| FitError::Input { what: "skeleton", reason: e.to_string() })?;
         if skeleton.joint_count() == 0 {
             return Err(FitError::NoJoint);
         }

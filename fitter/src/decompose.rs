@@ -10,12 +10,12 @@
 //! every bone free.
 pub use crate::ssdr::dense_weights;
 
+use crate::affine::{apply, from34, T34};
 use crate::config::DecomposeConfig;
 use crate::data::{FitData, Sample};
 use crate::kabsch::rigid_from_moments;
 use crate::report::{measure34, FitReport, IterationReport, PhaseTimes};
 use crate::ssdr::{alternate, check_common, check_finite, AltParams};
-use crate::transforms::{apply, from34, T34};
 use crate::weights::{WeightSystem, VERTEX_CHUNK};
 use crate::FitError;
 use nalgebra::{Isometry3, Translation3, Vector3};

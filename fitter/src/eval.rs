@@ -105,7 +105,7 @@ impl Evaluation {
 
 /// Checks that `rig` fits `dataset` (vertex and DOF counts) and is valid.
 fn check(rig: &Rig, dataset: &Dataset) -> Result<(), FitError> {
-    rig.validate().map_err(|e| FitError::Config(format!("rig: {e}")))?;
+    rig.validate().map_err(|e| FitError::Input { what: "rig", reason: e.to_string() })?;
     if rig.bind.vertex_count() != dataset.vertex_count() {
         return Err(FitError::Shape {
             what: "rig vertices (dataset vertices)".into(),

@@ -2,9 +2,9 @@
 //! region; a rigid transform per example is fitted to the region (Kabsch); the helper is bound
 //! there with its joint at the region's centroid, oriented as its parent joint, the parent being
 //! the primary joint that carries most of the region's weight.
+use crate::affine::T34;
 use crate::data::{FitData, Sample};
 use crate::kabsch::rigid_from_moments;
-use crate::transforms::T34;
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rayon::prelude::*;
 use rig::SparseWeights;
@@ -137,8 +137,7 @@ pub fn robust_region_fit<S: Sample>(data: &FitData<'_, S>, region: &[usize]) -> 
                 ks.iter()
                     .enumerate()
                     .map(|(s, &k)| {
-                        (crate::transforms::apply(&t[s], &u[i]) - data.position(k, i))
-                            .norm_squared()
+                        (crate::affine::apply(&t[s], &u[i]) - data.position(k, i)).norm_squared()
                     })
                     .sum::<f64>()
             })

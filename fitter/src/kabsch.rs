@@ -6,7 +6,7 @@
 //! `Sigma = U S V^T`, `t = q - R p`. With `a_i = 1` it is the classic Kabsch fit. Everything
 //! needed is in two moment sums: `A = sum a q u~^T` (3x4) and `M = sum a^2 u~ u~^T` (4x4),
 //! `u~ = [u; 1]`, which is how the transform update uses it.
-use crate::transforms::T34;
+use crate::affine::T34;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// The rotation `R` maximising `tr(R^T sigma)` with `det R = +1`: the orthogonal polar factor
@@ -233,7 +233,7 @@ pub fn fit_rigid(
         }
     }
     rigid_from_moments(&a, &m)
-        .map(|t| crate::transforms::from34(&t))
+        .map(|t| crate::affine::from34(&t))
         .unwrap_or_else(Isometry3::identity)
 }
 

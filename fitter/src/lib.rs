@@ -9,18 +9,21 @@
 //! non-zeros per vertex. Primary transforms come from forward kinematics and stay locked;
 //! helper transforms are free rigid transforms. Block coordinate descent:
 //! [`transforms`] (weighted Procrustes per helper and example, Gauss-Seidel over helpers, from
-//! per-bone-pair moment sums), [`weights`] (exact simplex-constrained least squares per vertex by
-//! an active-set method, `K` influences chosen by backward elimination), [`insertion`] (a new
+//! per-bone-pair moment sums), [`weights`] (the per-vertex normal equations) and [`simplex_qp`] (their exact
+//! simplex-constrained solution by an active-set method, `K` influences chosen by backward
+//! elimination), [`insertion`] (a new
 //! helper at the worst vertex and its 1-ring). [`ssdr::fit_helpers`] drives it;
 //! [`decompose::decompose`] is the skeleton-free variant (Dem Bones' job).
 //!
 //! Example positions are stored as `f32` (or `f64` for exactness tests, see [`Sample`]) and
 //! every accumulation is in `f64`. Parallel loops run over fixed-size chunks whose results are
 //! combined in order, so the output is bit-identical for any thread count.
+pub mod affine;
 pub mod config;
 pub mod controller;
 pub mod data;
 pub mod decompose;
+pub mod error;
 pub mod eval;
 pub mod features;
 pub mod insertion;
@@ -28,6 +31,7 @@ pub mod kabsch;
 pub mod lasso;
 pub mod report;
 pub mod select;
+pub mod simplex_qp;
 pub mod ssdr;
 pub mod synthetic;
 pub mod transforms;
@@ -36,41 +40,7 @@ pub mod weights;
 pub use config::{DecomposeConfig, FitConfig, WeightConfig};
 pub use data::{FitData, Sample};
 pub use decompose::{decompose, Decomposition};
+pub use error::FitError;
 pub use report::{FitReport, IterationReport};
 pub use select::{select_examples, ExampleFilter, Selection};
 pub use ssdr::{fit_helpers, HelperFit};
-
-/// Errors of the fitter: each names what is wrong and where.
-#[derive(Debug, thiserror::Error, Clone, PartialEq)]
-pub enum FitError {
-    #[error("{what}: need at least {needed} fit examples, found {found}")]
-    TooFewExamples { what: &'static str, needed: usize, found: usize },
-    #[error("influences per vertex (K) must be at least 1, found {0}")]
-    ZeroInfluences(usize),
-    #[error("{helpers} helpers requested but the mesh has only {vertices} vertices")]
-    TooManyHelpers { helpers: usize, vertices: usize },
-    #[error("{bones} bones requested but the mesh has only {vertices} vertices")]
-    TooManyBones { bones: usize, vertices: usize },
-    #[error("plain decomposition needs at least 1 bone, found 0")]
-    ZeroBones,
-    #[error("example {example}, vertex {vertex}: position is not finite")]
-    NonFinite { example: usize, vertex: usize },
-    #[error("rest vertex {vertex}: position is not finite")]
-    NonFiniteRest { vertex: usize },
-    #[error("the skeleton has no DOF: the primary transforms cannot vary")]
-    NoDof,
-    #[error("the skeleton has no joint")]
-    NoJoint,
-    #[error("the mesh has no vertex")]
-    NoVertex,
-    #[error("{what}: expected {expected}, found {found}")]
-    Shape { what: String, expected: usize, found: usize },
-    #[error("example {example}: index out of range ({count} examples)")]
-    ExampleIndex { example: usize, count: usize },
-    #[error("example {example}: {message}")]
-    Pose { example: usize, message: String },
-    #[error("invalid configuration: {0}")]
-    Config(String),
-    #[error("the fit produced a non-finite value at {0}")]
-    Diverged(String),
-}

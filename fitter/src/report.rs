@@ -1,6 +1,6 @@
 //! Fit reports (the CLI's `report.json`) and the exact reconstruction error.
+use crate::affine::{to34, T34};
 use crate::data::{FitData, Sample};
-use crate::transforms::{to34, T34};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use rig::SparseWeights;
@@ -93,9 +93,12 @@ impl std::fmt::Display for PhaseTimes {
     }
 }
 
-/// Exact reconstruction error of LBS with `weights` and transforms.
+/// Exact reconstruction error of LBS with `weights` and transforms on the fit examples: the
+/// training-side figure of a fit (Mukai 2015's "reconstruction error of vertex position").
+/// Held-out statistics of a finished rig (with the 95th percentile) are
+/// [`crate::eval::ErrorStats`]; `rmse` and `max_error` are defined alike in both.
 #[derive(Clone, Debug, PartialEq)]
-pub struct ErrorStats {
+pub struct ExactError {
     /// Root of the mean over examples and vertices of the squared error.
     pub rmse: f64,
     /// Largest vertex error.
@@ -110,7 +113,7 @@ pub fn measure<S: Sample>(
     transforms: &[Isometry3<f64>],
     bones: usize,
     weights: &SparseWeights,
-) -> ErrorStats {
+) -> ExactError {
     let t: Vec<T34> = transforms.iter().map(to34).collect();
     measure34(data, &t, bones, weights)
 }
@@ -123,7 +126,7 @@ pub(crate) fn measure34<S: Sample>(
     t: &[T34],
     bones: usize,
     weights: &SparseWeights,
-) -> ErrorStats {
+) -> ExactError {
     let iv = data.vertex_count();
     let kn = data.example_count();
     let kk = weights.influences;
@@ -169,5 +172,5 @@ pub(crate) fn measure34<S: Sample>(
     );
     let total: f64 = sq.iter().sum();
     let max_error = mx.iter().fold(0.0f64, |a, &b| a.max(b)).sqrt();
-    ErrorStats { rmse: (total / (iv as f64 * kn.max(1) as f64)).sqrt(), max_error, vertex_sq: sq }
+    ExactError { rmse: (total / (iv as f64 * kn.max(1) as f64)).sqrt(), max_error, vertex_sq: sq }
 }

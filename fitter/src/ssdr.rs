@@ -9,11 +9,12 @@
 //! Every step is a block minimisation (exact Procrustes per helper; per-vertex weights never
 //! worse than the previous ones), so the training RMSE does not rise; an iteration that would
 //! raise it through rounding is undone and ends the stage.
+use crate::affine::{from34, to34, T34};
 use crate::config::{FitConfig, WeightConfig};
 use crate::data::{FitData, Sample};
 use crate::insertion::plan_insertion;
 use crate::report::{measure34, FitReport, IterationReport, PhaseTimes};
-use crate::transforms::{extrapolate, from34, to34, update_transforms, T34};
+use crate::transforms::{extrapolate, update_transforms};
 use crate::weights::{WeightSolution, WeightSystem};
 use crate::FitError;
 use nalgebra::Isometry3;

@@ -83,19 +83,19 @@ impl Manifest {
             key: key.into(),
             message,
         };
-        self.fitter.validate().map_err(|e| bad("fitter", e.to_string()))?;
-        self.controller.validate().map_err(|e| bad("controller", e.to_string()))?;
-        generator::tetgen::validate_switches(&self.generator.meshing.switches)
-            .map_err(|e| bad("generator.meshing.switches", e.to_string()))?;
-        // The limb is cheap to build (no meshing) and the sampling is checked without planning:
-        // any bad [generator] value (DOF limits, joints, muscles, sampling) is reported now, by
-        // its dotted key.
-        generator::asset::build_asset(&self.generator).map_err(|e| match e {
-            generator::asset::AssetError::Field { field, reason } => {
-                bad(&format!("generator.{field}"), reason)
+        // A bad stage value is named by its table, then its key within it.
+        let stage_bad = |table: &str, e: fitter::FitError| match e {
+            fitter::FitError::Config { field, reason } => {
+                let key = field.strip_prefix(table).and_then(|k| k.strip_prefix('.'));
+                bad(table, format!("invalid configuration: {}: {reason}", key.unwrap_or(&field)))
             }
-        })?;
-        generator::generate::check_sampling(&self.generator, None).map_err(|e| match e {
+            other => bad(table, other.to_string()),
+        };
+        self.fitter.validate().map_err(|e| stage_bad("fitter", e))?;
+        self.controller.validate().map_err(|e| stage_bad("controller", e))?;
+        // Cheap (the limb is built, not meshed; the sampling is checked without planning): any
+        // bad [generator] value is reported now, by its dotted key.
+        self.generator.validate().map_err(|e| match e {
             generator::GenerateError::Config { field, reason } => {
                 bad(&format!("generator.{field}"), reason)
             }
