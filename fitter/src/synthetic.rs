@@ -8,9 +8,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use rig::{
-    Channel, Dataset, Dof, ExampleStatus, Joint, Mesh, Provenance, Role, Skeleton, SparseWeights,
-};
+use rig::{Channel, Dataset, Dof, ExampleStatus, Mesh, Provenance, Role, Skeleton, SparseWeights};
 
 /// What to make.
 #[derive(Clone, Debug, PartialEq)]
@@ -123,36 +121,20 @@ impl Synthetic<f32> {
 
 /// The 3-joint chain: hip at the top of the tube, knee at 0.55 h, ankle at 0.1 h.
 pub fn leg_skeleton(height: f64) -> Skeleton {
-    let id = UnitQuaternion::identity();
-    Skeleton {
-        joints: vec![
-            Joint {
-                name: "hip".into(),
-                parent: None,
-                translation: Vector3::new(0.0, height, 0.0),
-                orient: id,
-            },
-            Joint {
-                name: "knee".into(),
-                parent: Some(0),
-                translation: Vector3::new(0.0, -0.45 * height, 0.0),
-                orient: id,
-            },
-            Joint {
-                name: "ankle".into(),
-                parent: Some(1),
-                translation: Vector3::new(0.0, -0.45 * height, 0.0),
-                orient: id,
-            },
+    Skeleton::chain(
+        &[
+            ("hip", [0.0, height, 0.0]),
+            ("knee", [0.0, -0.45 * height, 0.0]),
+            ("ankle", [0.0, -0.45 * height, 0.0]),
         ],
-        dofs: vec![
+        vec![
             Dof { joint: 0, channel: Channel::RotateX, lower: -1.2, upper: 0.6 },
             Dof { joint: 0, channel: Channel::RotateY, lower: -0.5, upper: 0.5 },
             Dof { joint: 0, channel: Channel::RotateZ, lower: -0.6, upper: 0.6 },
             Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.0 },
             Dof { joint: 2, channel: Channel::RotateX, lower: -0.6, upper: 0.6 },
         ],
-    }
+    )
 }
 
 /// Makes the dataset of `spec`, storing offsets as `S`.

@@ -5,53 +5,26 @@ use fitter::eval::{evaluate, lbs_baseline};
 use fitter::features::{feature_terms, Design};
 use fitter::lasso::{lambda_max, lasso_path, least_squares_on, LassoConfig};
 use fitter::{FitReport, HelperFit, WeightConfig};
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Vector3};
 use rand::{Rng, SeedableRng};
 use rig::runtime::RigWorkspace;
 use rig::{
-    Channel, Controller, Dataset, Dof, ExampleStatus, HelperBone, Joint, Mesh, PolyTerm,
-    Provenance, Rig, Role, Skeleton, SparseWeights,
+    Channel, Controller, Dataset, Dof, ExampleStatus, HelperBone, Mesh, PolyTerm, Provenance, Rig,
+    Role, Skeleton, SparseWeights,
 };
 
 /// A 3-DOF leg (hip X, hip Z, knee X), a 240-vertex tube and two helpers with sparse
 /// controllers.
 fn known_rig() -> Rig {
-    let joint = |name: &str, parent, y| Joint {
-        name: name.into(),
-        parent,
-        translation: Vector3::new(0.0, y, 0.0),
-        orient: UnitQuaternion::identity(),
-    };
-    let skeleton = Skeleton {
-        joints: vec![
-            joint("hip", None, 1.0),
-            joint("knee", Some(0), -0.5),
-            joint("ankle", Some(1), -0.45),
-        ],
-        dofs: vec![
+    let skeleton = Skeleton::chain(
+        &[("hip", [0.0, 1.0, 0.0]), ("knee", [0.0, -0.5, 0.0]), ("ankle", [0.0, -0.45, 0.0])],
+        vec![
             Dof { joint: 0, channel: Channel::RotateX, lower: -1.0, upper: 1.0 },
             Dof { joint: 0, channel: Channel::RotateZ, lower: -0.6, upper: 0.6 },
             Dof { joint: 1, channel: Channel::RotateX, lower: -1.2, upper: 1.2 },
         ],
-    };
-    let (rings, per) = (24usize, 10usize);
-    let mut positions = Vec::new();
-    for r in 0..rings {
-        let y = 1.0 - 0.95 * r as f64 / (rings - 1) as f64;
-        for s in 0..per {
-            let a = s as f64 / per as f64 * std::f64::consts::TAU;
-            positions.push(Vector3::new(0.08 * a.cos(), y, 0.08 * a.sin()));
-        }
-    }
-    let mut triangles = Vec::new();
-    for r in 0..rings - 1 {
-        for s in 0..per {
-            let a = (r * per + s) as u32;
-            let b = (r * per + (s + 1) % per) as u32;
-            triangles.push([a, b, a + per as u32]);
-            triangles.push([b, b + per as u32, a + per as u32]);
-        }
-    }
+    );
+    let Mesh { positions, triangles } = rig::testing::tube(24, 10, 0.08, 1.0, 0.95);
     let helpers = vec![
         HelperBone {
             name: "helper1".into(),

@@ -3,53 +3,24 @@
 //!
 //! `cargo bench -p rig --bench runtime`
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Vector3};
 use rig::runtime::RigWorkspace;
-use rig::{
-    Channel, Controller, Dof, HelperBone, Joint, Mesh, PolyTerm, Rig, Skeleton, SparseWeights,
-};
+use rig::{Channel, Controller, Dof, HelperBone, Mesh, PolyTerm, Rig, Skeleton, SparseWeights};
 
 /// A 5-DOF leg (hip xyz, knee x, ankle x) with a 663-vertex tube, 4 helpers with dense
 /// 2nd-degree controllers (11 terms: constant + theta + theta^2 over 5 DOFs) and 4 influences.
 fn leg() -> Rig {
-    let joint = |name: &str, parent, y| Joint {
-        name: name.into(),
-        parent,
-        translation: Vector3::new(0.0, y, 0.0),
-        orient: UnitQuaternion::identity(),
-    };
-    let skeleton = Skeleton {
-        joints: vec![
-            joint("hip", None, 1.0),
-            joint("knee", Some(0), -0.45),
-            joint("ankle", Some(1), -0.45),
-        ],
-        dofs: vec![
+    let skeleton = Skeleton::chain(
+        &[("hip", [0.0, 1.0, 0.0]), ("knee", [0.0, -0.45, 0.0]), ("ankle", [0.0, -0.45, 0.0])],
+        vec![
             Dof { joint: 0, channel: Channel::RotateX, lower: -1.5, upper: 0.5 },
             Dof { joint: 0, channel: Channel::RotateY, lower: -0.5, upper: 0.5 },
             Dof { joint: 0, channel: Channel::RotateZ, lower: -0.5, upper: 0.5 },
             Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.3 },
             Dof { joint: 2, channel: Channel::RotateX, lower: -0.6, upper: 0.6 },
         ],
-    };
-    let (rings, per_ring) = (51usize, 13usize); // 663 vertices
-    let mut positions = Vec::new();
-    for r in 0..rings {
-        let y = 1.0 - 0.95 * r as f64 / (rings - 1) as f64;
-        for s in 0..per_ring {
-            let a = s as f64 / per_ring as f64 * std::f64::consts::TAU;
-            positions.push(Vector3::new(0.08 * a.cos(), y, 0.08 * a.sin()));
-        }
-    }
-    let mut triangles = Vec::new();
-    for r in 0..rings - 1 {
-        for s in 0..per_ring {
-            let a = (r * per_ring + s) as u32;
-            let b = (r * per_ring + (s + 1) % per_ring) as u32;
-            triangles.push([a, b, a + per_ring as u32]);
-            triangles.push([b, b + per_ring as u32, a + per_ring as u32]);
-        }
-    }
+    );
+    let Mesh { positions, triangles } = rig::testing::tube(51, 13, 0.08, 1.0, 0.95); // 663 vertices
     let n = positions.len();
     let (mut bones, mut weights) = (Vec::new(), Vec::new());
     for (i, p) in positions.iter().enumerate() {

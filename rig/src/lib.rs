@@ -29,6 +29,9 @@ pub mod model;
 pub mod render;
 pub mod runtime;
 pub mod skeleton;
+/// Test fixtures and finite-difference checks (cargo feature `testing`).
+#[cfg(any(test, feature = "testing"))]
+pub mod testing;
 
 pub use dataset::{Dataset, ExampleStatus, MeshSequence, Provenance, Role};
 pub use error::{FormatError, ModelError};

@@ -69,7 +69,8 @@ pub fn helper_channels(rest_local: &Isometry3<f64>, local: &Isometry3<f64>) -> [
     [dt.x, dt.y, dt.z, w.x, w.y, w.z]
 }
 
-/// Linear blend skinning: `out_i = sum_s w_is (M_{j_is} u_i)`. `bind`: `(I,)`; `bones`:
+/// Linear blend skinning (Mukai 2015, slide "Linear Blend Skinning (LBS)"; the model of the
+/// slide "Optimal Skinning Weights and Helper Bone Transformation"): `out_i = sum_s w_is (M_{j_is} u_i)`. `bind`: `(I,)`; `bones`:
 /// `(J + H,)`; `out`: `(I,)`. Allocates nothing. Bone indices must be in range (checked by
 /// [`SparseWeights::validate`]).
 pub fn skin(
@@ -255,29 +256,17 @@ mod tests {
     use super::*;
     use crate::mesh::Mesh;
     use crate::model::{Controller, HelperBone, PolyTerm};
-    use crate::skeleton::{Channel, Dof, Joint, Skeleton};
+    use crate::skeleton::{Channel, Dof, Skeleton};
 
     fn rig() -> Rig {
-        let skeleton = Skeleton {
-            joints: vec![
-                Joint {
-                    name: "hip".into(),
-                    parent: None,
-                    translation: Vector3::new(0.0, 1.0, 0.0),
-                    orient: UnitQuaternion::identity(),
-                },
-                Joint {
-                    name: "knee".into(),
-                    parent: Some(0),
-                    translation: Vector3::new(0.0, -0.5, 0.0),
-                    orient: UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0),
-                },
-            ],
-            dofs: vec![
+        let mut skeleton = Skeleton::chain(
+            &[("hip", [0.0, 1.0, 0.0]), ("knee", [0.0, -0.5, 0.0])],
+            vec![
                 Dof { joint: 0, channel: Channel::RotateX, lower: -1.0, upper: 1.0 },
                 Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.0 },
             ],
-        };
+        );
+        skeleton.joints[1].orient = UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0);
         let positions: Vec<_> = (0..12)
             .map(|i| {
                 let a = i as f64 * 0.7;

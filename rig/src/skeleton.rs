@@ -85,6 +85,25 @@ pub struct Skeleton {
 }
 
 impl Skeleton {
+    /// A chain of joints, each the child of the one before (the first is the root), with
+    /// identity joint orients: `joints` gives each joint's name and translation from its parent
+    /// `(J,)`, `dofs` the DOF channels in order `(D,)`.
+    pub fn chain(joints: &[(&str, [f64; 3])], dofs: Vec<Dof>) -> Skeleton {
+        Skeleton {
+            joints: joints
+                .iter()
+                .enumerate()
+                .map(|(j, &(name, [x, y, z]))| Joint {
+                    name: name.into(),
+                    parent: j.checked_sub(1),
+                    translation: Vector3::new(x, y, z),
+                    orient: UnitQuaternion::identity(),
+                })
+                .collect(),
+            dofs,
+        }
+    }
+
     /// Checks joint order, unique names, DOF joints and limits.
     pub fn validate(&self) -> Result<(), ModelError> {
         let mut names = std::collections::HashSet::new();
@@ -245,33 +264,16 @@ mod tests {
     use nalgebra::Point3;
 
     fn chain() -> Skeleton {
-        Skeleton {
-            joints: vec![
-                Joint {
-                    name: "hip".into(),
-                    parent: None,
-                    translation: Vector3::new(0.0, 2.0, 0.0),
-                    orient: UnitQuaternion::identity(),
-                },
-                Joint {
-                    name: "knee".into(),
-                    parent: Some(0),
-                    translation: Vector3::new(0.0, -1.0, 0.0),
-                    orient: UnitQuaternion::from_euler_angles(0.0, 0.3, 0.0),
-                },
-                Joint {
-                    name: "ankle".into(),
-                    parent: Some(1),
-                    translation: Vector3::new(0.0, -1.0, 0.0),
-                    orient: UnitQuaternion::identity(),
-                },
-            ],
-            dofs: vec![
+        let mut s = Skeleton::chain(
+            &[("hip", [0.0, 2.0, 0.0]), ("knee", [0.0, -1.0, 0.0]), ("ankle", [0.0, -1.0, 0.0])],
+            vec![
                 Dof { joint: 0, channel: Channel::RotateX, lower: -1.0, upper: 1.0 },
                 Dof { joint: 0, channel: Channel::RotateZ, lower: -1.0, upper: 1.0 },
                 Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.0 },
             ],
-        }
+        );
+        s.joints[1].orient = UnitQuaternion::from_euler_angles(0.0, 0.3, 0.0);
+        s
     }
 
     #[test]

@@ -51,7 +51,8 @@ pub struct ElementRest {
     pub guard_below: f64,
 }
 
-/// Lamé parameters from Young's modulus and Poisson ratio.
+/// Lamé parameters from Young's modulus and Poisson ratio: `mu = E / (2 (1 + nu))`,
+/// `lambda = E nu / ((1 + nu) (1 - 2 nu))` (Sifakis & Barbic 2012, FEM course notes).
 pub fn lame(young: f64, poisson: f64) -> (f64, f64) {
     (young / (2.0 * (1.0 + poisson)), young * poisson / ((1.0 + poisson) * (1.0 - 2.0 * poisson)))
 }
@@ -80,7 +81,7 @@ impl ElementRest {
     }
 }
 
-/// `F = sum_a x_a g_a^T`.
+/// `F = sum_a x_a g_a^T` (Sifakis & Barbic 2012: `F = Ds Dm^-1` for a linear tetrahedron).
 #[inline]
 pub fn deformation_gradient(g: &[Vector3<f64>; 4], x: &[Vector3<f64>; 4]) -> Matrix3<f64> {
     x[0] * g[0].transpose()
@@ -124,13 +125,15 @@ fn strain(f: &Matrix3<f64>, r: &Rotation3<f64>) -> Matrix3<f64> {
     (rf + rf.transpose()) * 0.5 - Matrix3::identity()
 }
 
-/// Energy `W = V (mu eps:eps + lambda/2 tr(eps)^2)`.
+/// Energy `W = V (mu eps:eps + lambda/2 tr(eps)^2)`: the co-rotated linear energy (Müller &
+/// Gross 2004; Sifakis & Barbic 2012).
 pub fn energy(e: &ElementRest, f: &Matrix3<f64>, r: &Rotation3<f64>) -> f64 {
     let eps = strain(f, r);
     e.volume * (e.mu * eps.norm_squared() + 0.5 * e.lambda * eps.trace().powi(2))
 }
 
-/// Elastic forces `f_a = -V P g_a` with gradients `g` (possibly muscle-modified).
+/// Elastic forces `f_a = -V P g_a` with gradients `g` (possibly muscle-modified): the warped
+/// force `f = -R K (R^T x - X)` of Müller & Gross 2004.
 #[inline]
 pub fn forces(
     e: &ElementRest,
@@ -147,7 +150,9 @@ pub fn forces(
     }
 }
 
-/// Warped stiffness blocks `K_ab` (row node `a`, column node `b`), shape `(4, 4)` of 3x3.
+/// Warped stiffness blocks `K_ab` (row node `a`, column node `b`), shape `(4, 4)` of 3x3:
+/// `R K R^T` of Müller & Gross 2004 with the linear element stiffness
+/// `K_ab = V [lambda g_a g_b^T + mu g_b g_a^T + mu (g_a . g_b) I]` (Sifakis & Barbic 2012).
 #[inline]
 pub fn stiffness(
     e: &ElementRest,
@@ -297,6 +302,7 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+    use rig::testing::{fd_gradient_check, fd_jacobian_check};
 
     fn random_tet(rng: &mut ChaCha8Rng) -> [Vector3<f64>; 4] {
         loop {
@@ -331,6 +337,30 @@ mod tests {
         energy(e, &f, &rotation(&f, Rotation3::identity()))
     }
 
+    /// The 4 node positions (or forces) as one `(12,)` vector, node-major.
+    fn flat(x: &[Vector3<f64>; 4]) -> Vec<f64> {
+        x.iter().flat_map(|v| [v.x, v.y, v.z]).collect()
+    }
+
+    fn unflat(v: &[f64]) -> [Vector3<f64>; 4] {
+        std::array::from_fn(|a| Vector3::new(v[3 * a], v[3 * a + 1], v[3 * a + 2]))
+    }
+
+    /// The Jacobian of the forces, `-K`, as `(12, 12)` row-major (row `3a + i`, column `3b + c`).
+    fn minus_k(k: &[[Matrix3<f64>; 4]; 4]) -> Vec<f64> {
+        let mut j = vec![0.0; 144];
+        for a in 0..4 {
+            for b in 0..4 {
+                for i in 0..3 {
+                    for c in 0..3 {
+                        j[(3 * a + i) * 12 + 3 * b + c] = -k[a][b][(i, c)];
+                    }
+                }
+            }
+        }
+        j
+    }
+
     #[test]
     fn force_is_minus_energy_gradient() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -345,22 +375,9 @@ mod tests {
             let r = rotation(&f, Rotation3::identity());
             let mut out = [Vector3::zeros(); 4];
             forces(&e, &e.g, &f, &r, &mut out);
-            let h = 1e-6;
-            let scale = out.iter().map(|v| v.norm()).fold(0.0, f64::max);
-            for a in 0..4 {
-                for c in 0..3 {
-                    let mut xp = x;
-                    xp[a][c] += h;
-                    let mut xm = x;
-                    xm[a][c] -= h;
-                    let fd = -(exact_energy(&e, &xp) - exact_energy(&e, &xm)) / (2.0 * h);
-                    assert!(
-                        (fd - out[a][c]).abs() <= 1e-5 * scale,
-                        "node {a} comp {c}: fd {fd} vs {}",
-                        out[a][c]
-                    );
-                }
-            }
+            let grad: Vec<f64> = flat(&out).iter().map(|f| -f).collect();
+            let err = fd_gradient_check(|v| exact_energy(&e, &unflat(v)), &flat(&x), &grad, 1e-6);
+            assert!(err <= 1e-5, "forces vs -grad energy: relative error {err}");
         }
     }
 
@@ -374,30 +391,13 @@ mod tests {
             let r = rotation(&deformation_gradient(&e.g, &x), Rotation3::identity());
             let mut k = [[Matrix3::zeros(); 4]; 4];
             stiffness(&e, &e.g, &r, &mut k);
-            let h = 1e-6;
-            let scale = k.iter().flatten().map(|m| m.norm()).fold(0.0, f64::max);
-            for b in 0..4 {
-                for c in 0..3 {
-                    let force_at = |s: f64| {
-                        let mut xx = x;
-                        xx[b][c] += s;
-                        let mut out = [Vector3::zeros(); 4];
-                        forces(&e, &e.g, &deformation_gradient(&e.g, &xx), &r, &mut out);
-                        out
-                    };
-                    let (fp, fm) = (force_at(h), force_at(-h));
-                    for a in 0..4 {
-                        for i in 0..3 {
-                            let fd = -(fp[a][i] - fm[a][i]) / (2.0 * h);
-                            assert!(
-                                (fd - k[a][b][(i, c)]).abs() <= 1e-6 * scale,
-                                "K[{a}{b}]({i},{c}) fd {fd} vs {}",
-                                k[a][b][(i, c)]
-                            );
-                        }
-                    }
-                }
-            }
+            let force_at = |v: &[f64]| {
+                let mut out = [Vector3::zeros(); 4];
+                forces(&e, &e.g, &deformation_gradient(&e.g, &unflat(v)), &r, &mut out);
+                flat(&out)
+            };
+            let err = fd_jacobian_check(force_at, &flat(&x), &minus_k(&k), 1e-6);
+            assert!(err <= 1e-6, "stiffness vs -grad forces: relative error {err}");
         }
     }
 
@@ -417,31 +417,15 @@ mod tests {
             let r = rotation(&f0, Rotation3::identity());
             let mut k = [[Matrix3::zeros(); 4]; 4];
             tangent(&e, &e.g, &f0, &r, false, &mut k);
-            let h = 1e-6;
             let scale = k.iter().flatten().map(|m| m.norm()).fold(0.0, f64::max);
-            for b in 0..4 {
-                for c in 0..3 {
-                    let force_at = |s: f64| {
-                        let mut xx = x;
-                        xx[b][c] += s;
-                        let f = deformation_gradient(&e.g, &xx);
-                        let mut out = [Vector3::zeros(); 4];
-                        forces(&e, &e.g, &f, &rotation(&f, r), &mut out);
-                        out
-                    };
-                    let (fp, fm) = (force_at(h), force_at(-h));
-                    for a in 0..4 {
-                        for i in 0..3 {
-                            let fd = -(fp[a][i] - fm[a][i]) / (2.0 * h);
-                            assert!(
-                                (fd - k[a][b][(i, c)]).abs() <= 1e-5 * scale,
-                                "K[{a}{b}]({i},{c}) fd {fd} vs {}",
-                                k[a][b][(i, c)]
-                            );
-                        }
-                    }
-                }
-            }
+            let force_at = |v: &[f64]| {
+                let f = deformation_gradient(&e.g, &unflat(v));
+                let mut out = [Vector3::zeros(); 4];
+                forces(&e, &e.g, &f, &rotation(&f, r), &mut out);
+                flat(&out)
+            };
+            let err = fd_jacobian_check(force_at, &flat(&x), &minus_k(&k), 1e-6);
+            assert!(err <= 1e-5, "exact tangent vs -grad forces: relative error {err}");
             // The projection only removes negative curvature: v^T K_proj v >= v^T K v.
             let mut kp = [[Matrix3::zeros(); 4]; 4];
             tangent(&e, &e.g, &f0, &r, true, &mut kp);
@@ -501,42 +485,19 @@ mod tests {
             guard_forces(&e, &e.g, &f0, &mut out);
             let mut k = [[Matrix3::zeros(); 4]; 4];
             guard_stiffness(&e, &e.g, &f0, true, &mut k);
-            let h = 1e-6;
-            let fscale = out.iter().map(|v| v.norm()).fold(0.0, f64::max);
             let kscale = k.iter().flatten().map(|m| m.norm()).fold(0.0, f64::max);
-            assert!(fscale > 0.0);
-            let energy_at =
-                |xx: &[Vector3<f64>; 4]| guard_energy(&e, &deformation_gradient(&e.g, xx));
-            let force_at = |xx: &[Vector3<f64>; 4]| {
+            assert!(out.iter().any(|v| v.norm() > 0.0));
+            let energy_at = |v: &[f64]| guard_energy(&e, &deformation_gradient(&e.g, &unflat(v)));
+            let force_at = |v: &[f64]| {
                 let mut o = [Vector3::zeros(); 4];
-                guard_forces(&e, &e.g, &deformation_gradient(&e.g, xx), &mut o);
-                o
+                guard_forces(&e, &e.g, &deformation_gradient(&e.g, &unflat(v)), &mut o);
+                flat(&o)
             };
-            for b in 0..4 {
-                for c in 0..3 {
-                    let mut xp = x;
-                    xp[b][c] += h;
-                    let mut xm = x;
-                    xm[b][c] -= h;
-                    let fd = -(energy_at(&xp) - energy_at(&xm)) / (2.0 * h);
-                    assert!(
-                        (fd - out[b][c]).abs() <= 1e-6 * fscale,
-                        "J {j}: force node {b} comp {c}: fd {fd} vs {}",
-                        out[b][c]
-                    );
-                    let (fp, fm) = (force_at(&xp), force_at(&xm));
-                    for a in 0..4 {
-                        for i in 0..3 {
-                            let fd = -(fp[a][i] - fm[a][i]) / (2.0 * h);
-                            assert!(
-                                (fd - k[a][b][(i, c)]).abs() <= 1e-5 * kscale,
-                                "J {j}: K[{a}{b}]({i},{c}) fd {fd} vs {}",
-                                k[a][b][(i, c)]
-                            );
-                        }
-                    }
-                }
-            }
+            let grad: Vec<f64> = flat(&out).iter().map(|f| -f).collect();
+            let err = fd_gradient_check(energy_at, &flat(&x), &grad, 1e-6);
+            assert!(err <= 1e-6, "J {j}: guard forces vs -grad energy: relative error {err}");
+            let err = fd_jacobian_check(force_at, &flat(&x), &minus_k(&k), 1e-6);
+            assert!(err <= 1e-5, "J {j}: guard stiffness vs -grad forces: relative error {err}");
             // The solver's part is positive semi-definite.
             let mut kp = [[Matrix3::zeros(); 4]; 4];
             guard_stiffness(&e, &e.g, &f0, false, &mut kp);

@@ -410,31 +410,18 @@ pub fn read_sidecar(path: &Path) -> Result<(ControllerDoc, ParsedControllers), F
 mod tests {
     use super::*;
     use crate::model::{HelperBone, SparseWeights};
-    use crate::skeleton::{Channel, Dof, Joint};
+    use crate::skeleton::{Channel, Dof};
     use crate::Mesh;
-    use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+    use nalgebra::{Isometry3, Vector3};
 
     fn rig() -> Rig {
-        let skeleton = Skeleton {
-            joints: vec![
-                Joint {
-                    name: "hip".into(),
-                    parent: None,
-                    translation: Vector3::new(0.0, 1.0, 0.0),
-                    orient: UnitQuaternion::identity(),
-                },
-                Joint {
-                    name: "knee".into(),
-                    parent: Some(0),
-                    translation: Vector3::new(0.0, -0.5, 0.0),
-                    orient: UnitQuaternion::identity(),
-                },
-            ],
-            dofs: vec![
+        let skeleton = Skeleton::chain(
+            &[("hip", [0.0, 1.0, 0.0]), ("knee", [0.0, -0.5, 0.0])],
+            vec![
                 Dof { joint: 0, channel: Channel::RotateX, lower: -1.0, upper: 1.0 },
                 Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.0 },
             ],
-        };
+        );
         Rig {
             skeleton,
             bind: Mesh { positions: vec![Vector3::zeros()], triangles: vec![] },

@@ -1,7 +1,7 @@
 //! Helpers shared by the format tests.
 #![allow(dead_code)]
-use nalgebra::{UnitQuaternion, Vector3};
-use rig::{Channel, Dataset, Dof, ExampleStatus, Joint, Mesh, Provenance, Role, Skeleton};
+use nalgebra::UnitQuaternion;
+use rig::{Channel, Dataset, Dof, ExampleStatus, Mesh, Provenance, Role, Skeleton};
 use std::path::PathBuf;
 
 /// `../shared/data` beside the repository, if present (prints a note when not).
@@ -15,58 +15,23 @@ pub fn shared_data() -> Option<PathBuf> {
     }
 }
 
-/// A closed cylinder along Y (rings x segments side vertices plus two cap centres).
+/// A closed cylinder of radius 0.3 and height 2 along Y ([`rig::testing::capped_cylinder`]).
 pub fn cylinder(rings: usize, segments: usize) -> Mesh {
-    let mut positions = Vec::new();
-    for r in 0..rings {
-        let y = r as f64 / (rings - 1) as f64 * 2.0;
-        for s in 0..segments {
-            let a = s as f64 / segments as f64 * std::f64::consts::TAU;
-            positions.push(Vector3::new(0.3 * a.cos(), y, -0.3 * a.sin()));
-        }
-    }
-    let bottom = positions.len() as u32;
-    positions.push(Vector3::new(0.0, 0.0, 0.0));
-    let top = positions.len() as u32;
-    positions.push(Vector3::new(0.0, 2.0, 0.0));
-    let mut triangles = Vec::new();
-    let id = |r: usize, s: usize| (r * segments + s % segments) as u32;
-    for r in 0..rings - 1 {
-        for s in 0..segments {
-            triangles.push([id(r, s), id(r, s + 1), id(r + 1, s + 1)]);
-            triangles.push([id(r, s), id(r + 1, s + 1), id(r + 1, s)]);
-        }
-    }
-    for s in 0..segments {
-        triangles.push([bottom, id(0, s + 1), id(0, s)]);
-        triangles.push([top, id(rings - 1, s), id(rings - 1, s + 1)]);
-    }
-    Mesh { positions, triangles }
+    rig::testing::capped_cylinder(rings, segments, 0.3, 2.0)
 }
 
 /// A 2-joint skeleton (hip at the origin, knee at y = 1) with 3 DOFs.
 pub fn two_joints() -> Skeleton {
-    Skeleton {
-        joints: vec![
-            Joint {
-                name: "hip".into(),
-                parent: None,
-                translation: Vector3::new(0.0, 0.0, 0.0),
-                orient: UnitQuaternion::identity(),
-            },
-            Joint {
-                name: "knee".into(),
-                parent: Some(0),
-                translation: Vector3::new(0.0, 1.0, 0.1),
-                orient: UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
-            },
-        ],
-        dofs: vec![
+    let mut s = Skeleton::chain(
+        &[("hip", [0.0, 0.0, 0.0]), ("knee", [0.0, 1.0, 0.1])],
+        vec![
             Dof { joint: 0, channel: Channel::RotateX, lower: -1.2, upper: 0.7 },
             Dof { joint: 0, channel: Channel::RotateZ, lower: -0.5, upper: 0.5 },
             Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.6179938779914944 },
         ],
-    }
+    );
+    s.joints[1].orient = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);
+    s
 }
 
 /// A small dataset with awkward floats (thirds, -0, tiny and huge exponents).

@@ -3,70 +3,19 @@
 #![allow(dead_code)]
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rig::model::{Controller, HelperBone, PolyTerm, Rig, SparseWeights};
-use rig::skeleton::{Channel, Dof, Joint, Skeleton};
+use rig::skeleton::Skeleton;
 use rig::Mesh;
 
 /// hip (root, at y = 2) -> knee (y = 1, with a joint orient) -> ankle (y = 0); DOFs hip.rotateX,
-/// hip.rotateZ, knee.rotateX.
+/// hip.rotateZ, knee.rotateX ([`rig::testing::leg`]).
 pub fn skeleton() -> Skeleton {
-    Skeleton {
-        joints: vec![
-            Joint {
-                name: "hip".into(),
-                parent: None,
-                translation: Vector3::new(0.0, 2.0, 0.0),
-                orient: UnitQuaternion::identity(),
-            },
-            Joint {
-                name: "knee".into(),
-                parent: Some(0),
-                translation: Vector3::new(0.0, -1.0, 0.0),
-                orient: UnitQuaternion::from_euler_angles(0.0, 0.2, 0.0),
-            },
-            Joint {
-                name: "ankle".into(),
-                parent: Some(1),
-                translation: Vector3::new(0.0, -1.0, 0.0),
-                orient: UnitQuaternion::identity(),
-            },
-        ],
-        dofs: vec![
-            Dof { joint: 0, channel: Channel::RotateX, lower: -1.2, upper: 0.6 },
-            Dof { joint: 0, channel: Channel::RotateZ, lower: -0.4, upper: 0.4 },
-            Dof { joint: 1, channel: Channel::RotateX, lower: 0.0, upper: 2.0 },
-        ],
-    }
+    rig::testing::leg()
 }
 
 /// A cylinder of radius 0.15 from y = 0 to y = 2, `rings` x `segments` side vertices plus two
-/// cap centres, closed, counter-clockwise from outside.
+/// cap centres, closed, counter-clockwise from outside ([`rig::testing::capped_cylinder`]).
 pub fn cylinder(rings: usize, segments: usize) -> Mesh {
-    let mut positions = Vec::new();
-    for r in 0..rings {
-        let y = 2.0 * r as f64 / (rings - 1) as f64;
-        for s in 0..segments {
-            let a = std::f64::consts::TAU * s as f64 / segments as f64;
-            positions.push(Vector3::new(0.15 * a.cos(), y, 0.15 * a.sin()));
-        }
-    }
-    let bottom = positions.len() as u32;
-    positions.push(Vector3::new(0.0, 0.0, 0.0));
-    let top = positions.len() as u32;
-    positions.push(Vector3::new(0.0, 2.0, 0.0));
-    let mut triangles = Vec::new();
-    let id = |r: usize, s: usize| (r * segments + s % segments) as u32;
-    for r in 0..rings - 1 {
-        for s in 0..segments {
-            let (a, b, c, d) = (id(r, s), id(r, s + 1), id(r + 1, s), id(r + 1, s + 1));
-            triangles.push([a, c, b]);
-            triangles.push([b, c, d]);
-        }
-    }
-    for s in 0..segments {
-        triangles.push([bottom, id(0, s), id(0, s + 1)]);
-        triangles.push([top, id(rings - 1, s + 1), id(rings - 1, s)]);
-    }
-    Mesh { positions, triangles }
+    rig::testing::capped_cylinder(rings, segments, 0.15, 2.0)
 }
 
 /// Weights: a smooth blend of the chain's joints by height, plus the helpers near their spots.
