@@ -173,7 +173,9 @@ pub struct ControllerReport {
     pub seconds: f64,
 }
 
-/// The controller stage on a dataset: see the module doc.
+/// The controller stage on a dataset: see the module doc. Mukai 2015, slides "Bone Controller
+/// Construction", "Second Degree Polynomial as Controller" and "Regression with Sparsity
+/// Constraint".
 pub fn build_controllers(
     dataset: &Dataset,
     fit: &HelperFit,

@@ -41,6 +41,9 @@ const IDENTITY: T34 = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.
 
 /// Decomposes the fit examples of `data` (absolute positions or offsets, no skeleton needed)
 /// into `cfg.bones` free bones.
+///
+/// The SSDR model of Le & Deng 2012 (Mukai 2015, slide "Extension of SSDR Model", the first
+/// objective: every bone free and rigid, weights non-negative, summing to one, sparse).
 pub fn decompose<S: Sample>(
     data: &FitData<'_, S>,
     cfg: &DecomposeConfig,

@@ -12,6 +12,9 @@
 use rig::PolyTerm;
 
 /// The monomials for `dofs` DOF channels: constant first, then linear, square, cross terms.
+///
+/// Mukai 2015, slide "Second Degree Polynomial as Controller" (each helper channel a
+/// second-degree polynomial of the primary DOFs, with a constant term).
 pub fn feature_terms(dofs: usize, cross_terms: bool) -> Vec<PolyTerm> {
     let mut t = vec![PolyTerm::Constant];
     t.extend((0..dofs).map(|d| PolyTerm::Linear { d: d as u16 }));

@@ -48,6 +48,10 @@ pub fn seed_region(
 
 /// Plans the insertion of one helper. `vertex_errors`: `(I,)` summed squared errors;
 /// `taken`: vertices of earlier seed regions, skipped when another vertex is left.
+///
+/// Mukai 2015, slide "Insertion of Helper Bone": 1. the vertex showing the largest error and
+/// its 1-ring neighbours, 2. a rigid transformation estimated per example
+/// ([`robust_region_fit`]), 3. a new helper bone inserted with that transformation.
 pub fn plan_insertion<S: Sample>(
     data: &FitData<'_, S>,
     weights: &SparseWeights,

@@ -176,6 +176,9 @@ pub fn coordinate_descent_gram(
     cfg.max_sweeps
 }
 
+/// Mukai 2015, slide "Regression with Sparsity Constraint" (the LASSO solver that zeroes most
+/// coefficients of the polynomial controller).
+///
 /// Solves the LASSO for every `lambda` in `lambdas` (largest first), each warm-started from the
 /// previous solution (covariance form, [`coordinate_descent_gram`]). `y`: the centred target,
 /// shape `(N,)`.

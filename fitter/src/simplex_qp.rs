@@ -85,6 +85,9 @@ pub(crate) fn objective(g: &[f64], b: &[f64], n: usize, w: &[f64]) -> f64 {
 
 /// Chooses the best `<= k`-sparse simplex weights of one vertex into `ws.best`, using the
 /// Gram `ws.g`/`ws.b` (or the smoothed `ws.gs`/`ws.bs` when `ws.smooth`).
+///
+/// Mukai 2015, slide "Constrained Least Square Problem", the weight constraints: non-negative,
+/// partition of unity, maximum count of non-zeros for each vertex.
 pub(crate) fn solve_vertex(
     ws: &mut Workspace,
     k: usize,

@@ -73,6 +73,12 @@ pub(crate) fn check_common<S: Sample>(
 
 /// Fits `cfg.helpers` helper bones and the weights of every bone to the fit examples of `data`.
 /// `progress` is called after every iteration.
+///
+/// Implements Mukai 2015, slides "Optimal Skinning Weights and Helper Bone Transformation" /
+/// "Constrained Least Square Problem" (the objective and its constraints), "Extension of SSDR
+/// Model" (primaries locked to forward kinematics, helpers free rigid) and "Optimization
+/// Procedure" (helpers inserted one by one, then alternation of transforms and weights as in
+/// SSDR, Le & Deng 2012).
 pub fn fit_helpers<S: Sample>(
     data: &FitData<'_, S>,
     cfg: &FitConfig,

@@ -72,6 +72,11 @@ const TR_EX_BLOCK: usize = 64;
 const CARRIER_BLOCK: usize = 256;
 
 /// Updates the transforms of the bones with `free[j]` in every example, in place.
+///
+/// The transform step of SSDR (Le & Deng 2012: per bone and example, the weighted rigid
+/// Procrustes fit to the residual of the other bones, [`crate::kabsch`]) for the helpers of
+/// Mukai 2015, slide "Constrained Least Square Problem" (`S_h,n`: rigid transformation),
+/// computed from Dem Bones' per-bone-pair moment sums.
 /// `t`: `(K, B)`. `sweeps` Gauss-Seidel sweeps over the free bones (in index order).
 ///
 /// The data terms `C_jk = sum_i w_ij v_ik u~_i^T` of the `F` free bones are, for a block of

@@ -58,6 +58,10 @@ pub struct WeightSolution {
 }
 
 /// Refits all weights against fixed transforms of every bone. See the module doc.
+///
+/// The weight step of SSDR (Le & Deng 2012) for Mukai 2015's slide "Constrained Least Square
+/// Problem": the normal equations are assembled here, each vertex is solved by
+/// [`crate::simplex_qp`].
 pub fn solve_weights<S: Sample>(
     data: &FitData<'_, S>,
     transforms: &[Isometry3<f64>],

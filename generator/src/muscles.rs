@@ -21,7 +21,9 @@ pub fn contraction(m: &Muscle, bones: &[Isometry3<f64>], mat: &Materials) -> f64
     (mat.contraction_gain * (1.0 - l / l0)).clamp(0.0, mat.max_contraction.clamp(0.0, 0.95))
 }
 
-/// `A^-1` of every muscle, shape `(M,)`, into `out`.
+/// `A^-1` of every muscle, shape `(M,)`, into `out`: the volume-preserving rest-shape change
+/// `A = s d d^T + s^-1/2 (I - d d^T)`, `s = 1 - c` along the fibre direction `d` (module doc;
+/// the 11 virtual muscles of Mukai 2015's slide "Experiment - DragonLeg").
 pub fn rest_shape_inverses(
     muscles: &[Muscle],
     bones: &[Isometry3<f64>],

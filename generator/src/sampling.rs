@@ -30,6 +30,9 @@ pub fn lexicographic_index(digits: &[usize], counts: &[usize]) -> usize {
     digits.iter().zip(counts).fold(0, |acc, (&g, &n)| acc * n + g)
 }
 
+/// Mukai 2015, slide "Experiment - DragonLeg": uniform sampling of the joint DOFs (6,750
+/// examples for the 5-DOF leg).
+///
 /// The full grid: poses `(K, D)` in lexicographic order and the serpentine path as a list of
 /// pose indices. The path nests the DOFs by grid step, the largest step outermost, so that
 /// consecutive poses differ by the smallest steps.

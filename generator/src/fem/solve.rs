@@ -122,6 +122,10 @@ fn force_pass(
     s.sqrt()
 }
 
+/// The quasi-static co-rotational solve with Dirichlet nodes (Müller & Gross 2004: repeat
+/// `R_e <- rot(F_e)`, solve `K'_FF x_F = b_F`; Newton with the projected exact tangent as an
+/// option).
+///
 /// Solves pose `bones` (`S_j`, shape `(J,)`) with muscle rest-shape inverses `a_inv` (shape
 /// `(M,)`, identity for a relaxed muscle). `ws.x` holds the warm start on entry and the
 /// equilibrium on exit. Allocates nothing.
