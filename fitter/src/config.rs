@@ -114,7 +114,7 @@ impl FitConfig {
     }
 }
 
-/// Plain skinning decomposition ([`crate::decompose`]).
+/// Plain skinning decomposition ([`crate::decompose()`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DecomposeConfig {

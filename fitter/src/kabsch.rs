@@ -178,7 +178,8 @@ pub fn rigid_from_moments_warm(a: &[f64; 12], m: &[f64; 16], prev: &T34) -> Opti
 }
 
 /// Weighted Kabsch / orthogonal Procrustes (the rigid transform update of SSDR, Le & Deng
-/// 2012; module doc for the formulas) from the moment sums `a` = `sum w q u~^T` (3x4, row-major) and
+/// 2012; module doc for the formulas) from the moment sums `a` = `sum w q u~^T` (3x4,
+/// row-major) and
 /// `m` = `sum w^2 u~ u~^T` (4x4, row-major). `None` when `sum w^2` is (near) zero.
 pub fn rigid_from_moments(a: &[f64; 12], m: &[f64; 16]) -> Option<T34> {
     let mass = m[15];

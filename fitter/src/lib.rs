@@ -9,10 +9,10 @@
 //! non-zeros per vertex. Primary transforms come from forward kinematics and stay locked;
 //! helper transforms are free rigid transforms. Block coordinate descent:
 //! [`transforms`] (weighted Procrustes per helper and example, Gauss-Seidel over helpers, from
-//! per-bone-pair moment sums), [`weights`] (the per-vertex normal equations) and [`simplex_qp`] (their exact
-//! simplex-constrained solution by an active-set method, `K` influences chosen by backward
-//! elimination), [`insertion`] (a new
-//! helper at the worst vertex and its 1-ring). [`ssdr::fit_helpers`] drives it;
+//! per-bone-pair moment sums), [`weights`] (the per-vertex normal equations) and
+//! [`simplex_qp`] (their exact simplex-constrained solution by an active-set method, `K`
+//! influences chosen by backward elimination), [`insertion`] (a new helper at the worst vertex
+//! and its 1-ring). [`ssdr::fit_helpers`] drives it;
 //! [`decompose::decompose`] is the skeleton-free variant (Dem Bones' job).
 //!
 //! Example positions are stored as `f32` (or `f64` for exactness tests, see [`Sample`]) and

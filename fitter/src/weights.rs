@@ -24,9 +24,10 @@
 //! examples). These are the normal equations of the weight update of SSDR (Le & Deng 2012:
 //! per vertex, the least squares over the examples with the transforms fixed) for Mukai 2015's
 //! objective, slide "Constrained Least Square Problem" (non-negative, partition of unity, at
-//! most `K` non-zeros per vertex); the Gram form is Dem Bones'. This module assembles them ([`WeightSystem`]); [`crate::simplex_qp`] solves each vertex's
-//! simplex-constrained, `K`-sparse problem exactly (primal active set, backward elimination,
-//! the previous support kept as a fallback, so a weight update never raises a vertex's error).
+//! most `K` non-zeros per vertex); the Gram form is Dem Bones'. This module assembles them
+//! (`WeightSystem`); [`crate::simplex_qp`] solves each vertex's simplex-constrained, `K`-sparse
+//! problem exactly (primal active set, backward elimination, the previous support kept as a
+//! fallback, so a weight update never raises a vertex's error).
 use crate::affine::{to34, T34};
 use crate::config::WeightConfig;
 use crate::data::{FitData, Sample};

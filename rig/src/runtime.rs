@@ -70,7 +70,8 @@ pub fn helper_channels(rest_local: &Isometry3<f64>, local: &Isometry3<f64>) -> [
 }
 
 /// Linear blend skinning (Mukai 2015, slide "Linear Blend Skinning (LBS)"; the model of the
-/// slide "Optimal Skinning Weights and Helper Bone Transformation"): `out_i = sum_s w_is (M_{j_is} u_i)`. `bind`: `(I,)`; `bones`:
+/// slide "Optimal Skinning Weights and Helper Bone Transformation"):
+/// `out_i = sum_s w_is (M_{j_is} u_i)`. `bind`: `(I,)`; `bones`:
 /// `(J + H,)`; `out`: `(I,)`. Allocates nothing. Bone indices must be in range (checked by
 /// [`SparseWeights::validate`]).
 pub fn skin(
