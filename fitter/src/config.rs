@@ -169,3 +169,52 @@ impl DecomposeConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controller::ControllerConfig;
+
+    fn field(r: Result<(), FitError>) -> String {
+        match r {
+            Err(FitError::Config { field, .. }) => field,
+            other => panic!("expected a configuration error, got {other:?}"),
+        }
+    }
+
+    /// Every configuration error names the dotted key of `pipeline.toml`.
+    #[test]
+    fn validate_names_the_dotted_key() {
+        FitConfig::default().validate().unwrap();
+        ControllerConfig::default().validate().unwrap();
+        DecomposeConfig::default().validate().unwrap();
+        let fit = |f: &dyn Fn(&mut FitConfig)| {
+            let mut c = FitConfig::default();
+            f(&mut c);
+            field(c.validate())
+        };
+        assert_eq!(fit(&|c| c.tolerance = f64::NAN), "fitter.tolerance");
+        assert_eq!(fit(&|c| c.transform_sweeps = 0), "fitter.transform_sweeps");
+        assert_eq!(fit(&|c| c.weights.smoothness = -1.0), "fitter.weights.smoothness");
+        let ctl = |f: &dyn Fn(&mut ControllerConfig)| {
+            let mut c = ControllerConfig::default();
+            f(&mut c);
+            field(c.validate())
+        };
+        assert_eq!(ctl(&|c| c.path_length = 0), "controller.path_length");
+        assert_eq!(ctl(&|c| c.lambda_min_ratio = 1.0), "controller.lambda_min_ratio");
+        assert_eq!(ctl(&|c| c.selection_tolerance = -1.0), "controller.selection_tolerance");
+        assert_eq!(ctl(&|c| c.lasso.max_sweeps = 0), "controller.lasso.max_sweeps");
+        assert_eq!(ctl(&|c| c.lasso.tolerance = f64::NAN), "controller.lasso.tolerance");
+        assert_eq!(ctl(&|c| c.weights.smoothness = f64::INFINITY), "controller.weights.smoothness");
+        let d = DecomposeConfig { tolerance: -1.0, ..DecomposeConfig::default() };
+        assert_eq!(field(d.validate()), "decompose.tolerance");
+        let w = WeightConfig { influences: 0, ..WeightConfig::default() };
+        assert_eq!(w.validate(), Err(FitError::ZeroInfluences(0)));
+        let e = FitError::config("fitter.tolerance", "must be finite and >= 0, found NaN");
+        assert_eq!(
+            e.to_string(),
+            "invalid configuration: fitter.tolerance: must be finite and >= 0, found NaN"
+        );
+    }
+}
