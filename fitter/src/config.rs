@@ -22,15 +22,22 @@ impl Default for WeightConfig {
 }
 
 impl WeightConfig {
+    /// Checks the values, naming a bad one `weights.<key>`.
     pub fn validate(&self) -> Result<(), FitError> {
+        self.validate_at("weights")
+    }
+
+    /// [`Self::validate`] for the table at the dotted key `table` (`fitter.weights`,
+    /// `controller.weights`): a bad value is named `<table>.<key>`.
+    pub fn validate_at(&self, table: &str) -> Result<(), FitError> {
         if self.influences == 0 {
             return Err(FitError::ZeroInfluences(0));
         }
         if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
-            return Err(FitError::Config(format!(
-                "weights.smoothness must be finite and >= 0, found {}",
-                self.smoothness
-            )));
+            return Err(FitError::config(
+                format!("{table}.smoothness"),
+                format!("must be finite and >= 0, found {}", self.smoothness),
+            ));
         }
         Ok(())
     }
@@ -90,22 +97,24 @@ impl Default for FitConfig {
 }
 
 impl FitConfig {
+    /// Checks the values the fit would refuse; a bad one is named by its dotted key in
+    /// `pipeline.toml`'s `[fitter]` table (`fitter.tolerance`, `fitter.weights.smoothness`).
     pub fn validate(&self) -> Result<(), FitError> {
-        self.weights.validate()?;
+        self.weights.validate_at("fitter.weights")?;
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
-            return Err(FitError::Config(format!(
-                "tolerance must be finite and >= 0, found {}",
-                self.tolerance
-            )));
+            return Err(FitError::config(
+                "fitter.tolerance",
+                format!("must be finite and >= 0, found {}", self.tolerance),
+            ));
         }
         if self.transform_sweeps == 0 {
-            return Err(FitError::Config("transform_sweeps must be at least 1".into()));
+            return Err(FitError::config("fitter.transform_sweeps", "must be at least 1"));
         }
         Ok(())
     }
 }
 
-/// Plain skinning decomposition ([`crate::decompose`]).
+/// Plain skinning decomposition ([`crate::decompose()`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DecomposeConfig {
@@ -141,20 +150,71 @@ impl Default for DecomposeConfig {
 }
 
 impl DecomposeConfig {
+    /// Checks the values the decomposition would refuse; a bad one is named
+    /// `decompose.<key>`.
     pub fn validate(&self) -> Result<(), FitError> {
-        self.weights.validate()?;
+        self.weights.validate_at("decompose.weights")?;
         if self.bones == 0 {
             return Err(FitError::ZeroBones);
         }
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
-            return Err(FitError::Config(format!(
-                "tolerance must be finite and >= 0, found {}",
-                self.tolerance
-            )));
+            return Err(FitError::config(
+                "decompose.tolerance",
+                format!("must be finite and >= 0, found {}", self.tolerance),
+            ));
         }
         if self.transform_sweeps == 0 {
-            return Err(FitError::Config("transform_sweeps must be at least 1".into()));
+            return Err(FitError::config("decompose.transform_sweeps", "must be at least 1"));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controller::ControllerConfig;
+
+    fn field(r: Result<(), FitError>) -> String {
+        match r {
+            Err(FitError::Config { field, .. }) => field,
+            other => panic!("expected a configuration error, got {other:?}"),
+        }
+    }
+
+    /// Every configuration error names the dotted key of `pipeline.toml`.
+    #[test]
+    fn validate_names_the_dotted_key() {
+        FitConfig::default().validate().unwrap();
+        ControllerConfig::default().validate().unwrap();
+        DecomposeConfig::default().validate().unwrap();
+        let fit = |f: &dyn Fn(&mut FitConfig)| {
+            let mut c = FitConfig::default();
+            f(&mut c);
+            field(c.validate())
+        };
+        assert_eq!(fit(&|c| c.tolerance = f64::NAN), "fitter.tolerance");
+        assert_eq!(fit(&|c| c.transform_sweeps = 0), "fitter.transform_sweeps");
+        assert_eq!(fit(&|c| c.weights.smoothness = -1.0), "fitter.weights.smoothness");
+        let ctl = |f: &dyn Fn(&mut ControllerConfig)| {
+            let mut c = ControllerConfig::default();
+            f(&mut c);
+            field(c.validate())
+        };
+        assert_eq!(ctl(&|c| c.path_length = 0), "controller.path_length");
+        assert_eq!(ctl(&|c| c.lambda_min_ratio = 1.0), "controller.lambda_min_ratio");
+        assert_eq!(ctl(&|c| c.selection_tolerance = -1.0), "controller.selection_tolerance");
+        assert_eq!(ctl(&|c| c.lasso.max_sweeps = 0), "controller.lasso.max_sweeps");
+        assert_eq!(ctl(&|c| c.lasso.tolerance = f64::NAN), "controller.lasso.tolerance");
+        assert_eq!(ctl(&|c| c.weights.smoothness = f64::INFINITY), "controller.weights.smoothness");
+        let d = DecomposeConfig { tolerance: -1.0, ..DecomposeConfig::default() };
+        assert_eq!(field(d.validate()), "decompose.tolerance");
+        let w = WeightConfig { influences: 0, ..WeightConfig::default() };
+        assert_eq!(w.validate(), Err(FitError::ZeroInfluences(0)));
+        let e = FitError::config("fitter.tolerance", "must be finite and >= 0, found NaN");
+        assert_eq!(
+            e.to_string(),
+            "invalid configuration: fitter.tolerance: must be finite and >= 0, found NaN"
+        );
     }
 }

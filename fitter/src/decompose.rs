@@ -10,12 +10,12 @@
 //! every bone free.
 pub use crate::ssdr::dense_weights;
 
+use crate::affine::{apply, from34, T34};
 use crate::config::DecomposeConfig;
 use crate::data::{FitData, Sample};
 use crate::kabsch::rigid_from_moments;
 use crate::report::{measure34, FitReport, IterationReport, PhaseTimes};
 use crate::ssdr::{alternate, check_common, check_finite, AltParams};
-use crate::transforms::{apply, from34, T34};
 use crate::weights::{WeightSystem, VERTEX_CHUNK};
 use crate::FitError;
 use nalgebra::{Isometry3, Translation3, Vector3};
@@ -41,6 +41,9 @@ const IDENTITY: T34 = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.
 
 /// Decomposes the fit examples of `data` (absolute positions or offsets, no skeleton needed)
 /// into `cfg.bones` free bones.
+///
+/// The SSDR model of Le & Deng 2012 (Mukai 2015, slide "Extension of SSDR Model", the first
+/// objective: every bone free and rigid, weights non-negative, summing to one, sparse).
 pub fn decompose<S: Sample>(
     data: &FitData<'_, S>,
     cfg: &DecomposeConfig,

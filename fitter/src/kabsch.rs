@@ -6,7 +6,7 @@
 //! `Sigma = U S V^T`, `t = q - R p`. With `a_i = 1` it is the classic Kabsch fit. Everything
 //! needed is in two moment sums: `A = sum a q u~^T` (3x4) and `M = sum a^2 u~ u~^T` (4x4),
 //! `u~ = [u; 1]`, which is how the transform update uses it.
-use crate::transforms::T34;
+use crate::affine::T34;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// The rotation `R` maximising `tr(R^T sigma)` with `det R = +1`: the orthogonal polar factor
@@ -177,7 +177,9 @@ pub fn rigid_from_moments_warm(a: &[f64; 12], m: &[f64; 16], prev: &T34) -> Opti
     }
 }
 
-/// The rigid fit from the moment sums `a` = `sum w q u~^T` (3x4, row-major) and
+/// Weighted Kabsch / orthogonal Procrustes (the rigid transform update of SSDR, Le & Deng
+/// 2012; module doc for the formulas) from the moment sums `a` = `sum w q u~^T` (3x4,
+/// row-major) and
 /// `m` = `sum w^2 u~ u~^T` (4x4, row-major). `None` when `sum w^2` is (near) zero.
 pub fn rigid_from_moments(a: &[f64; 12], m: &[f64; 16]) -> Option<T34> {
     let mass = m[15];
@@ -233,7 +235,7 @@ pub fn fit_rigid(
         }
     }
     rigid_from_moments(&a, &m)
-        .map(|t| crate::transforms::from34(&t))
+        .map(|t| crate::affine::from34(&t))
         .unwrap_or_else(Isometry3::identity)
 }
 

@@ -138,18 +138,6 @@ fn v3(a: [f64; 3]) -> Vector3<f64> {
     Vector3::new(a[0], a[1], a[2])
 }
 
-/// Checks `[generator.meshing]`'s sizes (the switches are checked by the TetGen wrapper).
-pub fn check_meshing(cfg: &GeneratorConfig) -> Result<(), AssetError> {
-    let sp = cfg.meshing.bone_point_spacing;
-    if !(sp >= MIN_BONE_POINT_SPACING && sp.is_finite()) {
-        return Err(bad(
-            "meshing.bone_point_spacing",
-            format!("{sp}: must be at least {MIN_BONE_POINT_SPACING} m (and finite)"),
-        ));
-    }
-    Ok(())
-}
-
 /// The most rings a surface may have (`[generator.surface] rings`, 2 to this).
 pub const MAX_RINGS: usize = 4096;
 /// The most vertices per ring (`[generator.surface] ring_vertices`, 3 to this).
@@ -360,7 +348,6 @@ pub fn build_skeleton(cfg: &GeneratorConfig) -> Result<Skeleton, AssetError> {
 
 /// Builds the whole asset.
 pub fn build_asset(cfg: &GeneratorConfig) -> Result<Asset, AssetError> {
-    check_meshing(cfg)?;
     let surface = build_surface(cfg)?;
     let skeleton = build_skeleton(cfg)?;
     let rest = skeleton.rest_world_transforms();

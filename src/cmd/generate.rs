@@ -83,8 +83,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .config
         .as_ref()
         .map_or("the built-in DragonLeg config".to_string(), |p| p.display().to_string());
-    // Checked before anything is written, naming the file and the key.
+    // Checked before anything is written, naming the file and the key (the limb's own values
+    // are checked when it is built).
     generator::generate::check_sampling(&cfg, args.poses)
+        .and_then(|()| cfg.validate_fem())
         .map_err(|e| anyhow::anyhow!("{config_name}: {e}"))?;
     let pool = helperbones::threads::pool(args.threads)?;
     // Errors name the input they are about: the mesh file, else the config file.
