@@ -362,104 +362,9 @@ fn run_in_pool(
     Ok(record)
 }
 
-/// A short text table of a run: examples, vertices, helpers, held-out RMSE with and without
-/// helpers, stage times and the paths written.
-pub fn summary(record: &RunRecord, out: &Path) -> String {
-    let f = |stage: &str, key: &str| {
-        record
-            .figures
-            .get(stage)
-            .and_then(|s| s.get(key))
-            .cloned()
-            .unwrap_or(serde_json::Value::Null)
-    };
-    let num = |v: serde_json::Value| v.as_f64();
-    let mut s = String::new();
-    let mut row = |k: &str, v: String| s.push_str(&format!("  {k:<34} {v}\n"));
-    let height = num(f("eval", "height"));
-    let metres = |v: Option<f64>| match (v, height) {
-        (Some(x), Some(h)) if h > 0.0 => {
-            format!("{:.3} mm ({:.3} % of the height)", x * 1e3, 100.0 * x / h)
-        }
-        (Some(x), _) => format!("{:.3} mm", x * 1e3),
-        _ => "-".into(),
-    };
-    let int =
-        |v: serde_json::Value| v.as_u64().map(|x| x.to_string()).unwrap_or_else(|| "-".into());
-    row(
-        "examples (train/validation/test)",
-        format!(
-            "{} ({}/{}/{})",
-            int(f("generate", "examples")),
-            int(f("generate", "train")),
-            int(f("generate", "validation")),
-            int(f("generate", "test"))
-        ),
-    );
-    row("vertices", int(f("generate", "vertices")));
-    row("helpers", int(f("fit", "helpers")));
-    if f("fit", "examples_considered").is_u64() {
-        let count = |k: &str| f("fit", k).as_u64().unwrap_or(0);
-        let mut why = Vec::new();
-        for (key, what) in [
-            ("skipped_not_converged", "skipped, not converged"),
-            ("skipped_inverted", "skipped, inverted elements"),
-            ("kept_not_converged", "kept although not converged"),
-            ("kept_inverted", "kept although with inverted elements"),
-        ] {
-            if count(key) > 0 {
-                why.push(format!("{} {what}", count(key)));
-            }
-        }
-        let why = if why.is_empty() { String::new() } else { format!(" ({})", why.join("; ")) };
-        row(
-            "training examples fitted",
-            format!(
-                "{} of {}{why}",
-                int(f("fit", "examples")),
-                int(f("fit", "examples_considered"))
-            ),
-        );
-    }
-    row("held-out RMSE with helpers", metres(num(f("eval", "rmse"))));
-    row("held-out RMSE, LBS only (H = 0)", metres(num(f("eval", "rmse_lbs"))));
-    row("held-out max error with helpers", metres(num(f("eval", "max_error"))));
-    for st in &record.stages {
-        let t = if st.cached {
-            format!("cached (made in {:.2} s)", st.made_seconds)
-        } else {
-            format!("{:.2} s", st.seconds)
-        };
-        row(&format!("time: {}", st.name), t);
-    }
-    row("time: total", format!("{:.2} s", record.seconds));
-    let mut paths = vec![out
-        .join(if record.stages.iter().any(|s| s.name == "fit") {
-            "run.json"
-        } else {
-            "study-run.json"
-        })
-        .display()
-        .to_string()];
-    for st in &record.stages {
-        paths.extend(
-            st.outputs
-                .keys()
-                .filter(|p| p.split('/').count() <= 2)
-                .map(|p| out.join(p).display().to_string()),
-        );
-    }
-    paths.dedup();
-    s.push_str("  wrote:\n");
-    for p in paths {
-        s.push_str(&format!("    {p}\n"));
-    }
-    s.trim_end().to_string()
-}
-
-/// The run's results as a Markdown table (for the README's "Results" section): the same rows as
-/// [`summary`], with the times the outputs took to make (also when this run reused them).
-pub fn markdown(record: &RunRecord) -> String {
+/// The run's headline figures as `(label, value)` rows: what [`summary`] prints and
+/// [`markdown`] tabulates (one reading of the stages' figures for both).
+pub fn headline_rows(record: &RunRecord) -> Vec<(String, String)> {
     let f = |stage: &str, key: &str| {
         record
             .figures
@@ -479,8 +384,8 @@ pub fn markdown(record: &RunRecord) -> String {
         _ => "-".into(),
     };
     let helpers = int(f("fit", "helpers"));
-    let mut s = String::from("| | |\n|---|---|\n");
-    let mut row = |k: String, v: String| s.push_str(&format!("| {k} | {v} |\n"));
+    let mut rows: Vec<(String, String)> = Vec::new();
+    let mut row = |k: String, v: String| rows.push((k, v));
     row(
         "examples (train / validation / test)".into(),
         format!(
@@ -517,9 +422,60 @@ pub fn markdown(record: &RunRecord) -> String {
             count("kept_inverted")
         ),
     );
+    rows
+}
+
+/// The run's summary for the console: the [`headline_rows`], the time of each stage (this run's,
+/// or "cached") and the files written.
+pub fn summary(record: &RunRecord, out: &Path) -> String {
+    let mut s = String::new();
+    let mut row = |k: &str, v: &str| s.push_str(&format!("  {k:<42} {v}\n"));
+    for (k, v) in headline_rows(record) {
+        row(&k, &v);
+    }
+    for st in &record.stages {
+        let t = if st.cached {
+            format!("cached (made in {:.2} s)", st.made_seconds)
+        } else {
+            format!("{:.2} s", st.seconds)
+        };
+        row(&format!("time: {}", st.name), &t);
+    }
+    row("time: total", &format!("{:.2} s", record.seconds));
+    let mut paths = vec![out
+        .join(if record.stages.iter().any(|s| s.name == "fit") {
+            "run.json"
+        } else {
+            "study-run.json"
+        })
+        .display()
+        .to_string()];
+    for st in &record.stages {
+        paths.extend(
+            st.outputs
+                .keys()
+                .filter(|p| p.split('/').count() <= 2)
+                .map(|p| out.join(p).display().to_string()),
+        );
+    }
+    paths.dedup();
+    s.push_str("  wrote:\n");
+    for p in paths {
+        s.push_str(&format!("    {p}\n"));
+    }
+    s.trim_end().to_string()
+}
+
+/// The run's results as a Markdown table (for the README's "Results" section): the
+/// [`headline_rows`] and the times the outputs took to make (also when this run reused them).
+pub fn markdown(record: &RunRecord) -> String {
+    let mut s = String::from("| | |\n|---|---|\n");
+    for (k, v) in headline_rows(record) {
+        s.push_str(&format!("| {k} | {v} |\n"));
+    }
     let times: Vec<String> =
         record.stages.iter().map(|st| format!("{} {:.1} s", st.name, st.made_seconds)).collect();
-    row(format!("wall time ({} threads)", record.threads), times.join(", "));
+    s.push_str(&format!("| wall time ({} threads) | {} |\n", record.threads, times.join(", ")));
     s
 }
 
