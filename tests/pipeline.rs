@@ -6,31 +6,8 @@ use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Output};
 
-const REDUCED: &str = r#"
-# A reduced DragonLeg: a coarse surface, 24 Latin-hypercube poses (+ 6 validation, 6 test).
-[generator.surface]
-rings = 17
-ring_vertices = 10
-[generator.sampling]
-mode = "lhs"
-poses = 24
-validation_fraction = 0.25
-test_fraction = 0.25
-chunk = 6
-[generator.solver]
-tolerance = 1e-4
-[fitter]
-helpers = 2
-iterations = 4
-[controller]
-path_length = 10
-[export.glb]
-clip_frames = 5
-[study]
-enabled = true
-examples = [8, 24]
-helpers = [0, 1]
-"#;
+mod common;
+use common::REDUCED_MANIFEST as REDUCED;
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_helperbones"))

@@ -7,26 +7,8 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-const MANIFEST: &str = r#"
-[generator.surface]
-rings = 17
-ring_vertices = 10
-[generator.sampling]
-mode = "lhs"
-poses = 12
-validation_fraction = 0.25
-test_fraction = 0.25
-chunk = 6
-[generator.solver]
-tolerance = 1e-4
-[fitter]
-helpers = 1
-iterations = 2
-[controller]
-path_length = 5
-[export.glb]
-clip_frames = 3
-"#;
+mod common;
+use common::REDUCED_MANIFEST as MANIFEST;
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_helperbones"))

@@ -18,3 +18,31 @@ pub fn reduced_dragonleg(chunk: usize) -> GeneratorConfig {
     cfg.sampling.chunk = chunk;
     cfg
 }
+
+/// The reduced manifest of the pipeline tests: a coarse surface, 24 Latin-hypercube poses (+ 6
+/// validation, 6 test), 2 helpers, few iterations, a small study.
+pub const REDUCED_MANIFEST: &str = r#"
+# A reduced DragonLeg: a coarse surface, 24 Latin-hypercube poses (+ 6 validation, 6 test).
+[generator.surface]
+rings = 17
+ring_vertices = 10
+[generator.sampling]
+mode = "lhs"
+poses = 24
+validation_fraction = 0.25
+test_fraction = 0.25
+chunk = 6
+[generator.solver]
+tolerance = 1e-4
+[fitter]
+helpers = 2
+iterations = 4
+[controller]
+path_length = 10
+[export.glb]
+clip_frames = 5
+[study]
+enabled = true
+examples = [8, 24]
+helpers = [0, 1]
+"#;

@@ -361,21 +361,26 @@ pub fn parse_vat(path: &Path, bytes: &[u8]) -> Result<Vat, FormatError> {
 /// at most about 1,032 to 1, RLE 64 to 1, the other codecs less.
 const MAX_EXPANSION: usize = 1100;
 
+/// The headers of an EXR file, read without decoding any pixel (a panic in the third-party
+/// reader becomes an error).
+fn read_meta(path: &Path, bytes: &[u8]) -> Result<exr::meta::MetaData, FormatError> {
+    let err = |msg: String| FormatError::field(path, "exr", msg);
+    let meta = std::panic::catch_unwind(|| {
+        exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
+    });
+    match meta {
+        Ok(Ok(m)) => Ok(m),
+        Ok(Err(e)) => Err(err(format!("not a readable OpenEXR file: {e}"))),
+        Err(_) => Err(err("the OpenEXR decoder failed on this file (corrupt?)".into())),
+    }
+}
+
 /// A corrupt header can claim a huge image, which the decoder allocates before it reads a pixel
 /// (and an allocation failure aborts the process). So the headers are read first and each
 /// layer's `width x height x bytes per pixel` is checked against what the file can hold.
 fn check_claimed_size(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
     let err = |field: &str, msg: String| FormatError::field(path, field, msg);
-    let meta = std::panic::catch_unwind(|| {
-        exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
-    });
-    let meta = match meta {
-        Ok(Ok(m)) => m,
-        Ok(Err(e)) => return Err(err("exr", format!("not a readable OpenEXR file: {e}"))),
-        Err(_) => {
-            return Err(err("exr", "the OpenEXR decoder failed on this file (corrupt?)".into()))
-        }
-    };
+    let meta = read_meta(path, bytes)?;
     let limit = MAX_EXPANSION.saturating_mul(bytes.len());
     for h in &meta.headers {
         let (w, hgt) = (h.layer_size.0, h.layer_size.1);
@@ -416,16 +421,7 @@ pub fn parse_vat_expecting(
     frames: usize,
 ) -> Result<(usize, usize, Vec<f32>), FormatError> {
     let err = |field: &str, msg: String| FormatError::field(path, field, msg);
-    let meta = std::panic::catch_unwind(|| {
-        exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
-    });
-    let meta = match meta {
-        Ok(Ok(m)) => m,
-        Ok(Err(e)) => return Err(err("exr", format!("not a readable OpenEXR file: {e}"))),
-        Err(_) => {
-            return Err(err("exr", "the OpenEXR decoder failed on this file (corrupt?)".into()))
-        }
-    };
+    let meta = read_meta(path, bytes)?;
     let (w, rows) = layout(vertices);
     let want_h = frames.checked_mul(rows).ok_or_else(|| err("dataWindow", "too large".into()))?;
     if meta.headers.len() != 1 {

@@ -1,5 +1,5 @@
 //! The dataset's `bind.glb`: its writer ([`write_bind_glb`]) and the reader of its exact data
-//! ([`parse_exact`], used by [`super::skinned`] when a file carries them).
+//! (`parse_exact`, used by [`super::skinned`] when a file carries them).
 //!
 //! `bind.glb`: joint nodes `0..J` in skeleton order with their rest translation/rotation, a
 //! skin over them with inverse bind matrices `W_j(0)^-1`, and the mesh node `J` at the scene

@@ -13,7 +13,7 @@ pub fn sets_for(weights: &SparseWeights) -> usize {
 /// joint indices `(I, 4*sets)` and f32 weights `(I, 4*sets)`, slot `s` of set `n` at column
 /// `4n + s`. Sorted by weight (largest first, ties by bone index), duplicate bones merged, the
 /// largest `4*sets` kept, renormalised in f64, converted to f32 with the largest adjusted so
-/// that the f32 values sum to 1 (see [`fix_largest`]); unused slots are joint 0, weight 0. A
+/// that the f32 values sum to 1 (see `fix_largest`); unused slots are joint 0, weight 0. A
 /// vertex whose weights are all zero gets joint 0 weight 1.
 pub fn gltf_weight_sets(weights: &SparseWeights, sets: usize) -> (Vec<u32>, Vec<f32>) {
     let slots = sets.max(1) * 4;
