@@ -1,12 +1,11 @@
 //! The bad-input corpus (`tests/bad/cases.toml`, described in `tests/bad/README.md`): every
 //! case exits with status 2 and one error line naming the file and what is wrong, never
 //! panics, and leaves no output behind.
-#[path = "../rig/tests/common/mod.rs"]
-mod rigcommon;
+mod common;
+use common::rigcommon;
 use serde::Deserialize;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -144,7 +143,7 @@ fn run_case(c: &Case) -> Result<(), String> {
         return Err(format!("unknown placeholder in {a:?}"));
     }
     let before = listing(tmp.path());
-    let o = Command::new(env!("CARGO_BIN_EXE_helperbones")).args(&args).output().unwrap();
+    let o = common::bin().args(&args).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     let mut problems = Vec::new();
     if o.status.code() != Some(2) {
@@ -255,7 +254,7 @@ fn fit_refuses_a_folder_of_the_users_and_replaces_its_own_output() {
     let ds = tmp.path().join("ds");
     rig::io::dataset_dir::write_dataset(&ds, &rigcommon::small_dataset(8)).unwrap();
     let fit = |out: &Path| {
-        Command::new(env!("CARGO_BIN_EXE_helperbones"))
+        common::bin()
             .args(["fit", ds.to_str().unwrap(), "--out", out.to_str().unwrap()])
             .args(["--helpers", "1", "--iterations", "2"])
             .output()

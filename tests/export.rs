@@ -8,6 +8,7 @@
 //! The glTF checks need node and npm (scripts/setup.sh installs them; scripts/test.sh runs it
 //! first): without them these tests FAIL, unless `HELPERBONES_SKIP_GLTF_CHECKS=1` is set, which
 //! skips only the node checks (for a local machine without Node.js; CI never sets it).
+mod common;
 #[path = "../rig/tests/export_support/mod.rs"]
 mod export_support;
 
@@ -48,13 +49,9 @@ fn gltf_tools(what: &str) -> bool {
     );
 }
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_helperbones"))
-}
-
 fn export(rig_arg: &Path, out: &Path, frames: usize) -> (PathBuf, PathBuf, PathBuf) {
     let (glb, mel, json) = (out.join("rig.glb"), out.join("rig.mel"), out.join("controllers.json"));
-    let o = bin()
+    let o = common::bin()
         .arg("export")
         .arg(rig_arg)
         .arg("--gltf")
@@ -165,7 +162,7 @@ fn export_hand_built_rig_end_to_end() {
     round_trip(&r, &glb, &mel, &json);
     node_checks(&r, &glb, 49, "hand-built rig");
     // RIG as a file, GLB only, without a clip.
-    let o = bin()
+    let o = common::bin()
         .arg("export")
         .arg(rig_dir.join("rig.json"))
         .arg("--gltf")
@@ -178,7 +175,7 @@ fn export_hand_built_rig_end_to_end() {
     assert!(read_exported_glb(&dir.path().join("still.glb")).unwrap().clip_times.is_empty());
     // The preview picture.
     let png = dir.path().join("preview.png");
-    let o = bin().arg("export").arg(&rig_dir).arg("--preview").arg(&png).output().unwrap();
+    let o = common::bin().arg("export").arg(&rig_dir).arg("--preview").arg(&png).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let bytes = std::fs::read(&png).unwrap();
     assert_eq!(&bytes[1..4], b"PNG");
@@ -191,7 +188,7 @@ fn export_hand_built_rig_end_to_end() {
 #[test]
 fn export_errors_name_the_problem() {
     let dir = tempfile::tempdir().unwrap();
-    let o = bin()
+    let o = common::bin()
         .arg("export")
         .arg(dir.path())
         .arg("--gltf")
@@ -201,7 +198,7 @@ fn export_errors_name_the_problem() {
     assert_eq!(o.status.code(), Some(2));
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("rig.json"), "{e}");
-    let o = bin().arg("export").arg(dir.path()).output().unwrap();
+    let o = common::bin().arg("export").arg(dir.path()).output().unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("nothing to export"));
     // A rig whose helper name is not a Maya name: the MEL export refuses, naming it.
@@ -210,7 +207,7 @@ fn export_errors_name_the_problem() {
     let p = dir.path().join("rig.json");
     rig::io::rig_file::write_rig(&p, &r).unwrap();
     let mel = dir.path().join("x.mel");
-    let o = bin().arg("export").arg(&p).arg("--maya").arg(&mel).output().unwrap();
+    let o = common::bin().arg("export").arg(&p).arg("--maya").arg(&mel).output().unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("helper-1"));
     assert!(!mel.exists());
@@ -350,8 +347,10 @@ fn ok(cmd: &mut Command, what: &str) -> String {
 
 /// `helperbones run MANIFEST --print-config` as a TOML table without `[generator.sampling]`.
 fn config_but_sampling(manifest: &Path) -> toml::Table {
-    let text =
-        ok(bin().arg("run").arg(manifest).arg("--print-config"), "helperbones run --print-config");
+    let text = ok(
+        common::bin().arg("run").arg(manifest).arg("--print-config"),
+        "helperbones run --print-config",
+    );
     let mut t: toml::Table = text.parse().unwrap();
     t["generator"].as_table_mut().unwrap().remove("sampling").expect("a [generator.sampling]");
     t
@@ -383,7 +382,7 @@ fn export_default_dragonleg_rig_checked_by_validator_and_three() {
     let full = config_but_sampling(&pipeline);
     assert_eq!(config_but_sampling(&manifest), full, "the reduced manifest must be pipeline.toml");
     let run = dir.path().join("run");
-    ok(bin().arg("run").arg(&manifest).arg("--out").arg(&run), "helperbones run");
+    ok(common::bin().arg("run").arg(&manifest).arg("--out").arg(&run), "helperbones run");
 
     let rig = rig::io::rig_file::read_rig(&run.join("rig/rig.json")).unwrap();
     let helpers = full["fitter"]["helpers"].as_integer().unwrap() as usize;
@@ -408,7 +407,7 @@ fn export_default_dragonleg_rig_checked_by_validator_and_three() {
     // `helperbones render` on the run's dataset: the README's bulge picture, small.
     let png = dir.path().join("bulge.png");
     let out = ok(
-        bin()
+        common::bin()
             .arg("render")
             .arg(run.join("dataset"))
             .arg("--out")
@@ -418,7 +417,7 @@ fn export_default_dragonleg_rig_checked_by_validator_and_three() {
     );
     assert_eq!(out.lines().filter(|l| l.trim_start().starts_with("example ")).count(), 4, "{out}");
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
-    let o = bin()
+    let o = common::bin()
         .arg("render")
         .arg(run.join("dataset"))
         .args(["--dof", "elbow.rotateX", "--out"])
@@ -459,7 +458,7 @@ fn export_riggedsimple_rig_fitted_from_examples_checked_by_validator_and_three()
     std::fs::write(&config, toml::to_string(&cfg).unwrap()).unwrap();
     let ds_dir = dir.path().join("dataset");
     ok(
-        bin()
+        common::bin()
             .args(["generate", "--quiet", "--poses", "16", "--config"])
             .arg(&config)
             .arg("--mesh")
@@ -470,7 +469,7 @@ fn export_riggedsimple_rig_fitted_from_examples_checked_by_validator_and_three()
     );
     let fit_dir = dir.path().join("fit");
     ok(
-        bin().arg("fit").arg(&ds_dir).arg("--out").arg(&fit_dir).args(["--helpers", "2"]),
+        common::bin().arg("fit").arg(&ds_dir).arg("--out").arg(&fit_dir).args(["--helpers", "2"]),
         "helperbones fit",
     );
     let ds = rig::io::dataset_dir::read_dataset(&ds_dir).unwrap();
@@ -478,7 +477,13 @@ fn export_riggedsimple_rig_fitted_from_examples_checked_by_validator_and_three()
     // The controllers through the binary, as a user runs it on a fit of their own mesh.
     let rig_dir = dir.path().join("rig");
     ok(
-        bin().arg("controller").arg(&ds_dir).arg("--fit").arg(&fit_dir).arg("--out").arg(&rig_dir),
+        common::bin()
+            .arg("controller")
+            .arg(&ds_dir)
+            .arg("--fit")
+            .arg(&fit_dir)
+            .arg("--out")
+            .arg(&rig_dir),
         "helperbones controller",
     );
     let rig = rig::io::rig_file::read_rig(&rig_dir.join("rig.json")).unwrap();

@@ -2,10 +2,10 @@
 //! inverted elements, says how many, records it in `report.json`, and fits them when told to
 //! (`--keep-not-converged`, `--keep-inverted`). The pipeline does the same through
 //! `[fitter.examples]` (tests/pipeline.rs covers the stage; this covers the command).
+mod common;
 use rig::{ExampleStatus, Role};
 use serde_json::Value;
 use std::path::Path;
-use std::process::Command;
 
 /// A 40-example synthetic dataset (LBS of the leg chain with a bulge), all `Train`, with
 /// examples 3, 9 and 17 not converged and 5, 11, 12, 20 and 31 with inverted elements (17
@@ -31,7 +31,7 @@ fn write_dataset(dir: &Path) {
 }
 
 fn fit(dataset: &Path, out: &Path, extra: &[&str]) -> (Value, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_helperbones"))
+    let o = common::bin()
         .arg("fit")
         .arg(dataset)
         .args(["--helpers", "1", "--iterations", "3", "--out"])

@@ -5,7 +5,6 @@ mod common;
 
 use generator::config::{DofDesc, GeneratorConfig};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn reduced() -> GeneratorConfig {
     common::reduced_dragonleg(8)
@@ -18,12 +17,7 @@ fn write_config(dir: &Path, cfg: &GeneratorConfig) -> PathBuf {
 }
 
 fn generate(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_helperbones"))
-        .arg("generate")
-        .arg("--quiet")
-        .args(args)
-        .output()
-        .unwrap()
+    common::bin().arg("generate").arg("--quiet").args(args).output().unwrap()
 }
 
 #[test]

@@ -31,7 +31,7 @@ fn write_config(path: &Path, cfg: &GeneratorConfig) -> PathBuf {
 }
 
 fn command(config: &Path, out: &Path, extra: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_helperbones"));
+    let mut c = common::bin();
     c.args(["generate", "--quiet", "--threads", "2", "--config"])
         .arg(config)
         .arg("--out")

@@ -1,15 +1,11 @@
 //! End-to-end tests of `helperbones inspect`.
-#[path = "../rig/tests/common/mod.rs"]
-mod rigcommon;
+mod common;
+use common::rigcommon;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 fn inspect(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_helperbones"))
-        .arg("inspect")
-        .args(args)
-        .output()
-        .expect("run helperbones")
+    common::bin().arg("inspect").args(args).output().expect("run helperbones")
 }
 
 fn shared() -> Option<PathBuf> {
@@ -159,10 +155,7 @@ fn rig_and_gltf_summaries() {
 
 #[test]
 fn help_explains_the_flags() {
-    let o = Command::new(env!("CARGO_BIN_EXE_helperbones"))
-        .args(["inspect", "--help"])
-        .output()
-        .unwrap();
+    let o = common::bin().args(["inspect", "--help"]).output().unwrap();
     let h = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success());
     assert!(h.contains("--json") && h.contains("dataset") && h.contains("rig.json"), "{h}");

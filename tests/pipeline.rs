@@ -4,17 +4,13 @@
 //! threads give the same hashes, a bad key exits 2 naming the dotted key.
 use serde_json::Value;
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 mod common;
 use common::REDUCED_MANIFEST as REDUCED;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_helperbones"))
-}
-
 fn run(args: &[&str]) -> Output {
-    let out = bin().args(args).output().expect("the binary runs");
+    let out = common::bin().args(args).output().expect("the binary runs");
     out
 }
 
@@ -200,4 +196,37 @@ fn default_manifest_parses() {
         err.contains("unknown stage `nope`"),
         "the manifest parsed, then the stage name was refused: {err}"
     );
+}
+
+/// One fit folder format: `helperbones controller --fit` reads a run's `fit/` and writes the
+/// same `rig.json`, byte for byte, as the run's controller stage.
+#[test]
+fn controller_reads_the_pipelines_fit_folder() {
+    let t = tempfile::tempdir().unwrap();
+    let manifest = t.path().join("reduced.toml");
+    std::fs::write(&manifest, REDUCED).unwrap();
+    let out = t.path().join("run");
+    let (m, o) = (manifest.to_str().unwrap(), out.to_str().unwrap());
+    ok(&["run", m, "--out", o, "--stages", "controller"]);
+    // The manifest's [controller] table, as the command's --config.
+    let cfg = t.path().join("controller.toml");
+    std::fs::write(&cfg, "path_length = 10\n").unwrap();
+    let cli = t.path().join("cli");
+    let dataset = out.join("dataset");
+    let fit = out.join("fit");
+    ok(&[
+        "controller",
+        dataset.to_str().unwrap(),
+        "--fit",
+        fit.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        cli.to_str().unwrap(),
+    ]);
+    let a = std::fs::read(out.join("rig/rig.json")).unwrap();
+    let b = std::fs::read(cli.join("rig.json")).unwrap();
+    assert!(a == b, "the command's rig.json differs from the stage's");
+    let rig = rig::io::rig_file::read_rig(&cli.join("rig.json")).unwrap();
+    assert!(!rig.controllers.is_empty());
 }

@@ -1,21 +1,16 @@
 //! Regression tests of the file-handling safety rules (issue 12): no command deletes, overwrites
 //! or reads what the user did not name, and each hostile input is one clear error. Each test
 //! fails on b9927a3 (the behaviour it checks was missing there).
-#[path = "../rig/tests/common/mod.rs"]
-mod rigcommon;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 mod common;
+use common::rigcommon;
 use common::REDUCED_MANIFEST as MANIFEST;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_helperbones"))
-}
-
 fn run(args: &[&str]) -> Output {
-    bin().args(args).output().expect("the binary runs")
+    common::bin().args(args).output().expect("the binary runs")
 }
 
 fn s(p: &Path) -> &str {

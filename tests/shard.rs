@@ -6,7 +6,6 @@ mod common;
 
 use generator::config::GeneratorConfig;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 const FILES: [&str; 4] = ["dataset.json", "bind.glb", "poses.csv", "shapes.exr"];
 
@@ -21,7 +20,7 @@ fn write_config(path: &Path, cfg: &GeneratorConfig) -> PathBuf {
 }
 
 fn helperbones(args: &[&str]) -> (bool, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_helperbones")).args(args).output().unwrap();
+    let o = common::bin().args(args).output().unwrap();
     (
         o.status.success(),
         String::from_utf8_lossy(&o.stdout).into_owned(),

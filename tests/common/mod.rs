@@ -2,6 +2,15 @@
 #![allow(dead_code)]
 use generator::config::GeneratorConfig;
 
+/// The rig crate's test fixtures (a small dataset, a cylinder, a two-joint skeleton).
+#[path = "../../rig/tests/common/mod.rs"]
+pub mod rigcommon;
+
+/// The `helperbones` binary under test.
+pub fn bin() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_helperbones"))
+}
+
 /// The reduced DragonLeg of the generator tests: a coarse surface (19 rings of 12 vertices),
 /// sparse bone points, and a 3 x 2 x 1 x 4 x 1 grid (24 training poses, 10 % validation and
 /// 10 % test: 28 poses), in chunks of `chunk` poses.
