@@ -126,6 +126,16 @@ pub fn check_output_dir(out: &Path) -> Result<Existing, FormatError> {
     if entries.is_empty() {
         return Ok(empty);
     }
+    if let Some(run) = run_stage_folder(out) {
+        return Err(FormatError::field(
+            out,
+            "path",
+            format!(
+                "is a stage folder of the helperbones run in {} (its files are the run's): write elsewhere (--out)",
+                run.display()
+            ),
+        ));
+    }
     let names: Vec<&str> = entries.iter().map(|(n, _)| n.as_str()).collect();
     let (kind, listed, changed) = if let Some(m) = read_marker(out) {
         let mut changed = Vec::new();
@@ -187,8 +197,15 @@ pub fn check_output_dir(out: &Path) -> Result<Existing, FormatError> {
     if let Some((n, _)) = entries.iter().find(|(n, _)| !listed.iter().any(|l| l == n)) {
         return Err(foreign(out, n));
     }
-    let entries = names.iter().map(|n| n.to_string()).collect();
-    Ok(Existing { kind, entries, changed })
+    Ok(Existing { kind, entries: names.iter().map(|n| n.to_string()).collect(), changed })
+}
+
+/// A stage folder of a `helperbones run` (its parent holds the run's `.cache/` and `run.json`):
+/// the run owns it, through its cache records, so no command may write into it.
+fn run_stage_folder(out: &Path) -> Option<PathBuf> {
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    (parent.join(".cache").is_dir() && parent.join("run.json").is_file())
+        .then(|| parent.to_path_buf())
 }
 
 fn foreign(out: &Path, entry: &str) -> FormatError {
@@ -553,6 +570,19 @@ mod tests {
         assert_eq!(std::fs::read_to_string(out.join("eval.json")).unwrap(), "e2");
         check_output_dir(&out).unwrap();
         assert_eq!(names(t.path()), ["rig"], "no temporaries left");
+    }
+
+    #[test]
+    fn a_runs_stage_folder_is_the_runs() {
+        let t = tempfile::tempdir().unwrap();
+        let run = t.path().join("run");
+        std::fs::create_dir_all(run.join(".cache")).unwrap();
+        std::fs::create_dir_all(run.join("rig")).unwrap();
+        std::fs::write(run.join("run.json"), "{}").unwrap();
+        std::fs::write(run.join("rig/rig.json"), "{}").unwrap();
+        let e = StagedDir::new_into(&run.join("rig"), "eval", false).unwrap_err().to_string();
+        assert!(e.contains("is a stage folder of the helperbones run in"), "{e}");
+        assert_eq!(names(&run.join("rig")), ["rig.json"]);
     }
 
     #[test]
