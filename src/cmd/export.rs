@@ -113,6 +113,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         said.push(format!("{}: bind pose and clip frame {frame} (the most bent)", out.display()));
         files.push((out.clone(), Output::Png(img)));
     }
+    // Temporaries a killed earlier export left beside the outputs (once per folder).
+    let mut folders: Vec<&Path> =
+        files.iter().map(|(p, _)| rig::io::atomic::parent_of(p)).collect();
+    folders.sort();
+    folders.dedup();
+    for f in folders {
+        rig::io::atomic::remove_stale_temps(f);
+    }
     let mut created: Vec<&Path> = Vec::new();
     for (out, what) in &files {
         let existed = out.exists();

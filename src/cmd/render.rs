@@ -46,6 +46,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     opts.validate()?;
     let ds = rig::io::dataset_dir::read_dataset(&args.dataset)?;
     let b = render_bulge(&ds, &args.dataset.display().to_string(), &opts)?;
+    rig::io::atomic::remove_stale_temps(rig::io::atomic::parent_of(&args.out));
     rig::io::png::write_rgb8(&args.out, b.picture.width, b.picture.height, &b.picture.rgb)?;
     println!(
         "{}: bind pose + {} poses of {} (side view); colour = signed distance of the FEM shape \

@@ -7,7 +7,9 @@
 //! (a rename replaces a symlink at the target, it never writes through it). On failure the
 //! temporary file is removed and the target is untouched. The process id and host in the name
 //! let a later run tell a temporary of a dead process (SIGKILL, power loss) from one still being
-//! written: [`remove_stale_temps`] removes the former, and only those.
+//! written: [`remove_stale_temps`] removes the former, and only those. It is called once per
+//! output folder by the command writing there (`StagedDir::new`, `export`, `render`), not per
+//! file: a work folder's chunk writes would list the folder a hundred times.
 use crate::error::FormatError;
 use sha2::{Digest, Sha256};
 use std::io::Write;
@@ -119,7 +121,6 @@ pub fn write_atomic_with(
 ) -> Result<(), FormatError> {
     let name = file_name_of(path)?;
     let dir = parent_of(path);
-    remove_stale_temps(dir);
     let tmp = tempfile::Builder::new()
         .prefix(&temp_prefix(&name))
         .rand_bytes(8)
