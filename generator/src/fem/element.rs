@@ -93,29 +93,63 @@ pub fn deformation_gradient(g: &[Vector3<f64>; 4], x: &[Vector3<f64>; 4]) -> Mat
 /// Convergence threshold of the rotation extraction (the norm of its last axis-angle update).
 pub const ROT_EPS: f64 = 1e-11;
 
-/// Rotation of the polar decomposition of `F`. For `det F > 0`: Higham's scaled Newton
-/// iteration `X <- (g X + (g X)^-T) / 2`, `g = |det X|^(-1/3)` (quadratic convergence, exact
-/// polar). Near or past inversion: the rotation maximising `tr(R^T F)` found by the iteration of
-/// Mueller et al. 2016 warm-started from `guess` (robust, continuous along a path).
+/// Rotation of the polar decomposition of `F`.
+///
+/// For `det F > 0`: Higham's Newton iteration `X <- (g X + (g X)^-T) / 2` with the Frobenius
+/// scaling `g = (|X^-1|_F / |X|_F)^(1/2)` (Higham 1986, "Computing the polar decomposition with
+/// applications"; quadratic convergence, exact polar), run on `Q^T F` with `Q = guess`: since
+/// `polar(Q^T F) = Q^T polar(F)` for a rotation `Q`, the result is the same rotation, and with
+/// `guess` the previous iterate's rotation, `Q^T F` is nearly symmetric and two or three
+/// steps converge instead of six to eight from `F`.
+///
+/// Collapsed (`det F <= 1e-3 |F|^3`) or inverted: the rotation maximising `tr(R^T F)`,
+/// `R = U diag(1, 1, det(U V^T)) V^T` from the SVD `F = U S V^T` (the polar rotation where
+/// `det F > 0`, the nearest proper rotation otherwise; Kabsch 1976), and if the SVD fails the
+/// iteration of Mueller et al. 2016 warm-started from `guess`.
 #[inline]
 pub fn rotation(f: &Matrix3<f64>, guess: Rotation3<f64>) -> Rotation3<f64> {
     let det = f.determinant();
     let scale = f.norm();
     if det > 1e-3 * scale * scale * scale {
-        let mut x = *f;
+        let q = guess.matrix();
+        let mut x = q.transpose() * f;
         for _ in 0..30 {
-            let d = x.determinant();
             let Some(inv) = x.try_inverse() else { break };
-            let g = d.abs().powf(-1.0 / 3.0);
+            let g = (inv.norm() / x.norm()).sqrt();
             let next = (x * g + inv.transpose() / g) * 0.5;
             let delta = (next - x).norm();
             x = next;
-            if delta < 1e-13 {
-                return Rotation3::from_matrix_unchecked(x);
+            if delta < 1e-5 {
+                // Quadratic convergence: the error is now about delta^2 <= 1e-10, and one more
+                // step takes it to round-off.
+                let Some(inv) = x.try_inverse() else { break };
+                x = (x + inv.transpose()) * 0.5;
+                return Rotation3::from_matrix_unchecked(q * x);
             }
         }
     }
-    Rotation3::from_matrix_eps(f, ROT_EPS, 100, guess)
+    max_trace_rotation(f).unwrap_or_else(|| Rotation3::from_matrix_eps(f, ROT_EPS, 100, guess))
+}
+
+/// The rotation maximising `tr(R^T F)` by SVD: `R = U diag(1, 1, det(U V^T)) V^T`, the sign
+/// on the direction of the smallest singular value; `None` if the SVD does not converge or is
+/// not finite.
+fn max_trace_rotation(f: &Matrix3<f64>) -> Option<Rotation3<f64>> {
+    let svd = f.try_svd(true, true, 1e-15, 200)?;
+    let (mut u, vt) = (svd.u?, svd.v_t?);
+    if (u * vt).determinant() < 0.0 {
+        let mut imin = 0;
+        for c in 1..3 {
+            if svd.singular_values[c] < svd.singular_values[imin] {
+                imin = c;
+            }
+        }
+        for r in 0..3 {
+            u[(r, imin)] = -u[(r, imin)];
+        }
+    }
+    let r = u * vt;
+    r.iter().all(|v| v.is_finite()).then(|| Rotation3::from_matrix_unchecked(r))
 }
 
 /// Strain in the rotated frame, `sym(R^T F) - I`.
@@ -335,6 +369,38 @@ mod tests {
     fn exact_energy(e: &ElementRest, x: &[Vector3<f64>; 4]) -> f64 {
         let f = deformation_gradient(&e.g, x);
         energy(e, &f, &rotation(&f, Rotation3::identity()))
+    }
+
+    /// `rotation` is the polar rotation (SVD: `U V^T`) for `det F > 0` whatever the guess, and
+    /// for collapsed or inverted `F` the proper rotation maximising `tr(R^T F)`: no other
+    /// rotation near it scores higher.
+    #[test]
+    fn rotation_is_the_polar_rotation_for_any_guess() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for case in 0..200 {
+            let f = Matrix3::from_fn(|_, _| rng.random::<f64>() - 0.5)
+                + Matrix3::identity() * if case % 2 == 0 { 1.0 } else { 0.0 };
+            let guess = Rotation3::from_scaled_axis(Vector3::from_fn(|_, _| {
+                (rng.random::<f64>() - 0.5) * if case % 4 < 2 { 0.1 } else { 6.0 }
+            }));
+            let r = rotation(&f, guess);
+            let m = r.matrix();
+            assert!((m.transpose() * m - Matrix3::identity()).norm() < 1e-12, "case {case}");
+            assert!((m.determinant() - 1.0).abs() < 1e-12, "case {case}");
+            if f.determinant() > 1e-3 * f.norm().powi(3) {
+                let svd = f.svd(true, true);
+                let polar = svd.u.unwrap() * svd.v_t.unwrap();
+                assert!((m - polar).norm() < 1e-10, "case {case}: {}", (m - polar).norm());
+            }
+            let score = (m.transpose() * f).trace();
+            for k in 0..3 {
+                for sgn in [-1.0, 1.0] {
+                    let w = Vector3::from_fn(|i, _| if i == k { sgn * 1e-4 } else { 0.0 });
+                    let q = Rotation3::from_scaled_axis(w) * r;
+                    assert!((q.matrix().transpose() * f).trace() <= score + 1e-12, "case {case}");
+                }
+            }
+        }
     }
 
     /// The 4 node positions (or forces) as one `(12,)` vector, node-major.

@@ -25,6 +25,7 @@ use crate::fem::element::{
 use crate::fem::model::{FemModel, Region, NONE};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::sparse::linalg::cholesky::LltRef;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Par, Side};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Vector3};
@@ -204,7 +205,6 @@ pub fn solve_pose(
     let dof = 3 * model.free_count;
     let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &model.col_ptr, None, &model.row_idx);
     let mut iterations = 0u32;
-    let mut k = [[Matrix3::zeros(); 4]; 4];
     let (residual, converged) = loop {
         let res = force_pass(model, &ws.x, &ws.gm, &mut ws.rot, &mut ws.force) / f_ref;
         if !res.is_finite() {
@@ -216,35 +216,20 @@ pub fn solve_pose(
         if iterations >= settings.max_iterations {
             break (res, false);
         }
-        // Assemble K'_FF.
-        ws.values.fill(0.0);
-        for (e, t) in model.tets.iter().enumerate() {
-            let el = &model.elements[e];
-            if settings.newton {
-                let f = deformation_gradient(&ws.gm[e], &tet_x(&ws.x, t));
-                tangent(el, &ws.gm[e], &f, &ws.rot[e], true, &mut k);
-                guard_stiffness(el, &ws.gm[e], &f, false, &mut k);
-            } else {
-                stiffness(el, &ws.gm[e], &ws.rot[e], &mut k);
-                if el.guard > 0.0 {
-                    let f = deformation_gradient(&ws.gm[e], &tet_x(&ws.x, t));
-                    guard_stiffness(el, &ws.gm[e], &f, false, &mut k);
-                }
-            }
-            let sc = &model.scatter[e];
-            for a in 0..4 {
-                for b in 0..4 {
-                    let base = (a * 4 + b) * 9;
-                    for i in 0..3 {
-                        for j in 0..3 {
-                            let p = sc[base + i * 3 + j];
-                            if p != NONE {
-                                ws.values[p as usize] += k[a][b][(i, j)];
-                            }
-                        }
-                    }
-                }
-            }
+        assemble(model, ws, settings.newton);
+        let a = SparseColMatRef::new(sym, &ws.values);
+        let stack = MemStack::new(&mut ws.mem);
+        let factored = model.symbolic.factorize_numeric_llt(
+            &mut ws.lvals,
+            a,
+            Side::Upper,
+            LltRegularization::default(),
+            Par::Seq,
+            stack,
+            Default::default(),
+        );
+        if factored.is_err() {
+            break (res, false);
         }
         for (n, f) in ws.force.iter().enumerate() {
             let fi = model.free_index[n];
@@ -255,20 +240,7 @@ pub fn solve_pose(
                 ws.rhs[o + 2] = f.z;
             }
         }
-        let a = SparseColMatRef::new(sym, &ws.values);
-        let stack = MemStack::new(&mut ws.mem);
-        let llt = match model.symbolic.factorize_numeric_llt(
-            &mut ws.lvals,
-            a,
-            Side::Upper,
-            LltRegularization::default(),
-            Par::Seq,
-            stack,
-            Default::default(),
-        ) {
-            Ok(l) => l,
-            Err(_) => break (res, false),
-        };
+        let llt = LltRef::new(&model.symbolic, &ws.lvals);
         let stack = MemStack::new(&mut ws.mem);
         llt.solve_in_place_with_conj(
             Conj::No,
@@ -285,6 +257,42 @@ pub fn solve_pose(
         iterations += 1;
     };
     ExampleStatus { converged, residual, iterations, inverted: count_inverted(model, &ws.x) }
+}
+
+/// Assembles the solver's matrix at `ws.x` into `ws.values`: the warped stiffness
+/// `K'_FF = sum_e R_e K_e R_e^T` with the rotations of the last force pass, or with `newton` the
+/// projected exact tangent; plus the positive semi-definite part of the volume guard's stiffness.
+fn assemble(model: &FemModel, ws: &mut Workspace, newton: bool) {
+    let mut k = [[Matrix3::zeros(); 4]; 4];
+    ws.values.fill(0.0);
+    for (e, t) in model.tets.iter().enumerate() {
+        let el = &model.elements[e];
+        if newton {
+            let f = deformation_gradient(&ws.gm[e], &tet_x(&ws.x, t));
+            tangent(el, &ws.gm[e], &f, &ws.rot[e], true, &mut k);
+            guard_stiffness(el, &ws.gm[e], &f, false, &mut k);
+        } else {
+            stiffness(el, &ws.gm[e], &ws.rot[e], &mut k);
+            if el.guard > 0.0 {
+                let f = deformation_gradient(&ws.gm[e], &tet_x(&ws.x, t));
+                guard_stiffness(el, &ws.gm[e], &f, false, &mut k);
+            }
+        }
+        let sc = &model.scatter[e];
+        for a in 0..4 {
+            for b in 0..4 {
+                let base = (a * 4 + b) * 9;
+                for i in 0..3 {
+                    for j in 0..3 {
+                        let p = sc[base + i * 3 + j];
+                        if p != NONE {
+                            ws.values[p as usize] += k[a][b][(i, j)];
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Elements with `det F <= 0` at `x`.
