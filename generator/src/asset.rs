@@ -1,7 +1,7 @@
 //! The procedural limb: a generalised cylinder along a filleted centre line (closed, manifold,
 //! outward-facing), its primary skeleton, bone capsules and muscle attachments, all from a
 //! [`GeneratorConfig`].
-use crate::config::{Attachment, GeneratorConfig};
+use crate::config::{Attachment, GeneratorConfig, SurfaceDesc};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rig::{Channel, Dof, Joint, Mesh, Skeleton};
 
@@ -27,6 +27,13 @@ pub struct Capsule {
     /// The full bone segment (joint to joint), for attachments.
     pub seg_a: Vector3<f64>,
     pub seg_b: Vector3<f64>,
+}
+
+impl Asset {
+    /// The surface the FEM meshes: [`Asset::simulation`] if set, else the render surface.
+    pub fn simulation_surface(&self) -> &Mesh {
+        self.simulation.as_ref().unwrap_or(&self.surface)
+    }
 }
 
 impl Capsule {
@@ -58,8 +65,12 @@ impl Muscle {
 /// The limb: surface, skeleton, capsules, muscles.
 #[derive(Clone, Debug)]
 pub struct Asset {
-    /// Closed manifold surface, outward triangles, `(I,)` vertices.
+    /// Closed manifold surface, outward triangles, `(I,)` vertices: the render surface, whose
+    /// vertices the dataset stores.
     pub surface: Mesh,
+    /// The closed surface the FEM meshes when it is not `surface` (`[simulation]`); the render
+    /// vertices are then embedded in its tet mesh. `None`: the FEM meshes `surface`.
+    pub simulation: Option<Mesh>,
     pub skeleton: Skeleton,
     pub capsules: Vec<Capsule>,
     pub muscles: Vec<Muscle>,
@@ -150,22 +161,50 @@ pub const MIN_BONE_POINT_SPACING: f64 = 1e-3;
 
 /// Builds the surface of the generalised cylinder: `rings * ring_vertices + 2` vertices.
 pub fn build_surface(cfg: &GeneratorConfig) -> Result<Mesh, AssetError> {
-    let s = &cfg.surface;
+    tube(&cfg.surface, "surface", 1.0)
+}
+
+/// The simulation surface of `[simulation]` (see [`crate::config::SimulationDesc`]), or `None`
+/// when the FEM meshes the render surface.
+pub fn build_simulation_surface(cfg: &GeneratorConfig) -> Result<Option<Mesh>, AssetError> {
+    let sim = &cfg.simulation;
+    if sim.is_render_surface(&cfg.surface) {
+        return Ok(None);
+    }
+    let mut s = cfg.surface.clone();
+    if sim.rings != 0 {
+        s.rings = sim.rings;
+    }
+    if sim.ring_vertices != 0 {
+        s.ring_vertices = sim.ring_vertices;
+    }
+    // Area-preserving polygon: n/2 R^2 sin(2 pi / n) = pi r^2.
+    let n = s.ring_vertices.max(3) as f64;
+    let tau = std::f64::consts::TAU;
+    let scale = (tau / (n * (tau / n).sin())).sqrt();
+    // Render-surface fields were checked building the render surface; what can fail here is
+    // named `simulation.rings` / `simulation.ring_vertices`.
+    tube(&s, "simulation", scale).map(Some)
+}
+
+/// The tube of `s`, every radius times `radius_scale`; errors name `table.field`.
+fn tube(s: &SurfaceDesc, table: &str, radius_scale: f64) -> Result<Mesh, AssetError> {
+    let bad = |f: &str, reason: String| bad(format!("{table}.{f}"), reason);
     if s.path.len() < 2 {
-        return Err(bad("surface.path", "needs at least 2 points"));
+        return Err(bad("path", "needs at least 2 points".into()));
     }
     if !(2..=MAX_RINGS).contains(&s.rings) {
-        return Err(bad("surface.rings", format!("{}: must be 2 to {MAX_RINGS}", s.rings)));
+        return Err(bad("rings", format!("{}: must be 2 to {MAX_RINGS}", s.rings)));
     }
     if !(3..=MAX_RING_VERTICES).contains(&s.ring_vertices) {
         return Err(bad(
-            "surface.ring_vertices",
+            "ring_vertices",
             format!("{}: must be 3 to {MAX_RING_VERTICES}", s.ring_vertices),
         ));
     }
     if s.rings * s.ring_vertices > MAX_SURFACE_VERTICES {
         return Err(bad(
-            "surface.rings",
+            "rings",
             format!(
                 "{} rings x {} ring_vertices is more than {MAX_SURFACE_VERTICES} surface vertices",
                 s.rings, s.ring_vertices
@@ -173,18 +212,18 @@ pub fn build_surface(cfg: &GeneratorConfig) -> Result<Mesh, AssetError> {
         ));
     }
     if s.radius.len() < 2 || s.radius[0][0] != 0.0 || s.radius[s.radius.len() - 1][0] != 1.0 {
-        return Err(bad("surface.radius", "needs >= 2 entries with fractions from 0 to 1"));
+        return Err(bad("radius", "needs >= 2 entries with fractions from 0 to 1".into()));
     }
     for (k, w) in s.radius.windows(2).enumerate() {
         if w[1][0] < w[0][0] {
-            return Err(bad(format!("surface.radius[{}]", k + 1), "fractions must ascend"));
+            return Err(bad(&format!("radius[{}]", k + 1), "fractions must ascend".into()));
         }
     }
     if let Some(k) = s.radius.iter().position(|r| !(r[1] > 0.0 && r[1].is_finite())) {
-        return Err(bad(format!("surface.radius[{k}]"), "radius must be positive"));
+        return Err(bad(&format!("radius[{k}]"), "radius must be positive".into()));
     }
     if !(s.fillet > 0.0) {
-        return Err(bad("surface.fillet", "must be positive"));
+        return Err(bad("fillet", "must be positive".into()));
     }
     let path: Vec<_> = s.path.iter().map(|p| v3(*p)).collect();
     let line = centre_line(&path, s.fillet);
@@ -194,7 +233,7 @@ pub fn build_surface(cfg: &GeneratorConfig) -> Result<Mesh, AssetError> {
     }
     let total = *cum.last().unwrap();
     if !(total > 0.0) {
-        return Err(bad("surface.path", "has zero length"));
+        return Err(bad("path", "has zero length".into()));
     }
     // Point and tangent at arc length `l`.
     let at = |l: f64| -> (Vector3<f64>, Vector3<f64>) {
@@ -216,7 +255,7 @@ pub fn build_surface(cfg: &GeneratorConfig) -> Result<Mesh, AssetError> {
         let (c, t) = at(l);
         lateral = (lateral - t * t.dot(&lateral)).normalize();
         let other = t.cross(&lateral);
-        let rad = interp_radius(&s.radius, l / total);
+        let rad = interp_radius(&s.radius, l / total) * radius_scale;
         for v in 0..m {
             let phi = std::f64::consts::TAU * v as f64 / m as f64;
             positions.push(c + (lateral * phi.cos() + other * phi.sin()) * rad);
@@ -420,8 +459,10 @@ pub fn build_asset(cfg: &GeneratorConfig) -> Result<Asset, AssetError> {
     }
     let top = surface.bounds().1.y;
     let root = skeleton.joints.iter().position(|j| j.parent.is_none()).unwrap_or(0);
+    let simulation = build_simulation_surface(cfg)?;
     Ok(Asset {
         surface,
+        simulation,
         skeleton,
         capsules,
         muscles,
@@ -588,7 +629,15 @@ pub fn from_skinned(
         });
     }
     let root = sk.joints.iter().position(|j| j.parent.is_none()).unwrap_or(0);
-    Ok(Asset { surface, skeleton: sk, capsules, muscles, root, fixed_above: f64::INFINITY })
+    Ok(Asset {
+        surface,
+        simulation: None,
+        skeleton: sk,
+        capsules,
+        muscles,
+        root,
+        fixed_above: f64::INFINITY,
+    })
 }
 
 fn dofs_push(sk: &mut Skeleton, joint: usize, channel: Channel, lower: f64, upper: f64) {
@@ -618,6 +667,33 @@ mod tests {
         for (j, jd) in cfg.joints.iter().enumerate() {
             assert!((w[j].translation.vector - v3(jd.position)).norm() < 1e-12);
         }
+    }
+
+    /// The default asset simulates on its render surface; the Stylized DragonLeg has the
+    /// paper's 8,322 render vertices and a coarser, closed, outward simulation tube whose
+    /// volume is the render limb's to within 1 %.
+    #[test]
+    fn stylized_dragonleg_has_a_separate_closed_simulation_surface() {
+        assert!(build_asset(&GeneratorConfig::default()).unwrap().simulation.is_none());
+        let text = include_str!("../../data/stylized-dragonleg.toml");
+        let cfg: GeneratorConfig = toml::from_str(text).unwrap();
+        cfg.validate().unwrap();
+        let a = build_asset(&cfg).unwrap();
+        assert_eq!(a.surface.vertex_count(), 8322);
+        a.surface.check_closed_manifold().unwrap();
+        let sim = a.simulation.as_ref().expect("a simulation surface");
+        sim.check_closed_manifold().unwrap();
+        assert_eq!(sim.vertex_count(), 31 * 16 + 2);
+        assert!(sim.volume() > 0.0 && a.surface.volume() > 0.0);
+        let ratio = sim.volume() / a.surface.volume();
+        assert!((ratio - 1.0).abs() < 0.01, "volume ratio {ratio}");
+        assert_eq!(cfg.dofs.iter().map(|d| d.samples).product::<usize>(), 6750);
+        assert_eq!(a.muscles.len(), 11);
+        // A bad simulation size is named by its key.
+        let mut c = cfg.clone();
+        c.simulation.ring_vertices = 2;
+        let e = build_asset(&c).unwrap_err().to_string();
+        assert!(e.contains("simulation.ring_vertices"), "{e}");
     }
 
     #[test]

@@ -30,6 +30,33 @@ pub struct GeneratorConfig {
     pub meshing: Meshing,
     /// Quasi-static solver. Default: see [`SolverConfig`].
     pub solver: SolverConfig,
+    /// The simulation mesh, when it is not the render surface. Default: see
+    /// [`SimulationDesc`] (the render surface).
+    #[serde(default)]
+    pub simulation: SimulationDesc,
+}
+
+/// The surface the FEM meshes, apart from the render surface the dataset stores. With every
+/// field at its default the FEM meshes the render surface itself (each render vertex is a
+/// node); otherwise the same limb is built again at these resolutions, tetrahedralised, and
+/// every render vertex is embedded in that mesh ([`crate::embed`]). The simulation tube's
+/// radii are scaled by `sqrt(2 pi / (n sin(2 pi / n)))` for `n` vertices a ring, so each
+/// polygonal ring has the round ring's area (the coarse limb has the render limb's volume).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulationDesc {
+    /// Rings of the simulation tube (0: `surface.rings`). Default: 0.
+    pub rings: usize,
+    /// Vertices per ring of the simulation tube (0: `surface.ring_vertices`). Default: 0.
+    pub ring_vertices: usize,
+}
+
+impl SimulationDesc {
+    /// Does the FEM mesh the render surface itself?
+    pub fn is_render_surface(&self, surface: &SurfaceDesc) -> bool {
+        (self.rings == 0 || self.rings == surface.rings)
+            && (self.ring_vertices == 0 || self.ring_vertices == surface.ring_vertices)
+    }
 }
 
 impl Default for GeneratorConfig {

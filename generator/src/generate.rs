@@ -12,6 +12,7 @@
 //!    does not depend on the thread count, so neither does the output.
 use crate::asset::{build_asset, Asset, AssetError};
 use crate::config::{GeneratorConfig, SamplingMode};
+use crate::embed::{embed, Embedding};
 use crate::fem::model::{FemModel, ModelSetupError};
 use crate::fem::solve::{solve_pose, SolveSettings, Workspace};
 use crate::muscles::rest_shape_inverses;
@@ -42,6 +43,25 @@ pub struct Prepared {
     pub asset: Asset,
     pub tets: TetMesh,
     pub model: FemModel,
+    /// The render vertices embedded in `tets` when the FEM meshes a separate simulation
+    /// surface ([`Asset::simulation`]); `None`: render vertex `i` is node `i`.
+    pub embedding: Option<Embedding>,
+}
+
+impl Prepared {
+    /// Displacements of the render vertices for node positions `x`, as `(I, 3)` f32.
+    pub fn render_offsets(&self, x: &[Vector3<f64>]) -> Vec<f32> {
+        let n = self.asset.surface.vertex_count();
+        let mut out = Vec::with_capacity(3 * n);
+        for i in 0..n {
+            let d = match &self.embedding {
+                Some(emb) => emb.displacement(&self.model.tets, x, &self.model.rest, i),
+                None => x[i] - self.model.rest[i],
+            };
+            out.extend_from_slice(&[d.x as f32, d.y as f32, d.z as f32]);
+        }
+        out
+    }
 }
 
 /// Interior points along each capsule's axis (and a small ring around it), `spacing` apart.
@@ -101,9 +121,10 @@ pub fn prepare(cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
 pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, GenerateError> {
     cfg.validate_fem()?;
     let interior = bone_points(&asset, cfg.meshing.bone_point_spacing);
+    let surface = asset.simulation_surface();
     // Every seeded point must be inside the surface (winding number 1), else TetGen drops it.
     for p in &interior {
-        if winding_number(&asset.surface, p) < 0.5 {
+        if winding_number(surface, p) < 0.5 {
             let bone = asset
                 .capsules
                 .iter()
@@ -113,14 +134,11 @@ pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, Ge
             return Err(GenerateError::BoneOutside { bone, x: p.x, y: p.y, z: p.z });
         }
     }
-    let tets = tetrahedralize(
-        &asset.surface.positions,
-        &asset.surface.triangles,
-        &interior,
-        &cfg.meshing.switches,
-    )?;
+    let tets = tetrahedralize(&surface.positions, &surface.triangles, &interior, &cfg.meshing.switches)?;
     let model = FemModel::new(&tets, &asset, &cfg.materials)?;
-    Ok(Prepared { asset, tets, model })
+    let embedding =
+        asset.simulation.as_ref().map(|_| embed(&model.rest, &model.tets, &asset.surface.positions));
+    Ok(Prepared { asset, tets, model, embedding })
 }
 
 /// The poses to solve: `(K, D)` radians, roles, and the chunks (lists of pose indices in solve
@@ -337,13 +355,7 @@ impl<'a> PoseSolver<'a> {
     }
 
     fn offsets(&self) -> Vec<f32> {
-        let n = self.prep.model.surface_count;
-        let mut out = Vec::with_capacity(3 * n);
-        for i in 0..n {
-            let d = self.ws.x[i] - self.prep.model.rest[i];
-            out.extend_from_slice(&[d.x as f32, d.y as f32, d.z as f32]);
-        }
-        out
+        self.prep.render_offsets(&self.ws.x)
     }
 }
 
@@ -369,7 +381,7 @@ pub fn solve_chunk(
             let st2 = solver.walk_to(target, max_step / 3.0);
             st = ExampleStatus { iterations: st2.iterations + spent, ..st2 };
             if !st.residual.is_finite() {
-                let offsets = vec![0.0; 3 * prep.model.surface_count];
+                let offsets = vec![0.0; 3 * prep.asset.surface.vertex_count()];
                 solver.reset();
                 out.push(SolvedPose { pose: k, offsets, status: st });
                 progress(1);

@@ -11,6 +11,7 @@
 
 pub mod asset;
 pub mod config;
+pub mod embed;
 pub mod fem;
 pub mod generate;
 pub mod muscles;

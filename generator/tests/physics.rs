@@ -172,3 +172,52 @@ fn flexed_knee_bulges_the_thigh() {
     assert!(on > bind * 1.01, "the muscles should bulge the thigh: bind {bind}, flexed {on}");
     assert!(on - off > 0.005 * bind, "the bulge comes from the muscles: on {on}, off {off}");
 }
+
+/// The render vertices embedded in a coarser simulation mesh: at the bind pose their offsets
+/// are exactly 0; posed, every render vertex is the barycentric combination of its tet's
+/// solved nodes, and the embedded limb stays within a few millimetres of the one simulated on
+/// its own surface.
+#[test]
+fn embedded_render_surface_follows_the_simulation_mesh() {
+    let own = coarse();
+    let mut cfg = coarse();
+    cfg.surface.rings = 37;
+    cfg.surface.ring_vertices = 18;
+    cfg.simulation.rings = 19;
+    cfg.simulation.ring_vertices = 12;
+    let prep = prepare(&cfg).unwrap();
+    let emb = prep.embedding.as_ref().expect("embedded");
+    assert_eq!(emb.len(), prep.asset.surface.vertex_count());
+    assert_eq!(prep.model.surface_count, 19 * 12 + 2);
+    // The coarse tube's chords (19 rings along a 2.3 m filleted centre line, 12-gons) leave
+    // render vertices outside it at the bends, by less than 3 cm (measured 1.9 cm).
+    assert!(emb.max_distance() < 0.03, "{}", emb.max_distance());
+    let inside = emb.distance.iter().filter(|&&d| d == 0.0).count();
+    assert!(inside > emb.len() / 4, "{inside} of {} inside", emb.len());
+    let zero = prep.render_offsets(&prep.model.rest);
+    assert!(zero.iter().all(|&v| v == 0.0));
+    let pose = [0.3, 0.0, 0.0, 0.9, 0.0];
+    let (x, st) = solve(&prep, &cfg, &pose);
+    assert!(st.converged, "{st:?}");
+    let off = prep.render_offsets(&x);
+    for i in [0, 100, 400, 667] {
+        let p = emb.position(&prep.model.tets, &x, i);
+        let d = p - prep.asset.surface.positions[i];
+        for k in 0..3 {
+            assert!((off[3 * i + k] as f64 - d[k]).abs() < 1e-6, "vertex {i}");
+        }
+    }
+    // Against the same render surface simulated on itself.
+    let mut own_cfg = own.clone();
+    own_cfg.surface.rings = 37;
+    own_cfg.surface.ring_vertices = 18;
+    let own_prep = prepare(&own_cfg).unwrap();
+    let (y, st2) = solve(&own_prep, &own_cfg, &pose);
+    assert!(st2.converged);
+    let own_off = own_prep.render_offsets(&y);
+    let n = off.len() / 3;
+    let rmse = (off.iter().zip(&own_off).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>()
+        / n as f64)
+        .sqrt();
+    assert!(rmse < 0.01, "RMSE {rmse} m between embedded and own-surface shapes");
+}

@@ -59,20 +59,7 @@ pub fn load_config(path: Option<&Path>) -> anyhow::Result<GeneratorConfig> {
     Ok(cfg)
 }
 
-/// One line for a TOML error: `FILE:LINE:COL: reason` (the `toml` crate's message is several
-/// lines with a source excerpt).
-pub fn toml_error_line(path: &Path, text: &str, e: &toml::de::Error) -> String {
-    let msg = e.message().trim().replace('\n', " ");
-    match e.span() {
-        Some(span) => {
-            let before = &text[..span.start.min(text.len())];
-            let line = before.matches('\n').count() + 1;
-            let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
-            format!("{}:{line}:{col}: {msg}", path.display())
-        }
-        None => format!("{}: {msg}", path.display()),
-    }
-}
+pub use helperbones::pipeline::manifest::toml_error_line;
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = load_config(args.config.as_deref())?;

@@ -56,17 +56,39 @@ impl Manifest {
                 message: other.to_string(),
             },
         })?;
-        let m = Manifest::parse(&text, path)?;
+        let base = Manifest { generator: asset_base(&text, path)?, ..Manifest::default() };
+        let m = Manifest::parse_over(&text, path, &base)?;
         m.validate(path)?;
         Ok(m)
+    }
+
+    /// [`Manifest::parse`] over the given defaults (with `[generator]` from `generator.asset`,
+    /// as [`Manifest::load`] reads it); the `asset` key itself is consumed.
+    pub fn parse_over(text: &str, path: &Path, base: &Manifest) -> Result<Manifest, ManifestError> {
+        Manifest::layer(text, path, base, true)
     }
 
     /// Parses manifest text; `path` only names the file in errors. Each table is laid over the
     /// stage's default configuration (tables merge key by key, arrays are replaced whole), so
     /// a manifest states only what differs. `[controller.weights]`, when absent, is
     /// `[fitter.weights]` (the weight refit uses the fit's settings).
+    /// `generator.asset` (a generator config file) is read only by [`Manifest::load`]; here it
+    /// is an error, so parsing text never reads a file.
     pub fn parse(text: &str, path: &Path) -> Result<Manifest, ManifestError> {
-        parse_layered(text, path, &Manifest::default(), |user, merged| {
+        Manifest::layer(text, path, &Manifest::default(), false)
+    }
+
+    fn layer(
+        text: &str,
+        path: &Path,
+        base: &Manifest,
+        asset_read: bool,
+    ) -> Result<Manifest, ManifestError> {
+        let mut asset_unread = false;
+        let m = parse_layered(text, path, base, |user, merged| {
+            if let Some(g) = merged.get_mut("generator").and_then(|g| g.as_table_mut()) {
+                asset_unread = g.remove("asset").is_some() && !asset_read;
+            }
             let has = user
                 .get("controller")
                 .and_then(|c| c.as_table())
@@ -78,7 +100,16 @@ impl Manifest {
                     }
                 }
             }
-        })
+        })?;
+        if asset_unread {
+            return Err(ManifestError::Key {
+                path: path.into(),
+                line: 0,
+                key: "generator.asset".into(),
+                message: "read only from a manifest file (Manifest::load)".into(),
+            });
+        }
+        Ok(m)
     }
 
     /// Checks the values the stages would refuse (before any stage runs, so that a bad
@@ -131,6 +162,48 @@ impl Manifest {
             key: "configuration".into(),
             message: e.to_string(),
         })
+    }
+}
+
+/// The `[generator]` defaults of a manifest: the generator config file named by its
+/// `generator.asset` key (a path relative to the manifest's folder, a whole file like
+/// `data/stylized-dragonleg.toml`, as `generate --config` reads), else the built-in DragonLeg.
+fn asset_base(text: &str, path: &Path) -> Result<GeneratorConfig, ManifestError> {
+    let Ok(user) = toml::from_str::<toml::Table>(text) else {
+        // The layered parse reports the syntax error with its line.
+        return Ok(GeneratorConfig::default());
+    };
+    let key_err = |message: String| ManifestError::Key {
+        path: path.into(),
+        line: text.lines().position(|l| l.trim_start().starts_with("asset")).map_or(0, |l| l + 1),
+        key: "generator.asset".into(),
+        message,
+    };
+    let asset = match user.get("generator").and_then(|g| g.get("asset")) {
+        None => return Ok(GeneratorConfig::default()),
+        Some(toml::Value::String(a)) => a.clone(),
+        Some(_) => return Err(key_err("expected a file path (a string)".into())),
+    };
+    let file = path.parent().unwrap_or(Path::new("")).join(&asset);
+    let asset_text = rig::io::input::read_input_text(&file)
+        .map_err(|e| key_err(format!("{asset}: {e}")))?;
+    toml::from_str(&asset_text).map_err(|e| {
+        key_err(toml_error_line(&file, &asset_text, &e))
+    })
+}
+
+/// One line for a TOML error: `FILE:LINE:COL: reason` (the `toml` crate's message is several
+/// lines with a source excerpt).
+pub fn toml_error_line(path: &Path, text: &str, e: &toml::de::Error) -> String {
+    let msg = e.message().trim().replace('\n', " ");
+    match e.span() {
+        Some(span) => {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+            format!("{}:{line}:{col}: {msg}", path.display())
+        }
+        None => format!("{}: {msg}", path.display()),
     }
 }
 
@@ -368,6 +441,31 @@ mod tests {
 
     fn err(text: &str) -> ManifestError {
         Manifest::parse(text, Path::new("m.toml")).unwrap_err()
+    }
+
+    /// `generator.asset` names a generator config file beside the manifest: its values are
+    /// the `[generator]` defaults, and the manifest's own keys still lay over them. Text parsed
+    /// without a file is refused rather than read; a missing file is named.
+    #[test]
+    fn generator_asset_is_the_base_of_the_generator_table() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("pipelines")).unwrap();
+        std::fs::create_dir(dir.path().join("data")).unwrap();
+        let mut asset = GeneratorConfig::default();
+        asset.surface.rings = 41;
+        asset.sampling.chunk = 33;
+        std::fs::write(dir.path().join("data/a.toml"), toml::to_string(&asset).unwrap()).unwrap();
+        let text = "[generator]\nasset = \"../data/a.toml\"\n[generator.sampling]\nchunk = 20\n";
+        let path = dir.path().join("pipelines/m.toml");
+        std::fs::write(&path, text).unwrap();
+        let m = Manifest::load(&path).unwrap();
+        assert_eq!(m.generator.surface.rings, 41);
+        assert_eq!(m.generator.sampling.chunk, 20);
+        let e = Manifest::parse(text, &path).unwrap_err().to_string();
+        assert!(e.contains("generator.asset"), "{e}");
+        std::fs::write(&path, "[generator]\nasset = \"../data/none.toml\"\n").unwrap();
+        let e = Manifest::load(&path).unwrap_err().to_string();
+        assert!(e.contains("generator.asset") && e.contains("none.toml"), "{e}");
     }
 
     trait Key {

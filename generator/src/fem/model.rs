@@ -54,7 +54,8 @@ pub struct FemModel {
     pub free_index: Vec<u32>,
     /// Number of free nodes `F`.
     pub free_count: usize,
-    /// Surface vertices `I` (the first nodes).
+    /// Vertices of the meshed surface (the first nodes): the render surface's `I`, or the
+    /// simulation surface's when the render vertices are embedded.
     pub surface_count: usize,
     /// CSC pattern of the upper triangle of `K_FF` (`3F x 3F`).
     pub col_ptr: Vec<usize>,
@@ -224,7 +225,7 @@ impl FemModel {
             fixed_joint,
             free_index,
             free_count,
-            surface_count: asset.surface.vertex_count(),
+            surface_count: asset.simulation_surface().vertex_count(),
             col_ptr,
             row_idx,
             scatter,
