@@ -10,6 +10,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod asset;
+pub mod body;
 pub mod config;
 pub mod fem;
 pub mod generate;
