@@ -346,9 +346,27 @@ pub fn build_skeleton(cfg: &GeneratorConfig) -> Result<Skeleton, AssetError> {
     Ok(sk)
 }
 
+/// The asset's surface: the `[body]` at its `cell` when given (see [`crate::body::build_body`];
+/// `[surface]` must then be left at its default), else the swept `[surface]`
+/// ([`build_surface`]).
+pub fn build_outer_surface(cfg: &GeneratorConfig) -> Result<Mesh, AssetError> {
+    let Some(body) = &cfg.body else { return build_surface(cfg) };
+    if cfg.surface != crate::config::SurfaceDesc::default() {
+        return Err(bad(
+            "surface",
+            "is set together with [body]; the body replaces the swept surface: give one of \
+             [surface] and [body]",
+        ));
+    }
+    crate::body::build_body(body, body.cell).map_err(|e| match e {
+        crate::body::BodyError::Field { field, reason } => bad(field, reason),
+        e @ crate::body::BodyError::Cell { .. } => bad("body.cell", e.to_string()),
+    })
+}
+
 /// Builds the whole asset.
 pub fn build_asset(cfg: &GeneratorConfig) -> Result<Asset, AssetError> {
-    let surface = build_surface(cfg)?;
+    let surface = build_outer_surface(cfg)?;
     let skeleton = build_skeleton(cfg)?;
     let rest = skeleton.rest_world_transforms();
     let joint_of = |name: &str, field: String| {
@@ -426,7 +444,8 @@ pub fn build_asset(cfg: &GeneratorConfig) -> Result<Asset, AssetError> {
         capsules,
         muscles,
         root,
-        fixed_above: top - cfg.surface.fixed_top,
+        // A body has no top to hold: its bone capsules fix the nodes.
+        fixed_above: if cfg.body.is_some() { f64::INFINITY } else { top - cfg.surface.fixed_top },
     })
 }
 

@@ -824,3 +824,189 @@ mod tests {
         assert!(matches!(build_body(&ok, -1.0), Err(BodyError::Cell { .. })));
     }
 }
+
+#[cfg(test)]
+mod miranda {
+    use super::*;
+    use crate::config::{GeneratorConfig, MIRANDA_TOML};
+    use crate::generate::GenerateError;
+
+    fn cfg() -> GeneratorConfig {
+        toml::from_str(MIRANDA_TOML).unwrap()
+    }
+
+    /// Closed 2-manifold, outward, one shell of genus 0 (`V - E + F = 2`), no self-crossing.
+    fn check_sphere(m: &Mesh) {
+        m.check_closed_manifold().unwrap();
+        assert!(m.volume() > 0.0, "volume {}", m.volume());
+        assert_eq!(m.components().1, 1);
+        let (v, f) = (m.vertex_count() as i64, m.triangle_count() as i64);
+        assert_eq!(v - 3 * f / 2 + f, 2, "Euler characteristic");
+        let x = crate::tetgen::self_intersections(&m.positions, &m.triangles).unwrap();
+        assert_eq!(x, 0, "self-intersecting triangles");
+    }
+
+    /// The smallest triangle quality `4 sqrt(3) area / sum of squared edges` (1: equilateral).
+    fn min_quality(m: &Mesh) -> f64 {
+        m.triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|v| m.positions[v as usize]);
+                let l2 = (b - a).norm_squared() + (c - b).norm_squared() + (a - c).norm_squared();
+                2.0 * 3f64.sqrt() * (b - a).cross(&(c - a)).norm() / l2
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The Miranda body at its render cell: a closed outward sphere-like manifold of
+    /// 14,000-15,000 vertices, 1.7 m tall from the floor, its vertices on the zero set, its
+    /// triangles not slivers; the same bytes on a second build.
+    #[test]
+    fn render_surface_is_a_closed_manifold_of_14500_vertices() {
+        let c = cfg();
+        let b = c.body.as_ref().unwrap();
+        assert_eq!(b.cell, DEFAULT_CELL);
+        let m = build_body(b, b.cell).unwrap();
+        check_sphere(&m);
+        assert!((14_000..=15_000).contains(&m.vertex_count()), "{} vertices", m.vertex_count());
+        let (lo, hi) = m.bounds();
+        assert!((hi.y - 1.70).abs() < 0.01 && lo.y.abs() < 0.01, "{lo:?} {hi:?}");
+        let field = Field::new(b);
+        let off = m.positions.iter().map(|p| field.eval([p.x, p.y, p.z]).abs()).fold(0.0, f64::max);
+        assert!(off < 1e-6 * b.cell, "a vertex is {off} m off the zero set");
+        assert!(min_quality(&m) > 0.2, "quality {}", min_quality(&m));
+        assert!(m == build_body(b, b.cell).unwrap(), "not deterministic");
+    }
+
+    /// Coarser cells give smaller closed manifolds of the same body (volume within 5%), and
+    /// TetGen meshes them with the default switches.
+    #[test]
+    fn coarse_surfaces_mesh_through_tetgen() {
+        let c = cfg();
+        let b = c.body.as_ref().unwrap();
+        let fine = build_body(b, b.cell).unwrap();
+        for f in [2.0, 3.0] {
+            let m = build_body(b, f * b.cell).unwrap();
+            check_sphere(&m);
+            assert!(m.vertex_count() * 3 < fine.vertex_count(), "{}", m.vertex_count());
+            assert!((m.volume() / fine.volume() - 1.0).abs() < 0.05);
+            let t =
+                crate::tetgen::tetrahedralize(&m.positions, &m.triangles, &[], "pYq1.414").unwrap();
+            assert!(t.nodes.len() >= m.vertex_count() && t.tets.len() > m.vertex_count());
+        }
+    }
+
+    /// The whole asset prepares: the render surface through TetGen with the bone points seeded
+    /// (every bone inside), and the FEM set up with the bone nodes fixed and none by height.
+    /// About 3 s in a debug build.
+    #[test]
+    fn miranda_prepares() {
+        let c = cfg();
+        c.validate().unwrap();
+        let p = crate::generate::prepare(&c).unwrap();
+        assert_eq!(p.asset.fixed_above, f64::INFINITY);
+        assert!(p.asset.skeleton.joint_count() >= 15);
+        assert_eq!(p.asset.skeleton.dof_count(), 5);
+        let grid: usize = c.dofs.iter().map(|d| d.samples).product();
+        assert_eq!(grid, 20_000);
+        let fixed = p.tets.nodes.len() - p.model.free_count;
+        assert!(fixed > 100 && p.model.free_count > 10_000, "{fixed} fixed");
+        assert!(p.tets.tets.len() > 50_000);
+        // Every muscle's ends lie inside the body.
+        for m in &p.asset.muscles {
+            for q in [m.origin, m.insertion] {
+                let w = crate::generate::winding_number(&p.asset.surface, &q);
+                assert!(w > 0.5, "muscle {} has an end outside at {q:?}", m.name);
+            }
+        }
+    }
+
+    /// `[body]` errors name their key through the config, `[surface]` set beside `[body]` is
+    /// refused naming both, and a bone outside the body is refused by name.
+    #[test]
+    fn bad_body_config_is_named() {
+        let field = |c: &GeneratorConfig| match c.validate() {
+            Err(GenerateError::Config { field, reason }) => format!("{field}: {reason}"),
+            other => panic!("expected a config error, got {other:?}"),
+        };
+        let ok = cfg();
+        let mut c = ok.clone();
+        c.body.as_mut().unwrap().capsules[3].ra = 0.0;
+        assert!(field(&c).starts_with("body.capsules[3].ra:"), "{}", field(&c));
+        let mut c = ok.clone();
+        c.body.as_mut().unwrap().cell = 1e-6;
+        assert!(field(&c).starts_with("body.cell:"), "{}", field(&c));
+        let mut c = ok.clone();
+        c.surface.rings = 12;
+        let e = field(&c);
+        assert!(e.starts_with("surface:") && e.contains("[body]"), "{e}");
+        // Unknown keys in [body] are refused when parsing.
+        let text = MIRANDA_TOML.replace("blend = 0.03", "blend = 0.03\nsmoothness = 1.0");
+        let e = toml::from_str::<GeneratorConfig>(&text).unwrap_err().to_string();
+        assert!(e.contains("smoothness"), "{e}");
+        // A bone moved out of the arm.
+        let mut c = ok.clone();
+        let j = c.joints.iter().position(|j| j.name == "r_hand_end").unwrap();
+        c.joints[j].position[2] += 0.3;
+        match crate::generate::prepare(&c) {
+            Err(GenerateError::BoneOutside { bone, .. }) => assert_eq!(bone, "r_hand"),
+            other => panic!("expected BoneOutside, got {:?}", other.map(|_| ())),
+        }
+    }
+
+    /// Seconds per pose of the first grid poses along the serpentine path (a measurement, not
+    /// a check: `cargo test -p generator --lib miranda_pose_timing -- --ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn miranda_pose_timing() {
+        let c = cfg();
+        let t = std::time::Instant::now();
+        let prep = crate::generate::prepare(&c).unwrap();
+        println!(
+            "prepare {:.2} s: {} nodes, {} tets, {} free",
+            t.elapsed().as_secs_f64(),
+            prep.tets.nodes.len(),
+            prep.tets.tets.len(),
+            prep.model.free_count
+        );
+        let mut plan = crate::generate::plan(&c, &prep.asset.skeleton, None).unwrap();
+        let n: usize =
+            std::env::var("MIRANDA_POSES").ok().and_then(|v| v.parse().ok()).unwrap_or(6);
+        plan.chunks = vec![plan.chunks[0][..n].to_vec()];
+        let t = std::time::Instant::now();
+        let out = std::sync::Mutex::new(Vec::new());
+        crate::generate::solve_chunks(&prep, &c, &plan, &[0], &|_| {}, &|_, r| {
+            out.lock().unwrap().extend(r);
+            Ok::<(), ()>(())
+        })
+        .unwrap();
+        let dt = t.elapsed().as_secs_f64();
+        for r in out.lock().unwrap().iter() {
+            println!("pose {}: {:?}", r.pose, r.status);
+        }
+        println!("{n} poses in {dt:.1} s: {:.2} s per pose", dt / n as f64);
+    }
+
+    /// The DOF signs `data/miranda.toml` documents: for the right arm `rotateX < 0` swings the
+    /// arm (bends the elbow) forward, `rotateZ > 0` lowers the arm; the left arm never moves.
+    #[test]
+    fn miranda_dof_signs() {
+        let c = cfg();
+        let sk = crate::asset::build_skeleton(&c).unwrap();
+        let j = |n: &str| sk.joint_index(n).unwrap();
+        let at = |pose: [f64; 5], n: &str| {
+            let mut w = vec![nalgebra::Isometry3::identity(); sk.joint_count()];
+            let pose = pose.map(f64::to_radians);
+            sk.world_transforms(&pose, &mut w).unwrap();
+            w[j(n)].translation.vector
+        };
+        let rest = |n: &str| at([0.0; 5], n);
+        assert!(at([-30.0, 0.0, 0.0, 0.0, 0.0], "r_elbow").z > rest("r_elbow").z + 0.1);
+        assert!(at([0.0, 0.0, 30.0, 0.0, 0.0], "r_elbow").y < rest("r_elbow").y - 0.05);
+        assert!(at([0.0, 0.0, 0.0, -60.0, 0.0], "r_wrist").z > rest("r_wrist").z + 0.15);
+        let twisted = at([0.0, 40.0, 0.0, -60.0, 0.0], "r_wrist");
+        assert!((twisted - at([0.0, 0.0, 0.0, -60.0, 0.0], "r_wrist")).norm() > 0.1);
+        let any = at([-50.0, 30.0, 20.0, -90.0, 40.0], "l_wrist");
+        assert!((any - rest("l_wrist")).norm() < 1e-12);
+    }
+}

@@ -8,12 +8,23 @@ use serde::{Deserialize, Serialize};
 /// The default configuration file (the DragonLeg), compiled in.
 pub const DRAGONLEG_TOML: &str = include_str!("../../data/dragonleg.toml");
 
+/// The Miranda-like humanoid (`[body]`, 24 joints, the right arm's 5 DOFs), compiled in for
+/// tests and callers that want it without the file.
+pub const MIRANDA_TOML: &str = include_str!("../../data/miranda.toml");
+
 /// Everything `generate` needs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GeneratorConfig {
-    /// The procedural limb's surface. Default: the DragonLeg's.
+    /// The procedural limb's surface, a swept tube. Ignored when `[body]` is given (and then
+    /// an error unless left at its default). Default: the DragonLeg's.
+    #[serde(default)]
     pub surface: SurfaceDesc,
+    /// A branching body surface (torso, head, limbs) as a smooth union of cone capsules,
+    /// replacing `[surface]`; with it no node is fixed by height (`surface.fixed_top` does not
+    /// apply): the bone capsules hold the flesh. Default: none (the swept `[surface]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body: Option<crate::body::BodyDesc>,
     /// Joints in parent-first order. Default: pelvis, hip, knee, ankle, toe.
     pub joints: Vec<JointDesc>,
     /// Rigid bone capsules (their nodes follow the bone). Default: pelvis, thigh, shank, foot, toe.
@@ -101,8 +112,16 @@ pub struct SurfaceDesc {
     pub rings: usize,
     /// Vertices per ring, 3 to 4,096. Default: 18 (with 2 cap centres: 668 vertices).
     pub ring_vertices: usize,
-    /// Nodes closer than this to the top (metres) are fixed to the root joint. Default: 0.06.
+    /// Nodes closer than this to the top (metres) are fixed to the root joint (not used with
+    /// `[body]`). Default: 0.06.
     pub fixed_top: f64,
+}
+
+impl Default for SurfaceDesc {
+    /// The DragonLeg's surface (`data/dragonleg.toml`).
+    fn default() -> Self {
+        GeneratorConfig::default().surface
+    }
 }
 
 /// A joint of the primary skeleton. Its frame: X lateral (world X), Y along the bone from its
