@@ -534,7 +534,8 @@ pub fn build_body(desc: &BodyDesc, cell: f64) -> Result<Mesh, BodyError> {
     Ok(mesh)
 }
 
-/// Edges shorter than this many cells are collapsed (see [`collapse_short_edges`]).
+/// Edges shorter than this many cells are collapsed (under the link condition, flipping no
+/// triangle) after the projection.
 pub const SHORT_EDGE: f64 = 0.25;
 
 /// Collapses edges shorter than `min_len`, shortest first, into their midpoint projected onto
