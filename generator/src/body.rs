@@ -348,6 +348,12 @@ fn config_ok(m: usize) -> bool {
 /// (see the module docs). Deterministic. The render surface uses `desc.cell`; a coarser `cell`
 /// gives a coarser surface of the same body.
 pub fn build_body(desc: &BodyDesc, cell: f64) -> Result<Mesh, BodyError> {
+    surface_nets(desc, cell).map(|(m, _)| m)
+}
+
+/// [`build_body`] and the number of grid corners whose sign was flipped to remove ambiguous
+/// cubes.
+fn surface_nets(desc: &BodyDesc, cell: f64) -> Result<(Mesh, usize), BodyError> {
     desc.validate("body")?;
     let cell_err = |reason: String| BodyError::Cell { cell, reason };
     if !(cell > 0.0 && cell.is_finite()) {
@@ -406,6 +412,7 @@ pub fn build_body(desc: &BodyDesc, cell: f64) -> Result<Mesh, BodyError> {
         gid(i + o[0], j + o[1], l + o[2])
     };
     let mut passes = 0;
+    let mut flips = 0;
     loop {
         let mut changed = false;
         for l in 0..nz - 1 {
@@ -434,6 +441,7 @@ pub fn build_body(desc: &BodyDesc, cell: f64) -> Result<Mesh, BodyError> {
                         )));
                     };
                     flipped[g] = true;
+                    flips += 1;
                     f[g] = if inside(f[g]) { 1e-9 * cell } else { -1e-9 * cell };
                     changed = true;
                 }
@@ -531,7 +539,7 @@ pub fn build_body(desc: &BodyDesc, cell: f64) -> Result<Mesh, BodyError> {
     let mut mesh = Mesh { positions, triangles };
     collapse_short_edges(&mut mesh, &field, SHORT_EDGE * cell, cell);
     let mesh = largest_piece(mesh).map_err(cell_err)?;
-    Ok(mesh)
+    Ok((mesh, flips))
 }
 
 /// Edges shorter than this many cells are collapsed (under the link condition, flipping no
@@ -790,6 +798,37 @@ mod tests {
         assert_eq!(m.components().1, 1);
     }
 
+    /// Slits from a fifth of a cell to two cells wide, diagonal to the grid, at offsets off the
+    /// grid and without a blend: ambiguous cubes arise and are flipped, and every result is a
+    /// closed outward manifold (or the pieces error), never a broken mesh.
+    #[test]
+    fn thin_gaps_stay_manifold() {
+        let cell = 0.02;
+        let mut flips = 0;
+        for k in 0..12 {
+            let gap = cell * (0.2 + 0.15 * k as f64);
+            let off = 0.0037 * k as f64;
+            let r = 0.05;
+            // Two parallel capsules along Z, apart along the grid's (1, 1, 0) diagonal by
+            // `gap`, bridged at one end: a U whose slit the grid barely resolves.
+            let s = (2.0 * r + gap) / 2f64.sqrt();
+            let mut d = one([off, off, 0.0], [off, off, 0.4], r, r);
+            d.blend = 0.0;
+            let (p, q) = ([off + s, off + s, 0.0], [off + s, off + s, 0.4]);
+            d.capsules.push(BodyCapsule { a: p, b: q, ra: r, rb: r });
+            d.capsules.push(BodyCapsule { a: [off, off, 0.4], b: q, ra: r, rb: r });
+            match surface_nets(&d, cell) {
+                Ok((m, f)) => {
+                    flips += f;
+                    m.check_closed_manifold().unwrap();
+                    assert!(m.volume() > 0.0);
+                }
+                Err(e) => assert!(e.to_string().contains("pieces"), "{e}"),
+            }
+        }
+        assert!(flips > 0, "no ambiguous cube met: the test does not test the flipping");
+    }
+
     /// Bad values name their key.
     #[test]
     fn bad_fields_are_named() {
@@ -867,7 +906,12 @@ mod miranda {
         let c = cfg();
         let b = c.body.as_ref().unwrap();
         assert_eq!(b.cell, DEFAULT_CELL);
-        let m = build_body(b, b.cell).unwrap();
+        let (m, flips) = surface_nets(b, b.cell).unwrap();
+        eprintln!(
+            "Miranda: {} vertices, {} triangles, {flips} corners flipped",
+            m.vertex_count(),
+            m.triangle_count()
+        );
         check_sphere(&m);
         assert!((14_000..=15_000).contains(&m.vertex_count()), "{} vertices", m.vertex_count());
         let (lo, hi) = m.bounds();
@@ -887,7 +931,11 @@ mod miranda {
         let b = c.body.as_ref().unwrap();
         let fine = build_body(b, b.cell).unwrap();
         for f in [2.0, 3.0] {
-            let m = build_body(b, f * b.cell).unwrap();
+            let (m, flips) = surface_nets(b, f * b.cell).unwrap();
+            eprintln!(
+                "Miranda at {f} cells: {} vertices, {flips} corners flipped",
+                m.vertex_count()
+            );
             check_sphere(&m);
             assert!(m.vertex_count() * 3 < fine.vertex_count(), "{}", m.vertex_count());
             assert!((m.volume() / fine.volume() - 1.0).abs() < 0.05);
