@@ -168,6 +168,31 @@ pub fn build_surface(cfg: &GeneratorConfig) -> Result<Mesh, AssetError> {
 /// when the FEM meshes the render surface.
 pub fn build_simulation_surface(cfg: &GeneratorConfig) -> Result<Option<Mesh>, AssetError> {
     let sim = &cfg.simulation;
+    if let Some(body) = &cfg.body {
+        if sim.rings != 0 || sim.ring_vertices != 0 {
+            return Err(bad(
+                "simulation.rings",
+                "a [body] asset sets its simulation mesh by simulation.cell (rings and \
+                 ring_vertices are the swept tube's)",
+            ));
+        }
+        if sim.cell == 0.0 || sim.cell == body.cell {
+            return Ok(None);
+        }
+        if !(sim.cell > 0.0 && sim.cell.is_finite()) {
+            return Err(bad("simulation.cell", format!("{}: must be a positive length", sim.cell)));
+        }
+        return crate::body::build_body(body, sim.cell).map(Some).map_err(|e| match e {
+            crate::body::BodyError::Field { field, reason } => bad(field, reason),
+            e @ crate::body::BodyError::Cell { .. } => bad("simulation.cell", e.to_string()),
+        });
+    }
+    if sim.cell != 0.0 {
+        return Err(bad(
+            "simulation.cell",
+            "is for a [body] asset; a swept tube sets rings and ring_vertices",
+        ));
+    }
     if sim.is_render_surface(&cfg.surface) {
         return Ok(None);
     }

@@ -958,9 +958,20 @@ mod miranda {
         assert_eq!(p.asset.skeleton.dof_count(), 5);
         let grid: usize = c.dofs.iter().map(|d| d.samples).product();
         assert_eq!(grid, 20_000);
+        // The FEM meshes the coarser simulation body ([simulation] cell), one closed shell,
+        // and every render vertex is embedded in it: the coarse grid rounds thin parts (hands,
+        // wrists) off, so some render vertices lie outside it, by at most 2.1 cm (measured).
+        let sim = p.asset.simulation.as_ref().expect("a simulation surface");
+        sim.check_closed_manifold().unwrap();
+        assert_eq!(sim.components().1, 1);
+        assert!(sim.volume() > 0.0);
+        assert!((2_000..4_000).contains(&sim.vertex_count()), "{}", sim.vertex_count());
+        let emb = p.embedding.as_ref().expect("embedded render vertices");
+        assert_eq!(emb.len(), p.asset.surface.vertex_count());
+        assert!(emb.max_distance() < 0.025, "{}", emb.max_distance());
         let fixed = p.tets.nodes.len() - p.model.free_count;
-        assert!(fixed > 100 && p.model.free_count > 10_000, "{fixed} fixed");
-        assert!(p.tets.tets.len() > 50_000);
+        assert!(fixed > 100 && p.model.free_count > 2_000, "{fixed} fixed");
+        assert!(p.tets.tets.len() > 10_000);
         // Every muscle's ends lie inside the body.
         for m in &p.asset.muscles {
             for q in [m.origin, m.insertion] {

@@ -49,7 +49,8 @@ pub struct GeneratorConfig {
 
 /// The surface the FEM meshes, apart from the render surface the dataset stores. With every
 /// field at its default the FEM meshes the render surface itself (each render vertex is a
-/// node); otherwise the same limb is built again at these resolutions, tetrahedralised, and
+/// node); otherwise the same limb (the swept tube, or the `[body]` at `cell`) is built again at
+/// these resolutions, tetrahedralised, and
 /// every render vertex is embedded in that mesh ([`crate::embed`]). The simulation tube's
 /// radii are scaled by `sqrt(2 pi / (n sin(2 pi / n)))` for `n` vertices a ring, so each
 /// polygonal ring has the round ring's area (the coarse limb has the render limb's volume).
@@ -60,6 +61,9 @@ pub struct SimulationDesc {
     pub rings: usize,
     /// Vertices per ring of the simulation tube (0: `surface.ring_vertices`). Default: 0.
     pub ring_vertices: usize,
+    /// Grid cell of a `[body]` asset's simulation surface (metres; 0: `body.cell`, the render
+    /// surface). Default: 0.
+    pub cell: f64,
 }
 
 impl SimulationDesc {

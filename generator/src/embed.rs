@@ -182,10 +182,8 @@ pub fn embed(nodes: &[Vector3<f64>], tets: &[[u32; 4]], points: &[Vector3<f64>])
         // Clamp the start cell into the grid; a point far outside starts at the nearest cell.
         let c0: [i64; 3] = std::array::from_fn(|k| c[k].clamp(0, dim[k] - 1));
         // Distance from p to the grid box, so shells count from there.
-        let outside = (0..3)
-            .map(|k| (lo[k] - p[k]).max(p[k] - hi[k]).max(0.0).powi(2))
-            .sum::<f64>()
-            .sqrt();
+        let outside =
+            (0..3).map(|k| (lo[k] - p[k]).max(p[k] - hi[k]).max(0.0).powi(2)).sum::<f64>().sqrt();
         let mut best: Option<(f64, u32, [f64; 4])> = None;
         for r in 0..=max_r {
             // Every point in a shell-r cell is at least (r - 1) cells from p.
@@ -259,10 +257,7 @@ mod tests {
 
     fn moved(nodes: &[Vector3<f64>], seed: u64) -> Vec<Vector3<f64>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        nodes
-            .iter()
-            .map(|p| p + Vector3::from_fn(|_, _| rng.random::<f64>() - 0.5) * 0.3)
-            .collect()
+        nodes.iter().map(|p| p + Vector3::from_fn(|_, _| rng.random::<f64>() - 0.5) * 0.3).collect()
     }
 
     /// A vertex at a node moves exactly with it; one on the shared face moves with the face's
@@ -338,9 +333,8 @@ mod tests {
             }
         }
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let pts: Vec<_> = (0..300)
-            .map(|_| Vector3::from_fn(|_, _| rng.random::<f64>() * 0.5 - 0.1))
-            .collect();
+        let pts: Vec<_> =
+            (0..300).map(|_| Vector3::from_fn(|_, _| rng.random::<f64>() * 0.5 - 0.1)).collect();
         let emb = embed(&nodes, &tets, &pts);
         for (i, p) in pts.iter().enumerate() {
             let mut best = (f64::INFINITY, 0u32);

@@ -134,10 +134,13 @@ pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, Ge
             return Err(GenerateError::BoneOutside { bone, x: p.x, y: p.y, z: p.z });
         }
     }
-    let tets = tetrahedralize(&surface.positions, &surface.triangles, &interior, &cfg.meshing.switches)?;
+    let tets =
+        tetrahedralize(&surface.positions, &surface.triangles, &interior, &cfg.meshing.switches)?;
     let model = FemModel::new(&tets, &asset, &cfg.materials)?;
-    let embedding =
-        asset.simulation.as_ref().map(|_| embed(&model.rest, &model.tets, &asset.surface.positions));
+    let embedding = asset
+        .simulation
+        .as_ref()
+        .map(|_| embed(&model.rest, &model.tets, &asset.surface.positions));
     Ok(Prepared { asset, tets, model, embedding })
 }
 

@@ -185,11 +185,9 @@ fn asset_base(text: &str, path: &Path) -> Result<GeneratorConfig, ManifestError>
         Some(_) => return Err(key_err("expected a file path (a string)".into())),
     };
     let file = path.parent().unwrap_or(Path::new("")).join(&asset);
-    let asset_text = rig::io::input::read_input_text(&file)
-        .map_err(|e| key_err(format!("{asset}: {e}")))?;
-    toml::from_str(&asset_text).map_err(|e| {
-        key_err(toml_error_line(&file, &asset_text, &e))
-    })
+    let asset_text =
+        rig::io::input::read_input_text(&file).map_err(|e| key_err(format!("{asset}: {e}")))?;
+    toml::from_str(&asset_text).map_err(|e| key_err(toml_error_line(&file, &asset_text, &e)))
 }
 
 /// One line for a TOML error: `FILE:LINE:COL: reason` (the `toml` crate's message is several
