@@ -263,6 +263,9 @@ struct PoseSolver<'a> {
     x_old: Vec<Vector3<f64>>,
     dtheta_old: Vec<f64>,
     has_old: bool,
+    /// The solution before `x_old`, when the step from it to `x_old` was `dtheta_old` too.
+    x_old2: Vec<Vector3<f64>>,
+    has_old2: bool,
 }
 
 impl<'a> PoseSolver<'a> {
@@ -280,6 +283,8 @@ impl<'a> PoseSolver<'a> {
             x_old: prep.model.rest.clone(),
             dtheta_old: vec![0.0; sk.dof_count()],
             has_old: false,
+            x_old2: prep.model.rest.clone(),
+            has_old2: false,
         }
     }
 
@@ -321,26 +326,39 @@ impl<'a> PoseSolver<'a> {
                 break;
             }
         }
-        // Warm start: extrapolate along the previous step when this one continues it.
+        // Warm start: extrapolate along the previous step when this one continues it; when
+        // the last two steps were this same step (a grid line), quadratically through the last
+        // three solutions, `x + (x - x1) + ((x - x1) - (x1 - x2))`.
         let model = &self.prep.model;
         let mut alpha = 0.0;
+        let mut same = false;
         if steps == 1 && self.has_old {
-            let (mut dot, mut nn) = (0.0, 0.0);
+            let (mut dot, mut nn, mut diff) = (0.0, 0.0, 0.0f64);
             for c in 0..target.len() {
-                dot += (target[c] - self.theta[c]) * self.dtheta_old[c];
+                let d = target[c] - self.theta[c];
+                dot += d * self.dtheta_old[c];
                 nn += self.dtheta_old[c] * self.dtheta_old[c];
+                diff = diff.max((d - self.dtheta_old[c]).abs());
             }
             if nn > 0.0 {
                 alpha = (dot / nn).clamp(0.0, 1.0);
+                same = diff <= 1e-12 * nn.sqrt();
             }
         }
+        let quadratic = same && self.has_old2;
         for n in 0..model.rest.len() {
             let cur = self.ws.x[n];
-            if alpha > 0.0 && model.free_index[n] != crate::fem::model::NONE {
-                self.ws.x[n] += (cur - self.x_old[n]) * alpha;
+            if model.free_index[n] != crate::fem::model::NONE {
+                if quadratic {
+                    self.ws.x[n] += (cur - self.x_old[n]) * 2.0 - (self.x_old[n] - self.x_old2[n]);
+                } else if alpha > 0.0 {
+                    self.ws.x[n] += (cur - self.x_old[n]) * alpha;
+                }
             }
+            self.x_old2[n] = self.x_old[n];
             self.x_old[n] = cur;
         }
+        self.has_old2 = same;
         for c in 0..target.len() {
             self.dtheta_old[c] = target[c] - self.theta[c];
         }
@@ -355,6 +373,7 @@ impl<'a> PoseSolver<'a> {
         self.ws.reset(&self.prep.model);
         self.theta.fill(0.0);
         self.has_old = false;
+        self.has_old2 = false;
     }
 
     fn offsets(&self) -> Vec<f32> {

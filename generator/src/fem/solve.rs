@@ -173,7 +173,11 @@ pub fn solve_pose(
                 }
             });
             let f = deformation_gradient(&ws.gm[e], &xe);
-            let r = rotation(&f, ws.rot[e]);
+            // An element with no fixed node is at rest: `F = sum_a X_a (A^-1 g_a)^T = A^-1`
+            // (identity outside muscles), symmetric positive definite, whose polar rotation is
+            // the identity.
+            let at_rest = t.iter().all(|&v| model.free_index[v as usize] != NONE);
+            let r = if at_rest { Rotation3::identity() } else { rotation(&f, ws.rot[e]) };
             // Without the volume guard: with the flesh left behind, elements next to the bones
             // can be collapsed or inverted, and the guard's force there would inflate the scale.
             forces(&model.elements[e], &ws.gm[e], &f, &r, &mut fe);

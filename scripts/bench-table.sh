@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# The paper's table, ours: runs each asset's manifest from scratch (release build, all cores)
+# and prints one row per asset on Mukai 2015's columns (vertices, examples, build time, held-out
+# RMSE with helpers and with LBS alone, in mm and % of the height) plus what the issue's bars
+# measure (generate and fit seconds, peak memory of the run, poses with inverted elements).
+# Run on an otherwise idle machine: the three runs take about 3 min, 5 min and 30 min.
+#   scripts/bench-table.sh [MANIFEST...]     # default: the three assets
+# Writes docs/results/paper-table.md; README=1 splices it into README.md.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release --locked --quiet -p helperbones
+hb=target/release/helperbones
+manifests=("$@")
+if [ ${#manifests[@]} -eq 0 ]; then
+  manifests=(pipeline.toml pipelines/stylized-dragonleg.toml pipelines/miranda-arm.toml)
+fi
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+table=$tmp/table.md
+{
+  echo "| asset | vertices | examples (train / val / test) | generate | fit, 4 helpers | peak memory | poses with inverted elements | held-out RMSE, helpers | held-out RMSE, LBS only |"
+  echo "|---|---|---|---|---|---|---|---|---|"
+} > "$table"
+for m in "${manifests[@]}"; do
+  name=$(basename "$m" .toml)
+  out=$tmp/$name
+  echo "bench-table: $m ..." >&2
+  /usr/bin/time -v "$hb" run "$m" --out "$out" > "$tmp/$name.log" 2> "$tmp/$name.time"
+  rss_kb=$(awk -F: '/Maximum resident set size/ {gsub(/ /,"",$2); print $2}' "$tmp/$name.time")
+  python3 - "$m" "$out" "$rss_kb" >> "$table" <<'EOF'
+import json, sys
+manifest, out, rss_kb = sys.argv[1], sys.argv[2], int(sys.argv[3])
+run = json.load(open(f"{out}/run.json"))
+ds = json.load(open(f"{out}/dataset/dataset.json"))
+f = run["figures"]
+g, fit, ev = f["generate"], f["fit"], f["eval"]
+ex = ds["examples"]
+inv = sum(1 for e in ex if e["inverted"] > 0)
+h = ev["height"]
+def mm(x):
+    return f"{x * 1e3:.2f} mm ({100 * x / h:.2f} %)"
+print(f"| `{manifest}` | {g['vertices']:,} | {g['examples']:,} ({g['train']:,} / {g['validation']:,} / {g['test']:,}) "
+      f"| {g['generate_seconds']:.0f} s | {fit['fit_seconds']:.1f} s | {rss_kb / 1048576:.2f} GiB "
+      f"| {inv:,} ({100 * inv / len(ex):.1f} %) | {mm(ev['rmse'])} | {mm(ev['rmse_lbs'])} |")
+EOF
+done
+mkdir -p docs/results
+{
+  echo "Measured by \`scripts/bench-table.sh\` on $(nproc) cores, $(date -u +%Y-%m-%d); height: the bind mesh's."
+  echo
+  cat "$table"
+} > docs/results/paper-table.md
+cat docs/results/paper-table.md
+if [ "${README:-0}" = 1 ]; then bash scripts/results-to-readme.sh paper-table docs/results/paper-table.md; fi
