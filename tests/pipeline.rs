@@ -230,3 +230,48 @@ fn controller_reads_the_pipelines_fit_folder() {
     let rig = rig::io::rig_file::read_rig(&cli.join("rig.json")).unwrap();
     assert!(!rig.controllers.is_empty());
 }
+
+/// Every manifest in `pipelines/` loads (its `asset` file included) and validates: `run
+/// --print-config` exits 0 and shows the asset's values.
+#[test]
+fn pipelines_manifests_load_with_their_assets() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (m, expect) in [
+        ("pipelines/stylized-dragonleg.toml", "ring_vertices = 64"),
+        ("pipelines/miranda-arm.toml", "[generator.body]"),
+    ] {
+        let out = ok(&["run", root.join(m).to_str().unwrap(), "--print-config"]);
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains(expect), "{m}: {expect} not in the printed configuration");
+    }
+}
+
+/// A manifest over an asset with an embedded render surface (a reduced Stylized DragonLeg:
+/// the asset file's muscles and DOFs, a coarser render tube and a coarser simulation tube) runs
+/// every stage, gives the same bytes on 1 and 2 threads, and `verify` passes.
+#[test]
+fn embedded_asset_run_is_thread_independent_and_verifies() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let t = tempfile::tempdir().unwrap();
+    let asset = root.join("data/stylized-dragonleg.toml");
+    let text = format!(
+        "[generator]\nasset = {:?}\n[generator.surface]\nrings = 30\nring_vertices = 16\n\
+         [generator.simulation]\nrings = 17\nring_vertices = 10\n\
+         [generator.sampling]\nmode = \"lhs\"\nposes = 16\nvalidation_fraction = 0.25\n\
+         test_fraction = 0.25\nchunk = 4\n[generator.solver]\ntolerance = 1e-4\n\
+         [fitter]\nhelpers = 1\niterations = 3\n[controller]\npath_length = 8\n\
+         [export.glb]\nclip_frames = 3\n",
+        asset.to_str().unwrap()
+    );
+    let manifest = t.path().join("embedded.toml");
+    std::fs::write(&manifest, text).unwrap();
+    let m = manifest.to_str().unwrap();
+    let (a, b) = (t.path().join("a"), t.path().join("b"));
+    ok(&["run", m, "--out", a.to_str().unwrap(), "--threads", "1"]);
+    ok(&["run", m, "--out", b.to_str().unwrap(), "--threads", "2"]);
+    let (ra, rb) = (record(&a), record(&b));
+    assert_eq!(ra["configuration"]["generator"]["simulation"]["rings"], 17);
+    assert_eq!(ra["figures"]["generate"]["vertices"], 30 * 16 + 2);
+    assert_eq!(stable_outputs(&ra), stable_outputs(&rb));
+    ok(&["verify", a.join("run.json").to_str().unwrap()]);
+}
