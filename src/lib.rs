@@ -2,6 +2,7 @@
 //! runner share. Each command (`src/cmd/*.rs`) turns its flags into a config and calls the same
 //! function the pipeline stage calls:
 //!
+//! - [`build_info`]: the build identity, SIMD level and CPU features recorded with outputs;
 //! - [`engine`]: the resumable, shardable generation work folder (`generate`, `merge`);
 //! - [`evaluate`]: held-out scoring written to a folder (`eval.json`, error maps);
 //! - [`pipeline`]: the manifest, the content-keyed stage cache, `run.json`, `verify`, `study`;
@@ -9,6 +10,7 @@
 //!
 //! The walk of a `[generator]` table: `pipeline::stages::generate` (or `cmd::generate`) ->
 //! [`engine::generate`] -> `generator` (plan, solve) and `rig::io` (chunks, dataset writer).
+pub mod build_info;
 pub mod bulge;
 pub mod engine;
 pub mod evaluate;

@@ -31,6 +31,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for path in &report.volatile {
         println!("not compared (carries timings): {path}");
     }
+    if !report.mismatches.is_empty() {
+        // Outputs made by other code or other SIMD kernels differ for that reason alone.
+        let show = |b: &Option<rig::io::chunks::BuildInfo>| {
+            b.as_ref()
+                .map_or("not recorded (an older build)".into(), helperbones::build_info::describe)
+        };
+        println!("recorded run: {}", show(&report.recorded_build));
+        println!("this redo:    {}", show(&report.this_build));
+    }
     if report.passed() {
         println!("verify: passed: {} outputs identical ({:.1} s)", report.matched, report.seconds);
         Ok(())

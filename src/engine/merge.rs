@@ -4,7 +4,8 @@
 //! Checks, before writing anything: every folder is a chunks folder of the same run (same
 //! header key; else the error names the folder and what differs), the shards are `0..n` of the
 //! same `n`, each exactly once, and together they hold every chunk once, each intact (size,
-//! checksum, key, indices). Chunk `c` belongs to shard `c % n`. An existing dataset at `out` is
+//! checksum, key, indices), solved under one SIMD level (the headers' `solved_by`; see
+//! [`crate::build_info`]). Chunk `c` belongs to shard `c % n`. An existing dataset at `out` is
 //! replaced only with `force`; a foreign folder never.
 use anyhow::{bail, Context};
 use generator::generate::assemble_parts;
@@ -78,6 +79,23 @@ pub fn merge(shards: &[PathBuf], out: &Path, force: bool) -> anyhow::Result<Merg
             );
         }
         by_index[sp.index] = Some(s);
+    }
+    // Shards solved under two SIMD levels may differ in their last bits: never mixed.
+    let level = |h: &WorkHeader| h.solved_by.as_ref().map(|b| b.simd.clone());
+    if let Some((dir, h)) = headers.iter().find(|(_, h)| level(h) != level(first)) {
+        let show = |h: &WorkHeader| match &h.solved_by {
+            Some(b) => crate::build_info::describe(b),
+            None => "no SIMD level recorded".into(),
+        };
+        bail!(
+            "{} and {} were solved with different SIMD code paths ({}: {}; {}: {}): their chunks may differ in their last bits, so the merge would not be the bytes of one machine; solve every shard on machines of one level (rerun the odd shards there)",
+            first_dir.display(),
+            dir.display(),
+            first_dir.display(),
+            show(first),
+            dir.display(),
+            show(h)
+        );
     }
     let plan = chunks::read_plan(first_dir, first)?;
     for (c, _) in plan.chunks.iter().enumerate() {

@@ -309,6 +309,7 @@ pub fn run_inputs(prep: &Prepared, cfg: &GeneratorConfig, plan: &Plan) -> RunInp
         holdout_seed: cfg.sampling.holdout_seed,
         plan_sha256: sha(&p),
         tool_version: rig::TOOL_VERSION.to_string(),
+        build: crate::build_info::build_id(),
     }
 }
 
@@ -396,6 +397,17 @@ fn open_work(
                 work.display()
             );
         }
+        let here = crate::build_info::current();
+        if let Some(by) = old.solved_by.as_ref().filter(|b| b.simd != here.simd) {
+            bail!(
+                "{}: the work folder's chunks were solved with SIMD level `{}`, this machine's is `{}`: chunks of two levels may differ in their last bits and are never mixed; rerun on a machine of level `{}` or delete {}",
+                hpath.display(),
+                by.simd,
+                here.simd,
+                by.simd,
+                work.display()
+            );
+        }
         if old.shard != shard {
             let show =
                 |s: Option<ShardSpec>| s.map_or("the whole run".into(), |s| format!("shard {s}"));
@@ -427,6 +439,7 @@ fn open_work(
         floats_per_pose: 3 * prep.asset.surface.vertex_count(),
         shard,
         plan_file_sha256,
+        solved_by: Some(crate::build_info::current()),
     };
     chunks::write_header(work, &header)?;
     Ok(header)

@@ -1,8 +1,9 @@
 //! Content-keyed stage outputs.
 //!
 //! A stage's key is the sha256 of the canonical JSON (keys sorted, no spaces) of
-//! `{stage, tool_version, config, inputs: {upstream stage: digest of its outputs}, external:
-//! {file: sha256}}`. The outputs of the last run of each stage are recorded, with their sha256, in
+//! `{stage, tool_version, build, config, inputs: {upstream stage: digest of its outputs},
+//! external: {file: sha256}}`, where `build` is the build identity
+//! ([`crate::build_info::build_id`]): a binary built from other sources reruns every stage. The outputs of the last run of each stage are recorded, with their sha256, in
 //! `OUT/.cache/STAGE.json`; a stage whose key is unchanged and whose outputs are all present with
 //! the recorded hashes is not run again. A stage that runs writes into `OUT/.cache/tmp-STAGE/`,
 //! and only when it has succeeded are its files moved into place and its record written (so an
@@ -98,6 +99,7 @@ pub fn stage_key(spec: &StageSpec) -> anyhow::Result<(String, BTreeMap<String, S
     let material = serde_json::json!({
         "stage": spec.name,
         "tool_version": rig::TOOL_VERSION,
+        "build": crate::build_info::build_id(),
         "config": spec.config,
         "inputs": inputs,
         "external": external,

@@ -129,6 +129,10 @@ pub struct RunRecord {
     /// Schema version, 1.
     pub version: u32,
     pub tool_version: String,
+    /// The build identity, SIMD level and CPU features of the binary that ran (absent in the
+    /// records of older builds); every stage's key holds the build identity.
+    #[serde(default)]
+    pub build: Option<rig::io::chunks::BuildInfo>,
     /// `git rev-parse HEAD` in the manifest's folder, when it works.
     pub git_commit: Option<String>,
     /// The manifest file, if the run came from one.
@@ -345,6 +349,7 @@ fn run_in_pool(
         schema: "helperbones.run".into(),
         version: 1,
         tool_version: rig::TOOL_VERSION.into(),
+        build: Some(crate::build_info::current()),
         git_commit: git_commit(&base_dir),
         manifest: manifest_hash,
         base_dir: base_dir.to_string_lossy().into_owned(),

@@ -22,6 +22,10 @@ pub struct VerifyReport {
     pub on_disk: Vec<(String, String)>,
     /// Wall time of the redo (s).
     pub seconds: f64,
+    /// The build, SIMD level and CPU features that made the recorded run (`None` for a record
+    /// of an older build) and those of this redo: printed when outputs differ.
+    pub recorded_build: Option<rig::io::chunks::BuildInfo>,
+    pub this_build: Option<rig::io::chunks::BuildInfo>,
 }
 
 impl VerifyReport {
@@ -40,7 +44,11 @@ pub fn verify(
 ) -> anyhow::Result<VerifyReport> {
     let record = RunRecord::load(run_json)?;
     let manifest = Manifest::from_json(&record.configuration, run_json)?;
-    let mut report = VerifyReport::default();
+    let mut report = VerifyReport {
+        recorded_build: record.build.clone(),
+        this_build: Some(crate::build_info::current()),
+        ..Default::default()
+    };
     for (path, hash) in &record.inputs {
         match sha256_file(Path::new(path)) {
             Ok(h) if &h == hash => {}

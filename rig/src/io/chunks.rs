@@ -3,9 +3,10 @@
 //!
 //! A work folder holds
 //! - `header.json` ([`WorkHeader`], schema `helperbones.chunks` v1): the run key, the sha256 of
-//!   [`RunInputs`] (config, mesh, seeds, plan, tool version; kept in the header so that a
-//!   mismatch names what differs), the counts, the shard (`index`/`count`) when the folder is
-//!   one shard of a run, and the sha256 of `plan.json`;
+//!   [`RunInputs`] (config, mesh, seeds, plan, tool version, build identity; kept in the header
+//!   so that a mismatch names what differs), the counts, the shard (`index`/`count`) when the
+//!   folder is one shard of a run, the sha256 of `plan.json`, and [`BuildInfo`] (the build,
+//!   SIMD level and CPU features that solved the chunks: `merge` refuses shards of two levels);
 //! - `plan.json` ([`WorkPlan`]): what the dataset needs besides the solved shapes (bind mesh,
 //!   skeleton, poses, roles, chunks, provenance), so that merging needs no config and no
 //!   meshing;
@@ -82,23 +83,45 @@ pub struct RunInputs {
     pub plan_sha256: String,
     /// The tool version that solved the chunks.
     pub tool_version: String,
+    /// The build identity of the binary that solved the chunks ([`BuildInfo::build`]); empty
+    /// in the headers of builds that did not record one.
+    #[serde(default)]
+    pub build: String,
+}
+
+/// Which build and which CPU code paths made an output: recorded in a work folder's header
+/// (what solved its chunks) and in a run's `run.json`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BuildInfo {
+    /// The build identity: sha256 (hex) of the sources, `Cargo.lock`, the compiler and the
+    /// target the binary was built from.
+    pub build: String,
+    /// The SIMD code paths the numeric libraries dispatch to on this CPU (e.g.
+    /// `x86_64: pulp v3, gemm avx512`): chunks solved under different levels may differ in
+    /// their last bits, so they are never mixed.
+    pub simd: String,
+    /// The CPU's vector features that were detected (informative).
+    pub cpu_features: Vec<String>,
 }
 
 impl RunInputs {
     /// The run key: sha256 (hex) of every field, in order.
     pub fn key(&self) -> String {
-        sha256_hex(
-            format!(
-                "config {}\nmesh {}\nseed {}\nholdout_seed {}\nplan {}\ntool {}\n",
-                self.config_sha256,
-                self.mesh_sha256,
-                self.seed,
-                self.holdout_seed,
-                self.plan_sha256,
-                self.tool_version
-            )
-            .as_bytes(),
-        )
+        let mut text = format!(
+            "config {}\nmesh {}\nseed {}\nholdout_seed {}\nplan {}\ntool {}\n",
+            self.config_sha256,
+            self.mesh_sha256,
+            self.seed,
+            self.holdout_seed,
+            self.plan_sha256,
+            self.tool_version
+        );
+        // Absent from the headers of older builds, whose keys stay what they were.
+        if !self.build.is_empty() {
+            text.push_str(&format!("build {}\n", self.build));
+        }
+        sha256_hex(text.as_bytes())
     }
 
     /// One entry per field that differs, `field: A (this) vs B (that)`, where `this` and `that`
@@ -116,6 +139,9 @@ impl RunInputs {
         cmp("holdout_seed", self.holdout_seed.to_string(), other.holdout_seed.to_string());
         cmp("plan sha256", self.plan_sha256.clone(), other.plan_sha256.clone());
         cmp("tool version", self.tool_version.clone(), other.tool_version.clone());
+        let show =
+            |b: &str| if b.is_empty() { "(none recorded)".to_string() } else { b.to_string() };
+        cmp("build", show(&self.build), show(&other.build));
         out
     }
 }
@@ -179,6 +205,9 @@ pub struct WorkHeader {
     pub shard: Option<ShardSpec>,
     /// sha256 of `plan.json`.
     pub plan_file_sha256: String,
+    /// The build and the SIMD level that solved the chunks (absent in older headers).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solved_by: Option<BuildInfo>,
 }
 
 impl WorkHeader {
@@ -573,11 +602,24 @@ mod tests {
             holdout_seed: 7,
             plan_sha256: "cc".into(),
             tool_version: "0.1.0".into(),
+            build: String::new(),
         };
         let mut b = a.clone();
         assert_eq!(a.key(), b.key());
         b.seed = 2;
         assert_ne!(a.key(), b.key());
         assert_eq!(a.differences(&b, "x", "y"), vec!["seed: 1 (x) vs 2 (y)".to_string()]);
+        // The build identity is part of the key; an older header (no build) keeps its key.
+        let mut c = a.clone();
+        c.build = "b1".into();
+        assert_ne!(a.key(), c.key());
+        assert_eq!(
+            c.differences(&a, "x", "y"),
+            vec!["build: b1 (x) vs (none recorded) (y)".to_string()]
+        );
+        let old_key = sha256_hex(
+            b"config aa\nmesh bb\nseed 1\nholdout_seed 7\nplan cc\ntool 0.1.0\n".as_slice(),
+        );
+        assert_eq!(a.key(), old_key);
     }
 }
