@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# The slow tests (#[ignore]d in the default run), in release.
+# The slow tests (#[ignore]d in the default run), in release; then the README's Slurm array job
+# on a one-node Slurm started on this machine (scripts/test-slurm.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 cargo test --workspace --release --locked -- --ignored "$@"
+bash scripts/test-slurm.sh
