@@ -43,7 +43,15 @@ BIN_DIR=$(cd "${CARGO_TARGET_DIR:-target}/$sub" && pwd)
 T=$(mktemp -d /tmp/hb-slurm.XXXXXX)
 chmod 755 "$T"
 stop_daemons() {
-  # Only the daemons this script started, by the process ids they wrote.
+  # First the jobs still in our cluster (after a failure), so that no slurmstepd outlives it;
+  # then only the daemons this script started, by the process ids they wrote.
+  if [ -s "$T/slurmctld.pid" ] && kill -0 "$(cat "$T/slurmctld.pid")" 2>/dev/null; then
+    SLURM_CONF=$T/slurm.conf scancel --partition=hbtest 2>/dev/null || true
+    for _ in $(seq 50); do
+      [ -z "$(SLURM_CONF=$T/slurm.conf squeue -h -o %i 2>/dev/null)" ] && break
+      sleep 0.2
+    done
+  fi
   for name in slurmd slurmctld munged; do
     f="$T/$name.pid"
     [ -s "$f" ] || continue
@@ -199,8 +207,13 @@ wait_gone "${job}_1"
 kept=$(count_chunks "$part")
 { [ "$kept" -ge 1 ] && [ "$kept" -lt 5 ]; } || die "task 1 kept $kept chunks, expected 1 to 4"
 wait_gone "$job"
-# The merge job can no longer start (its afterok dependency failed).
-reason=$(squeue -h -j "$merge1" -o %r 2>/dev/null || true)
+# The merge job can no longer start (its afterok dependency failed): slurmctld says so at its
+# next scheduling pass.
+for _ in $(seq 240); do
+  reason=$(squeue -h -j "$merge1" -o %r 2>/dev/null || true)
+  [ "$reason" = Dependency ] || break
+  sleep 0.5
+done
 say "merge job $merge1: ${reason:-gone}"
 [ "$reason" = DependencyNeverSatisfied ] || die "merge job $merge1: expected DependencyNeverSatisfied, got '${reason:-not queued}'"
 scancel "$merge1"

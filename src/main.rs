@@ -4,6 +4,11 @@ use clap::{Parser, Subcommand};
 
 mod cmd;
 
+/// `--version`: the tool version and the build identity of the sources (see
+/// `helperbones::build_info`).
+const VERSION: &str =
+    concat!(env!("CARGO_PKG_VERSION"), " (build ", env!("HELPERBONES_SOURCE_ID"), ")");
+
 /// Build helper bone rigs from examples.
 ///
 /// Every command that takes --threads follows one rule: absent or 0 means all cores, more than
@@ -11,7 +16,7 @@ mod cmd;
 /// to exclusive temporary names and renamed when complete; an output folder holding files this
 /// program did not write is refused.
 #[derive(Parser, Debug)]
-#[command(name = "helperbones", version, about, long_about = None)]
+#[command(name = "helperbones", version = VERSION, about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
