@@ -21,7 +21,6 @@ SHARDS=4
 PROFILE=${PROFILE:-release}
 say() { echo "test-slurm: $*" >&2; }
 die() { say "FAILED: $*"; exit 1; }
-start_time=$(date +%s)
 
 need=()
 for c in slurmctld slurmd sbatch munged; do command -v "$c" >/dev/null || need+=("$c"); done
@@ -39,6 +38,7 @@ if [ "$PROFILE" = release ]; then cargo_flags+=(--release); sub=release; fi
 cargo build "${cargo_flags[@]}"
 BIN_DIR=$(cd "${CARGO_TARGET_DIR:-target}/$sub" && pwd)
 [ -x "$BIN_DIR/helperbones" ] || die "no binary at $BIN_DIR/helperbones"
+start_time=$(date +%s)
 
 T=$(mktemp -d /tmp/hb-slurm.XXXXXX)
 chmod 755 "$T"
@@ -232,4 +232,4 @@ grep -q "merged $SHARDS shards" "$T/jobs/slurm-$merge2.out" || die "merge job ou
 for f in dataset.json bind.glb poses.csv shapes.exr; do
   cmp "$T/single/$f" "$RUN/dataset/$f" || die "$f: the merged dataset differs from one machine's"
 done
-say "passed: 4 shards on Slurm (task 1 cancelled after $kept chunks and resumed) merged to the bytes of one machine; $(($(date +%s) - start_time)) s"
+say "passed: 4 shards on Slurm (task 1 cancelled after $kept chunks and resumed) merged to the bytes of one machine; $(($(date +%s) - start_time)) s after the build"

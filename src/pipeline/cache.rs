@@ -3,7 +3,8 @@
 //! A stage's key is the sha256 of the canonical JSON (keys sorted, no spaces) of
 //! `{stage, tool_version, build, config, inputs: {upstream stage: digest of its outputs},
 //! external: {file: sha256}}`, where `build` is the build identity
-//! ([`crate::build_info::build_id`]): a binary built from other sources reruns every stage. The outputs of the last run of each stage are recorded, with their sha256, in
+//! ([`crate::build_info::build_id`]): a binary built from other sources reruns every stage.
+//! The outputs of the last run of each stage are recorded, with their sha256, in
 //! `OUT/.cache/STAGE.json`; a stage whose key is unchanged and whose outputs are all present with
 //! the recorded hashes is not run again. A stage that runs writes into `OUT/.cache/tmp-STAGE/`,
 //! and only when it has succeeded are its files moved into place and its record written (so an
