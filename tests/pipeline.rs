@@ -15,19 +15,11 @@ fn run(args: &[&str]) -> Output {
 }
 
 fn ok(args: &[&str]) -> Output {
-    let out = run(args);
-    assert!(
-        out.status.success(),
-        "helperbones {args:?} failed ({:?}):\n{}\n{}",
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+    common::succeeded(run(args), args)
 }
 
 fn record(dir: &Path) -> Value {
-    serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap()
+    common::run_record(dir)
 }
 
 fn cached(r: &Value, stage: &str) -> bool {

@@ -11,6 +11,23 @@ pub fn bin() -> std::process::Command {
     std::process::Command::new(env!("CARGO_BIN_EXE_helperbones"))
 }
 
+/// `out` of `helperbones args`, asserted to have succeeded (the panic shows both streams).
+pub fn succeeded(out: std::process::Output, args: &[&str]) -> std::process::Output {
+    assert!(
+        out.status.success(),
+        "helperbones {args:?} failed ({:?}):\n{}\n{}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A run folder's `run.json`.
+pub fn run_record(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap()
+}
+
 /// The reduced DragonLeg of the generator tests: a coarse surface (19 rings of 12 vertices),
 /// sparse bone points, and a 3 x 2 x 1 x 4 x 1 grid (24 training poses, 10 % validation and
 /// 10 % test: 28 poses), in chunks of `chunk` poses.
