@@ -147,8 +147,15 @@ pub fn embed(nodes: &[Vector3<f64>], tets: &[[u32; 4]], points: &[Vector3<f64>])
         }
         edge_sum += (x[1] - x[0]).norm();
     }
-    let cell = (edge_sum / tets.len().max(1) as f64).max(1e-9);
-    let dims = ((hi - lo) / cell).map(|v| (v.floor() as usize + 1).clamp(1, 1024));
+    // About one tet edge a cell, but at most MAX_CELLS cells (a long, thin mesh gets larger ones).
+    const MAX_CELLS: f64 = 4_194_304.0;
+    let ext = (hi - lo).map(|v| v.max(0.0));
+    let mut cell = (edge_sum / tets.len().max(1) as f64).max(1e-9);
+    let cells = |c: f64| ext.iter().map(|v| (v / c).floor() + 1.0).product::<f64>();
+    while cells(cell) > MAX_CELLS {
+        cell *= 1.25;
+    }
+    let dims = ext.map(|v| (v / cell).floor() as usize + 1);
     let cell_of = |p: &Vector3<f64>| -> [i64; 3] {
         std::array::from_fn(|k| ((p[k] - lo[k]) / cell).floor() as i64)
     };
@@ -178,8 +185,8 @@ pub fn embed(nodes: &[Vector3<f64>], tets: &[[u32; 4]], points: &[Vector3<f64>])
         distance: Vec::with_capacity(points.len()),
     };
     for p in points {
-        let c = cell_of(p).map(|v| v.clamp(-1, 1 << 40));
-        // Clamp the start cell into the grid; a point far outside starts at the nearest cell.
+        // The start cell, clamped into the grid: a point far outside starts at the nearest cell.
+        let c = cell_of(p);
         let c0: [i64; 3] = std::array::from_fn(|k| c[k].clamp(0, dim[k] - 1));
         // Distance from p to the grid box, so shells count from there.
         let outside =

@@ -173,9 +173,15 @@ fn asset_base(text: &str, path: &Path) -> Result<GeneratorConfig, ManifestError>
         // The layered parse reports the syntax error with its line.
         return Ok(GeneratorConfig::default());
     };
+    // The key's line, found as the layered parse finds any key's.
+    let key = ["generator".to_string(), "asset".to_string()];
+    let line = toml::de::DeTable::parse(text)
+        .ok()
+        .and_then(|d| span_of_path(d.get_ref(), &key))
+        .map_or(0, |s| line_of(text, s.start));
     let key_err = |message: String| ManifestError::Key {
         path: path.into(),
-        line: text.lines().position(|l| l.trim_start().starts_with("asset")).map_or(0, |l| l + 1),
+        line,
         key: "generator.asset".into(),
         message,
     };
@@ -186,7 +192,7 @@ fn asset_base(text: &str, path: &Path) -> Result<GeneratorConfig, ManifestError>
     };
     let file = path.parent().unwrap_or(Path::new("")).join(&asset);
     let asset_text =
-        rig::io::input::read_input_text(&file).map_err(|e| key_err(format!("{asset}: {e}")))?;
+        rig::io::input::read_input_text(&file).map_err(|e| key_err(rig::error_chain(&e)))?;
     toml::from_str(&asset_text).map_err(|e| key_err(toml_error_line(&file, &asset_text, &e)))
 }
 
