@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs what helperbones needs on a fresh Debian machine: TetGen (libtet1.5-dev), a C++
-# compiler, OpenEXR's tools; Rust through rustup when cargo is missing. Idempotent.
+# compiler, OpenEXR's tools, Node.js, Blender and Chromium; Rust through rustup when cargo is
+# missing. Idempotent.
 set -euo pipefail
 need=()
 [ -e /usr/include/tetgen.h ] || need+=(libtet1.5-dev)
@@ -9,6 +10,10 @@ command -v exrheader >/dev/null || need+=(openexr)
 # Node.js + npm: the Khronos glTF-Validator and three.js checks of the exported rig.
 command -v node >/dev/null || need+=(nodejs)
 command -v npm >/dev/null || need+=(npm)
+# Blender (headless, the live-driver rig test) and Chromium (headless, the browser runtime and
+# vertex-animation-texture tests).
+command -v blender >/dev/null || need+=(blender)
+command -v chromium >/dev/null || need+=(chromium)
 if [ ${#need[@]} -gt 0 ]; then
   SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
   echo "setup: installing ${need[*]}" >&2
