@@ -3,7 +3,8 @@
 #   scripts/check-gltf.sh validate FILE...            Khronos glTF-Validator: 0 errors, 0 warnings
 #   scripts/check-gltf.sh pose FILE OUT.json [FRAME...] three.js under Node: skinned vertex
 #                                                      positions at key frames of the clip
-#   scripts/check-gltf.sh install                      only install scripts/js/node_modules
+#   scripts/check-gltf.sh install                      only install scripts/js/node_modules (and
+#                                                      scripts/js/screenshot/node_modules: playwright-core)
 # Installs scripts/js/node_modules with `npm install` (exact versions, no lock file: neither
 # package has dependencies of its own) when missing. Exit status 3: node or npm is not installed (scripts/setup.sh installs them).
 set -euo pipefail
@@ -20,6 +21,13 @@ install() {
     echo "check-gltf: installing $js/node_modules" >&2
     (cd "$js" && npm install --no-audit --no-fund --no-package-lock --loglevel=error) >&2
     touch "$js/node_modules/.helperbones-ok"
+  fi
+  # playwright-core (pinned in scripts/js/screenshot): drives Debian's chromium headless in the
+  # browser tests (tests/web.rs, tests/vat.rs) and the README screenshots.
+  if [ ! -e "$js/screenshot/node_modules/.helperbones-ok" ]; then
+    echo "check-gltf: installing $js/screenshot/node_modules" >&2
+    (cd "$js/screenshot" && npm install --no-audit --no-fund --no-package-lock --loglevel=error) >&2
+    touch "$js/screenshot/node_modules/.helperbones-ok"
   fi
   flock -u 9
 }
