@@ -3,6 +3,9 @@
 #   scripts/check-gltf.sh validate FILE...            Khronos glTF-Validator: 0 errors, 0 warnings
 #   scripts/check-gltf.sh pose FILE OUT.json [FRAME...] three.js under Node: skinned vertex
 #                                                      positions at key frames of the clip
+#   scripts/check-gltf.sh vat DATASET OUT.json FRAME... three.js in headless Chromium plays the
+#                                                      dataset's shapes.exr as a vertex animation
+#                                                      texture through bind.glb's TEXCOORD_1
 #   scripts/check-gltf.sh install                      only install scripts/js/node_modules (and
 #                                                      scripts/js/screenshot/node_modules: playwright-core)
 # Installs scripts/js/node_modules with `npm install` (exact versions, no lock file: neither
@@ -37,5 +40,11 @@ case "$cmd" in
   install) install ;;
   validate) install; node "$js/validate.mjs" "$@" ;;
   pose) install; node "$js/pose-three.mjs" "$@" ;;
-  *) sed -n '2,8p' "$0" >&2; exit 2 ;;
+  vat)
+    if ! command -v chromium >/dev/null; then
+      echo "check-gltf: chromium not found (Debian: apt-get install chromium)" >&2
+      exit 3
+    fi
+    install; CHROMIUM="$(command -v chromium)" node "$js/screenshot/vat-three.mjs" "$@" ;;
+  *) sed -n '2,11p' "$0" >&2; exit 2 ;;
 esac

@@ -19,7 +19,12 @@
 //!    channels `c = [dt, w]` of the rig convention ([`rig::runtime::helper_channels`]: translation
 //!    offset in the parent's space, rotation vector by the log map after the rest rotation).
 //! 2. Features ([`crate::features`]): constant, `theta_d`, `theta_d^2` (and optional cross terms),
-//!    standardised over the training poses.
+//!    standardised over the training poses. With `exact_bind` (the default) there is no
+//!    constant: the columns are scaled but not centred ([`Design::through_origin`]), so every
+//!    channel is 0 at `theta = 0`, each helper is at its rest transform `B_h` there, every
+//!    skinning matrix is the identity and the rig reproduces the bind mesh exactly (to rounding).
+//!    The helper targets near the bind pose are then fitted by the other terms (the cost, in
+//!    held-out RMSE, is in the README).
 //! 3. Per helper and channel, the LASSO path ([`crate::lasso`]) over `path_length` values of
 //!    `lambda` from `lambda_max` down to `lambda_min_ratio * lambda_max`, then `lambda = 0`,
 //!    warm-started. With `refit_support` each path point is replaced by the least-squares fit on
@@ -75,6 +80,11 @@ pub struct ControllerConfig {
     pub alternations: usize,
     /// The weight solve of the refit (pass the fit's own). Default: [`WeightConfig::default`].
     pub weights: WeightConfig,
+    /// An exact bind pose: the polynomials have no constant term, so at `theta = 0` every helper
+    /// is at its rest transform and the rig reproduces the bind mesh (the mesh does not jump when
+    /// an animation or the expressions switch on). `false` fits the constant too (Mukai 2015's
+    /// second-degree polynomial with a constant). Default true.
+    pub exact_bind: bool,
 }
 
 impl Default for ControllerConfig {
@@ -90,6 +100,7 @@ impl Default for ControllerConfig {
             refit_weights: true,
             alternations: 1,
             weights: WeightConfig::default(),
+            exact_bind: true,
         }
     }
 }
@@ -258,7 +269,11 @@ pub fn build_controllers_with<S: Sample>(
     // 2-3. Features and candidate paths per (h, channel).
     let terms = feature_terms(dn, cfg.cross_terms);
     let train_poses = pose_rows(train);
-    let design = Design::new(terms.clone(), &train_poses, dn);
+    let design = if cfg.exact_bind {
+        Design::through_origin(terms.clone(), &train_poses, dn)
+    } else {
+        Design::new(terms.clone(), &train_poses, dn)
+    };
     let jobs: Vec<(usize, usize)> = (0..hn).flat_map(|h| (0..6).map(move |a| (h, a))).collect();
     let t_paths = Instant::now();
     let candidates: Vec<Vec<Candidate>> =
@@ -395,7 +410,8 @@ struct Candidate {
 /// The path of candidates for one channel, largest `lambda` first.
 fn channel_candidates(design: &Design, y: &[f64], cfg: &ControllerConfig) -> Vec<Candidate> {
     let n = y.len().max(1) as f64;
-    let mean = y.iter().sum::<f64>() / n;
+    // The exact-bind design is not centred: no constant, so no mean to take out.
+    let mean = if cfg.exact_bind { 0.0 } else { y.iter().sum::<f64>() / n };
     let yc: Vec<f64> = y.iter().map(|v| v - mean).collect();
     let lm = lambda_max(design, &yc);
     if lm.is_nan() || lm <= 0.0 {

@@ -9,6 +9,10 @@
 //! does not vary is all zeros with `scale_t = 1`, so its coefficient stays 0), and a centred
 //! target; [`Design::to_original`] maps the standardised coefficients back to original units
 //! (the constant absorbs the means).
+//!
+//! [`Design::through_origin`] is the design of a fit with no constant (an exact bind pose: every
+//! term vanishes at `theta = 0`): the columns are scaled by their root mean square
+//! `z_t = x_t / rms_t` and not centred, the target is not centred, and the constant stays 0.
 use rig::PolyTerm;
 
 /// The monomials for `dofs` DOF channels: constant first, then linear, square, cross terms.
@@ -60,6 +64,15 @@ pub struct Design {
 impl Design {
     /// Builds the design from `poses` (shape `(N, D)`, radians) for `terms` (constant first).
     pub fn new(terms: Vec<PolyTerm>, poses: &[f64], dofs: usize) -> Design {
+        Design::build(terms, poses, dofs, true)
+    }
+    /// The design of a fit without the constant term: columns `x_t / rms_t`, not centred, so that
+    /// [`Design::to_original`] with `y_mean = 0` gives a zero constant (every term is 0 at the
+    /// bind pose `theta = 0`).
+    pub fn through_origin(terms: Vec<PolyTerm>, poses: &[f64], dofs: usize) -> Design {
+        Design::build(terms, poses, dofs, false)
+    }
+    fn build(terms: Vec<PolyTerm>, poses: &[f64], dofs: usize, centre: bool) -> Design {
         assert_eq!(terms.first(), Some(&PolyTerm::Constant), "terms start with the constant");
         let n = poses.len().checked_div(dofs).unwrap_or(0);
         let p = terms.len() - 1;
@@ -71,7 +84,7 @@ impl Design {
             for (k, v) in col.iter_mut().enumerate() {
                 *v = raw[k * terms.len() + c + 1];
             }
-            let m = col.iter().sum::<f64>() / n.max(1) as f64;
+            let m = if centre { col.iter().sum::<f64>() / n.max(1) as f64 } else { 0.0 };
             let var = col.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n.max(1) as f64;
             let sd = var.sqrt();
             let max_abs = col.iter().fold(0.0f64, |a, x| a.max(x.abs()));
@@ -138,6 +151,25 @@ mod tests {
             assert!((z - x).abs() < 1e-12, "{z} vs {x}");
         }
         assert_eq!(orig[3], 0.0);
+    }
+
+    #[test]
+    fn through_origin_has_no_constant() {
+        let poses = [0.1, 0.5, -0.3, 0.2, 0.7, -0.4, 0.2, 0.3];
+        let d = Design::through_origin(feature_terms(2, true), &poses, 2);
+        assert!(d.mean.iter().all(|&m| m == 0.0));
+        for c in 0..d.width() {
+            assert!((d.norms[c] - 1.0).abs() < 1e-12, "rms-scaled column {c}");
+        }
+        let beta = [0.3, -0.2, 0.1, 0.5, 0.1];
+        let orig = d.to_original(&beta, 0.0);
+        assert_eq!(orig[0], 0.0);
+        let raw = raw_features(&d.terms, &poses, 2);
+        for k in 0..4 {
+            let z: f64 = (0..5).map(|c| beta[c] * d.column(c)[k]).sum::<f64>();
+            let x: f64 = (0..6).map(|t| orig[t] * raw[k * 6 + t]).sum();
+            assert!((z - x).abs() < 1e-12, "{z} vs {x}");
+        }
     }
 
     #[test]

@@ -167,12 +167,14 @@ fn known_sparse_quadratic_is_recovered() {
     let truth = known_rig();
     let (ds, helper_t) = dataset_of(&truth, 7);
     let fit = exact_fit(&truth, &ds, &helper_t);
+    // The true controllers have constants: fit them (exact_bind = false).
+    let free = ControllerConfig { exact_bind: false, ..Default::default() };
     // With cross terms too: the support must still be exactly the true one.
-    let cfg = ControllerConfig { cross_terms: true, ..Default::default() };
+    let cfg = ControllerConfig { cross_terms: true, ..free.clone() };
     let (rig, report) = build_controllers(&ds, &fit, &cfg).unwrap();
     assert_eq!(report.features, 10);
     check_support(&truth, &rig, &report, &feature_terms(3, true));
-    let (rig, report) = build_controllers(&ds, &fit, &ControllerConfig::default()).unwrap();
+    let (rig, report) = build_controllers(&ds, &fit, &free).unwrap();
     eprintln!("{}", serde_json::to_string_pretty(&report).unwrap());
     assert_eq!(report.selection_role, "validation");
     check_support(&truth, &rig, &report, &feature_terms(3, false));
@@ -213,6 +215,48 @@ fn check_support(
             assert_eq!(report.helpers[h].nonzeros[a], nonzeros, "helper {h} channel {a}");
         }
     }
+}
+
+/// The default (`exact_bind`): no constant term, every helper at rest at `theta = 0`, the rig is
+/// the bind mesh there (1e-9 m); a truth without constants is still recovered exactly, and one
+/// with constants is not fitted a constant (it can only approximate it).
+#[test]
+fn exact_bind_pose_is_the_bind_mesh() {
+    let mut truth = known_rig();
+    let (ds, helper_t) = dataset_of(&truth, 7);
+    let fit = exact_fit(&truth, &ds, &helper_t);
+    let zero = vec![0.0; truth.skeleton.dof_count()];
+    let check_bind = |rig: &Rig| {
+        for (h, c) in rig.controllers.iter().enumerate() {
+            assert!(!c.terms.contains(&PolyTerm::Constant), "helper {h}: {:?}", c.terms);
+            assert_eq!(c.channels(&zero), [0.0; 6], "helper {h} at theta = 0");
+        }
+        let mut ws = RigWorkspace::new(rig);
+        let mut pos = vec![Vector3::zeros(); rig.bind.vertex_count()];
+        rig.deform(&zero, &mut ws, &mut pos).unwrap();
+        let off =
+            pos.iter().zip(&rig.bind.positions).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+        assert!(off < 1e-9, "bind pose moves the mesh by {off} m");
+    };
+    let (rig, _) = build_controllers(&ds, &fit, &ControllerConfig::default()).unwrap();
+    check_bind(&rig);
+    // The same truth fitted with constants does move at theta = 0 (so the check above can fail).
+    let free = ControllerConfig { exact_bind: false, ..Default::default() };
+    let (loose, _) = build_controllers(&ds, &fit, &free).unwrap();
+    let c0 = loose.controllers[0].channels(&zero);
+    assert!((c0[3] - 0.05).abs() < 1e-6, "free fit's constant {c0:?}");
+    // A truth without constants: recovered exactly by the exact-bind fit.
+    for c in &mut truth.controllers {
+        if let Some(p) = c.terms.iter().position(|&t| t == PolyTerm::Constant) {
+            c.terms.remove(p);
+            c.coefficients.remove(p);
+        }
+    }
+    let (ds, helper_t) = dataset_of(&truth, 7);
+    let fit = exact_fit(&truth, &ds, &helper_t);
+    let (rig, report) = build_controllers(&ds, &fit, &ControllerConfig::default()).unwrap();
+    check_bind(&rig);
+    check_support(&truth, &rig, &report, &feature_terms(3, false));
 }
 
 #[test]

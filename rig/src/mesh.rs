@@ -188,6 +188,27 @@ pub fn bounds_of(points: impl Iterator<Item = Vector3<f64>>) -> (Vector3<f64>, V
     }
 }
 
+/// Unit vertex normals of a triangle surface: at each vertex the sum of its triangles' area
+/// vectors `(b - a) x (c - a) / 2` (area-weighted, outward for counter-clockwise triangles),
+/// normalised. A vertex with no triangle, or whose area vectors cancel, gets `+Y` (any unit
+/// vector: glTF requires unit normals). Shape `(I,)`.
+pub fn vertex_normals(positions: &[Vector3<f64>], triangles: &[[u32; 3]]) -> Vec<Vector3<f64>> {
+    let mut n = vec![Vector3::zeros(); positions.len()];
+    for t in triangles {
+        let (a, b, c) =
+            (positions[t[0] as usize], positions[t[1] as usize], positions[t[2] as usize]);
+        let area = (b - a).cross(&(c - a)) * 0.5;
+        for &v in t {
+            n[v as usize] += area;
+        }
+    }
+    for v in &mut n {
+        let len = v.norm();
+        *v = if len > 0.0 && len.is_finite() { *v / len } else { Vector3::y() };
+    }
+    n
+}
+
 /// Signed enclosed volume of a triangle surface over the given positions.
 pub fn volume_of(positions: &[Vector3<f64>], triangles: &[[u32; 3]]) -> f64 {
     triangles
@@ -209,6 +230,22 @@ mod tests {
             positions: vec![Vector3::zeros(), Vector3::x(), Vector3::y(), Vector3::z()],
             triangles: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
         }
+    }
+
+    #[test]
+    fn normals_are_unit_and_outward() {
+        let m = tetrahedron();
+        let n = vertex_normals(&m.positions, &m.triangles);
+        let centre = m.positions.iter().sum::<Vector3<f64>>() / 4.0;
+        for (p, v) in m.positions.iter().zip(&n) {
+            assert!((v.norm() - 1.0).abs() < 1e-12);
+            assert!(v.dot(&(p - centre)) > 0.0, "{v} at {p}");
+        }
+        // The origin's three faces are the coordinate planes: the normal is -(1,1,1)/sqrt 3.
+        let s = 1.0 / 3f64.sqrt();
+        assert!((n[0] + Vector3::new(s, s, s)).norm() < 1e-12, "{}", n[0]);
+        let lone = vertex_normals(&[Vector3::zeros()], &[]);
+        assert_eq!(lone, vec![Vector3::y()]);
     }
 
     #[test]

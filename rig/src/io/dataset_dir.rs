@@ -14,7 +14,7 @@
 use crate::dataset::{Dataset, ExampleStatus};
 use crate::error::FormatError;
 use crate::io::atomic::sha256_file;
-use crate::io::gltf::{read_skinned, write_bind_glb};
+use crate::io::gltf::{read_skinned, write_bind_glb_with};
 use crate::io::manifest::*;
 use crate::io::poses_csv::{read_poses_csv, write_poses_csv};
 use crate::io::staged::StagedDir;
@@ -54,7 +54,7 @@ pub fn write_dataset(dir: &Path, ds: &Dataset) -> Result<(), FormatError> {
 
 fn write_into(tmp: &Path, ds: &Dataset) -> Result<(), FormatError> {
     let (k, i, d) = (ds.example_count(), ds.vertex_count(), ds.dof_count());
-    write_bind_glb(&tmp.join(BIND_FILE), &ds.bind, &ds.skeleton, None)?;
+    write_bind_glb_with(&tmp.join(BIND_FILE), &ds.bind, &ds.skeleton, None, Some(k))?;
     let names = ds.skeleton.dof_names();
     write_poses_csv(&tmp.join(POSES_FILE), &names, k, &ds.poses)?;
     let tool = VatAttr::Text(format!("helperbones {}", crate::TOOL_VERSION));

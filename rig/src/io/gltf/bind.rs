@@ -3,7 +3,9 @@
 //!
 //! `bind.glb`: joint nodes `0..J` in skeleton order with their rest translation/rotation, a
 //! skin over them with inverse bind matrices `W_j(0)^-1`, and the mesh node `J` at the scene
-//! root (no transform) with `POSITION` (float32) and triangle indices; with weights, also
+//! root (no transform) with `POSITION` (float32), `NORMAL`, the default material
+//! ([`super::dress`]) and triangle indices; in a dataset, `TEXCOORD_1`, the lookup UV of its
+//! `shapes.exr` (vertex animation texture; [`super::dress::vat_lookup_uv`]); with weights, also
 //! `JOINTS_n`/`WEIGHTS_n` (`ceil(K / 4)` sets of 4, packed by [`super::weights`], the rule of
 //! the exported rig: sorted, largest first, float weights summing to 1 in f32) and the node's
 //! `skin`. Because glTF stores float32, the exact f64 data ride along in
@@ -41,6 +43,19 @@ pub fn write_bind_glb(
     mesh: &Mesh,
     skeleton: &Skeleton,
     weights: Option<&SparseWeights>,
+) -> Result<(), FormatError> {
+    write_bind_glb_with(path, mesh, skeleton, weights, None)
+}
+
+/// [`write_bind_glb`], and with `vat_frames = Some(F)` the lookup UV of a vertex animation
+/// texture of `F` frames in `TEXCOORD_1` ([`super::dress::vat_lookup_uv`]: the dataset's
+/// `shapes.exr`).
+pub fn write_bind_glb_with(
+    path: &Path,
+    mesh: &Mesh,
+    skeleton: &Skeleton,
+    weights: Option<&SparseWeights>,
+    vat_frames: Option<usize>,
 ) -> Result<(), FormatError> {
     mesh.validate().map_err(|e| FormatError::model(path, e))?;
     skeleton.validate().map_err(|e| FormatError::model(path, e))?;
@@ -81,6 +96,17 @@ pub fn write_bind_glb(
         b.push_u32(&idx, AccessorType::Scalar, Some(Target::ElementArrayBuffer))
     };
     let mut attributes = json!({"POSITION": pos_acc});
+    let material = if mesh.triangles.is_empty() {
+        None
+    } else {
+        attributes["NORMAL"] = super::dress::push_normals(&mut b, mesh).into();
+        Some(super::dress::push_default_material(&mut b))
+    };
+    if let Some(frames) = vat_frames {
+        let uv = super::dress::vat_lookup_uv(mesh.vertex_count(), frames);
+        attributes["TEXCOORD_1"] =
+            b.push_f32(&uv, AccessorType::Vec2, Some(Target::ArrayBuffer), false).into();
+    }
     if let Some(w) = weights {
         let sets = sets_for(w);
         let (joints, wts) = gltf_weight_sets(w, sets);
@@ -107,7 +133,11 @@ pub fn write_bind_glb(
             attributes[format!("WEIGHTS_{s}")] = w_acc.into();
         }
     }
-    let mesh_i = b.push("meshes", json!({"name": "bind", "primitives": [{"attributes": attributes, "indices": idx_acc, "mode": 4}]}));
+    let mut prim = json!({"attributes": attributes, "indices": idx_acc, "mode": 4});
+    if let Some(m) = material {
+        prim["material"] = m.into();
+    }
+    let mesh_i = b.push("meshes", json!({"name": "bind", "primitives": [prim]}));
     let mut mesh_node = json!({"name": "bind_mesh", "mesh": mesh_i});
     let mut scene_nodes = Vec::new();
     if jn > 0 {

@@ -9,7 +9,10 @@
 //! - Nodes `J..J+H`: the helpers, each a child of its parent primary joint, with its rest
 //!   transform `L_h = T(t_h) R_h` as TRS; `extras.helperbones = {"role": "helper", "index": h,
 //!   "bone": J + h, "parent": name}`.
-//! - Node `J+H`: the skinned mesh, a root of the scene with no transform of its own.
+//! - Node `J+H`: the skinned mesh, a root of the scene with no transform of its own; its
+//!   primitive has `POSITION`, `NORMAL` (area-weighted unit vertex normals of the bind mesh,
+//!   [`crate::mesh::vertex_normals`]), `JOINTS_0`, `WEIGHTS_0`, triangle indices and the default
+//!   material of [`super::dress`] (a mesh without triangles is written as points, bare).
 //! - If the skeleton has several roots, one more node `helperbones_root` (identity) parents them
 //!   and is appended to `skin.joints` after the helpers, so that the joints share a common root.
 //! - `skin.joints` = `[0..J, J..J+H]` (bone `j` of the rig is joint `j` of the skin);
@@ -180,6 +183,8 @@ pub fn export_glb(
     let weights_acc = b.push_f32(&weights4, AccessorType::Vec4, Some(Target::ArrayBuffer), false);
     let mut prim = json!({"attributes": {"POSITION": pos_acc, "JOINTS_0": joints_acc, "WEIGHTS_0": weights_acc}, "mode": 4});
     if !rig.bind.triangles.is_empty() {
+        prim["attributes"]["NORMAL"] = super::dress::push_normals(&mut b, &rig.bind).into();
+        prim["material"] = super::dress::push_default_material(&mut b).into();
         let idx = if rig.bind.vertex_count() <= u16::MAX as usize {
             let v: Vec<u16> = rig.bind.triangles.iter().flatten().map(|&x| x as u16).collect();
             b.push_u16(&v, AccessorType::Scalar, Some(Target::ElementArrayBuffer), false)

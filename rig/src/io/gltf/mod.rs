@@ -9,12 +9,15 @@
 //! - [`bind`]: the dataset's `bind.glb` (writer, and its exact f64 data).
 //! - [`skinned`]: the reader of skinned meshes (a user's asset, a dataset's `bind.glb`).
 //! - [`export`]: the exported rig (`rig.glb`): writer and reader.
+//! - [`dress`]: normals, the default material and the vertex-animation-texture lookup UV that
+//!   both writers add.
 pub mod bind;
 pub mod container;
+pub mod dress;
 pub mod export;
 pub mod skinned;
 pub mod uri;
 pub mod weights;
 
-pub use bind::{write_bind_glb, BIND_SCHEMA};
+pub use bind::{write_bind_glb, write_bind_glb_with, BIND_SCHEMA};
 pub use skinned::{parse_skinned, read_skinned, SkinnedMesh};
