@@ -390,6 +390,22 @@ fn export_default_dragonleg_rig_checked_by_validator_and_three() {
     assert_eq!(rig.skeleton.dof_count(), 5, "the DragonLeg's 5 DOFs");
     let nonzero: usize = rig.controllers.iter().map(|c| c.nonzeros().iter().sum::<usize>()).sum();
     assert!(nonzero > 0, "the controllers must have terms");
+    // An exact bind pose ([controller] exact_bind, the default): at theta = 0 every helper is at
+    // its rest transform and the rig is the bind mesh.
+    let zero = vec![0.0; rig.skeleton.dof_count()];
+    let mut ws = RigWorkspace::new(&rig);
+    let mut hs = vec![Isometry3::identity(); rig.helpers.len()];
+    rig.evaluate(&zero, &mut ws, &mut hs).unwrap();
+    for (h, s) in hs.iter().enumerate() {
+        // The skinning transform S_h = W_h(0) B_h^-1 is the identity when the helper rests.
+        let (off, ang) = (s.translation.vector.norm(), s.rotation.angle());
+        assert!(off < 1e-12 && ang < 1e-12, "helper {h} at theta = 0: {off} m, {ang} rad off rest");
+    }
+    let mut pos = vec![Vector3::zeros(); rig.bind.vertex_count()];
+    rig.deform(&zero, &mut ws, &mut pos).unwrap();
+    let moved =
+        pos.iter().zip(&rig.bind.positions).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+    assert!(moved < 1e-9, "the bind pose moves the mesh by {moved} m");
     let export = run.join("export");
     let glb = export.join("rig.glb");
     let frames = read_exported_glb(&glb).unwrap().clip_times.len();
