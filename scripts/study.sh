@@ -1,19 +1,28 @@
 #!/usr/bin/env bash
 # The error-versus-examples study of pipeline.toml's [study] table (nested training subsets of
 # 50 ... 6,750 examples, helper counts 0 to 8, all scored on the same held-out test poses).
-# Runs in out/dragonleg (reusing the dataset of scripts/reproduce-dragonleg.sh when it is there,
-# cached) and writes its record to study-run.json there. Writes out/dragonleg/study/
-# {study.csv, study.md, study.png, study.svg} and copies them to docs/results/ for the README.
+# Runs in OUT (default out/dragonleg, reusing the dataset of scripts/reproduce-dragonleg.sh when
+# it is there, cached) and writes its record to study-run.json there, and OUT/study/
+# {study.csv, study.md, study.png, study.svg}: nothing outside out/. README=1 also copies the
+# four files to docs/results/ for the README.
 #   MANIFEST=scripts/demo.toml OUT=out/demo scripts/study.sh   # the quicker study on the demo dataset
+# HB=path/to/helperbones SKIP_BUILD=1 use a built binary and skip set-up and build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 manifest=${MANIFEST:-pipeline.toml}
 out=${OUT:-out/dragonleg}
-bash scripts/setup.sh
-cargo build --release --locked -p helperbones
+hb=${HB:-target/release/helperbones}
+echo "study: expected duration on an idle 2-core machine: set-up + build about 250 s (once), then the dataset (about 110 s unless cached) and the study's cells"
+if [ "${SKIP_BUILD:-0}" != 1 ]; then
+  bash scripts/setup.sh
+  cargo build --release --locked -p helperbones
+fi
 t0=$(date +%s)
-target/release/helperbones study "$manifest" --out "$out"
+"$hb" study "$manifest" --out "$out"
 t1=$(date +%s)
-mkdir -p docs/results
-cp "$out/study/study.csv" "$out/study/study.md" "$out/study/study.png" "$out/study/study.svg" docs/results/
-echo "study: $((t1 - t0)) s; copied study.csv, study.md, study.png, study.svg to docs/results/"
+echo "study: $((t1 - t0)) s; results in $out/study/"
+if [ "${README:-0}" = 1 ]; then
+  mkdir -p docs/results
+  cp "$out/study/study.csv" "$out/study/study.md" "$out/study/study.png" "$out/study/study.svg" docs/results/
+  echo "study: copied study.csv, study.md, study.png, study.svg to docs/results/"
+fi

@@ -115,7 +115,6 @@ pub fn render_bulge(ds: &rig::Dataset, name: &str, opts: &BulgeOptions) -> anyho
         lbs.deform(ds.pose(k), &mut ws, &mut plain)?;
         let pose = ds.pose(k);
         let others = (0..n).filter(|&e| e != d).map(|e| pose[e].abs()).fold(0.0, f64::max);
-        let label = format!("{} {:.0}°", opts.dof, pose[d].to_degrees());
         lines.push(format!(
             "example {k} ({}): {} = {:.1} deg, other DOFs within {:.1} deg",
             ds.roles[k].as_str(),
@@ -123,7 +122,11 @@ pub fn render_bulge(ds: &rig::Dataset, name: &str, opts: &BulgeOptions) -> anyho
             pose[d].to_degrees(),
             others.to_degrees()
         ));
-        panels.push((label, fem, plain));
+        panels.push((String::new(), fem, plain));
+    }
+    let values: Vec<f64> = picks.iter().map(|&k| ds.pose(k)[d].to_degrees()).collect();
+    for (panel, title) in panels[1..].iter_mut().zip(panel_titles(&opts.dof, &values, &picks)) {
+        panel.0 = title;
     }
 
     // Signed distance from LBS along the LBS normal, per panel.
@@ -187,6 +190,29 @@ pub fn render_bulge(ds: &rig::Dataset, name: &str, opts: &BulgeOptions) -> anyho
 }
 
 const BACKGROUND: [u8; 3] = [255, 255, 255];
+
+/// The titles of the posed panels (`values`: the DOF's value in degrees per panel, `examples`:
+/// their example indices): `dof 15°`, with the fewest decimals (0 to 2) that make every title
+/// distinct; panels still equal at 2 decimals (the same value twice) get their example index,
+/// `dof 15.00° (#12)`.
+pub fn panel_titles(dof: &str, values: &[f64], examples: &[usize]) -> Vec<String> {
+    let distinct = |t: &[String]| {
+        let mut u = t.to_vec();
+        u.sort();
+        u.dedup();
+        u.len() == t.len()
+    };
+    let with = |decimals: usize| -> Vec<String> {
+        values.iter().map(|v| format!("{dof} {v:.decimals$}°")).collect()
+    };
+    for decimals in 0..=2 {
+        let t = with(decimals);
+        if distinct(&t) {
+            return t;
+        }
+    }
+    with(2).into_iter().zip(examples).map(|(t, k)| format!("{t} (#{k})")).collect()
+}
 
 /// The example nearest to each target value of DOF `d` (shape of `targets`: `(N,)`), the other
 /// DOFs weighted by their range: argmin_k 4 ((v_kd - t) / r_d)^2 + sum_{e != d} (v_ke / r_e)^2,
@@ -338,6 +364,21 @@ mod tests {
         // Each example once: the second-nearest for a repeated target.
         assert_eq!(pick_examples(&poses, &[2.0, 2.0], 0, &[1.0, 1.0]).unwrap(), vec![2, 1]);
         assert!(pick_examples(&[], &[2.0], 0, &[1.0]).is_none());
+    }
+
+    #[test]
+    fn panel_titles_are_distinct() {
+        // `render --dof hip.rotateY --count 3` once titled two panels "15°".
+        let t = panel_titles("hip.rotateY", &[15.2, 14.9, 30.0], &[3, 8, 9]);
+        assert_eq!(t, ["hip.rotateY 15.2°", "hip.rotateY 14.9°", "hip.rotateY 30.0°"]);
+        assert_eq!(panel_titles("k", &[10.0, 20.0], &[1, 2]), ["k 10°", "k 20°"]);
+        let t = panel_titles("k", &[15.0, 15.0, 30.0], &[4, 7, 9]);
+        assert_eq!(t, ["k 15.00° (#4)", "k 15.00° (#7)", "k 30.00° (#9)"]);
+        for t in [t, panel_titles("k", &[1.004, 1.006], &[0, 1])] {
+            let mut u = t.clone();
+            u.dedup();
+            assert_eq!(u.len(), t.len(), "{t:?}");
+        }
     }
 
     #[test]

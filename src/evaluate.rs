@@ -6,7 +6,8 @@
 //! - `errors.exr`: the per-vertex error (metres) of every test example, one `R` channel in the
 //!   VAT layout of the shapes (`rig::io::vat`; frame `k` is the `k`-th test example);
 //! - `errors.png`: the bind mesh from the front and from the side, coloured by each vertex's
-//!   largest test error (colour bar: 0 on the left to the maximum on the right).
+//!   largest test error, with a title (what, how many test examples, how many helpers) and a
+//!   colour bar from 0 mm on the left to the maximum on the right, labelled in mm.
 use anyhow::Context;
 use fitter::eval::{evaluate, lbs_baseline, EvalSummary, Evaluation};
 use fitter::WeightConfig;
@@ -61,19 +62,32 @@ pub fn eval_to_dir(
             VatChannels::R,
             &[("eval.quantity", VatAttr::Text("euclidean vertex error (metres)".into()))],
         )?;
-        let image =
-            heatmap_image(&rig.bind.positions, &rig.bind.triangles, &ev.worst_per_vertex())?;
+        let title = format!(
+            "Largest held-out vertex error, {} test examples (rig with {} helper{})",
+            ev.examples.len(),
+            ev.helpers,
+            if ev.helpers == 1 { "" } else { "s" }
+        );
+        let image = heatmap_image(
+            &rig.bind.positions,
+            &rig.bind.triangles,
+            &ev.worst_per_vertex(),
+            &title,
+        )?;
         rig::io::png::write_rgb8(&dir.join("errors.png"), image.width, image.height, &image.rgb)?;
     }
     Ok((ev, summary))
 }
 
-/// The bind mesh from the front (+Z) and the side (+X), coloured by `errors` (shape `(I,)`)
-/// over their maximum, with a colour bar.
+/// The bind mesh from the front (+Z) and the side (+X), coloured by `errors` (metres, shape
+/// `(I,)`) over their maximum ([`heat_colours`]), under `title` and a line naming the views,
+/// above a colour bar from 0 to the maximum labelled in mm ([`colour_bar_ticks`]). Text is drawn
+/// with the bundled DejaVu Sans (`crate::pipeline::study::register_bundled_font`).
 pub fn heatmap_image(
     positions: &[Vector3<f64>],
     triangles: &[[u32; 3]],
     errors: &[f64],
+    title: &str,
 ) -> anyhow::Result<Image> {
     let max = errors.iter().copied().fold(0.0, f64::max);
     let colours = heat_colours(errors, max);
@@ -90,35 +104,121 @@ pub fn heatmap_image(
             render(positions, triangles, &colours, &Camera::framing(positions, d, false), &cfg)
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let cfg = RenderConfig::default();
-    Ok(Image::hconcat(&views, cfg.background).with_colour_bar(12))
+    let background = RenderConfig::default().background;
+    let strip = Image::hconcat(&views, background);
+    annotate_heatmap(&strip, views[0].width, title, max * 1e3)
 }
 
-/// The side-by-side table (metres and % of height).
+/// Tick marks of a colour bar running from 0 to `max_mm`: multiples of a 1-2-5 step chosen for
+/// four to five intervals, each with its label (`(value in mm, label)`); just `0` when `max_mm`
+/// is not positive.
+pub fn colour_bar_ticks(max_mm: f64) -> Vec<(f64, String)> {
+    if !(max_mm > 0.0 && max_mm.is_finite()) {
+        return vec![(0.0, "0".into())];
+    }
+    let raw = max_mm / 5.0;
+    let decade = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * decade).find(|&s| s >= raw).unwrap();
+    let decimals = (-(step.log10().floor())).max(0.0) as usize;
+    (0..)
+        .map(|k| k as f64 * step)
+        .take_while(|&v| v <= max_mm * (1.0 + 1e-9))
+        .map(|v| (v, format!("{v:.decimals$}")))
+        .collect()
+}
+
+/// The strip of views with the title above and the labelled colour bar below.
+fn annotate_heatmap(
+    strip: &Image,
+    front_width: u32,
+    title: &str,
+    max_mm: f64,
+) -> anyhow::Result<Image> {
+    use plotters::prelude::*;
+    crate::pipeline::study::register_bundled_font()?;
+    let white = [255u8, 255, 255];
+    let (top, bottom, side) = (48u32, 64u32, 24u32);
+    let width = strip.width.max(600);
+    let mut out = Image::filled(width, strip.height + top + bottom, white);
+    let x_off = (width - strip.width) / 2;
+    for y in 0..strip.height {
+        for x in 0..strip.width {
+            out.set(x + x_off, y + top, strip.pixel(x, y));
+        }
+    }
+    let (bx0, bx1) = (side, width - side);
+    let (by0, by1) = (strip.height + top + 8, strip.height + top + 22);
+    for x in bx0..bx1 {
+        let c = rig::render::heatmap((x - bx0) as f64 / (bx1 - bx0 - 1) as f64);
+        for y in by0..by1 {
+            out.set(x, y, c);
+        }
+    }
+    let ticks = colour_bar_ticks(max_mm);
+    let (w, h) = (out.width, out.height);
+    {
+        let root = BitMapBackend::with_buffer(&mut out.rgb, (w, h)).into_drawing_area();
+        let e = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing errors.png: {e}");
+        let big = ("sans-serif", 16).into_font().color(&BLACK);
+        let small = ("sans-serif", 13).into_font().color(&BLACK);
+        let centre = |s: &str, cx: i32, y: i32, st: &TextStyle| -> anyhow::Result<()> {
+            let (tw, _) = root.estimate_text_size(s, st).map_err(e)?;
+            let x = (cx - tw as i32 / 2).clamp(0, (w as i32 - tw as i32).max(0));
+            root.draw_text(s, st, (x, y)).map_err(e)?;
+            Ok(())
+        };
+        centre(title, w as i32 / 2, 6, &big)?;
+        let front_centre = (x_off + front_width / 2) as i32;
+        let side_centre = (x_off + front_width + (strip.width - front_width) / 2) as i32;
+        centre("front (+Z)", front_centre, 28, &small)?;
+        centre("side (+X)", side_centre, 28, &small)?;
+        let span = if max_mm > 0.0 { max_mm } else { 1.0 };
+        for (v, label) in &ticks {
+            let x = bx0 as i32 + ((bx1 - bx0 - 1) as f64 * v / span).round() as i32;
+            root.draw(&PathElement::new(
+                vec![(x, by1 as i32), (x, by1 as i32 + 4)],
+                BLACK.stroke_width(1),
+            ))
+            .map_err(e)?;
+            centre(label, x, by1 as i32 + 6, &small)?;
+        }
+        centre(
+            &format!("vertex error (mm); largest {}", crate::output::mm(max_mm / 1e3)),
+            w as i32 / 2,
+            by1 as i32 + 24,
+            &small,
+        )?;
+        root.present().map_err(e)?;
+    }
+    Ok(out)
+}
+
+/// The side-by-side table: RMSE, 95th percentile and largest Euclidean vertex error over the
+/// test examples, in mm and in % of the mesh height (Y extent); `eval.json` keeps metres.
 pub fn table(ev: &Evaluation) -> String {
     let h = ev.height;
-    let pct = |x: f64| if h > 0.0 { format!("{:.3}", 100.0 * x / h) } else { "-".into() };
+    let pct = |x: f64| if h > 0.0 { format!("{:.3} %", 100.0 * x / h) } else { "-".into() };
     let mut s = format!(
-        "held-out: {} test examples, height {:.4} m\n{:<16} {:>12} {:>8} {:>12} {:>8} {:>12} {:>8}\n",
+        "held-out: {} test examples, height {:.3} m\n{:<16} {:>12} {:>9} {:>12} {:>9} {:>12} {:>9}\n",
         ev.examples.len(),
         h,
         "",
-        "RMSE (m)",
-        "% h",
-        "p95 (m)",
-        "% h",
-        "max (m)",
-        "% h"
+        "RMSE",
+        "of h",
+        "p95",
+        "of h",
+        "max",
+        "of h"
     );
     let mut row = |name: String, st: &fitter::eval::ErrorStats| {
         s += &format!(
-            "{:<16} {:>12.4e} {:>8} {:>12.4e} {:>8} {:>12.4e} {:>8}\n",
+            "{:<16} {:>12} {:>9} {:>12} {:>9} {:>12} {:>9}\n",
             name,
-            st.rmse,
+            crate::output::mm(st.rmse),
             pct(st.rmse),
-            st.p95_error,
+            crate::output::mm(st.p95_error),
             pct(st.p95_error),
-            st.max_error,
+            crate::output::mm(st.max_error),
             pct(st.max_error)
         );
     };
@@ -183,6 +283,38 @@ mod tests {
         assert!((worst - ev.rig.max_error).abs() <= 1e-6 * ev.rig.max_error.max(1e-9));
         let png = std::fs::read(dir.path().join("errors.png")).unwrap();
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
-        assert!(table(&ev).contains("LBS (H = 0)"));
+        let t = table(&ev);
+        assert!(t.contains("LBS (H = 0)"), "{t}");
+        // Lengths in mm with the unit, never in metres' scientific notation.
+        assert!(t.contains(&crate::output::mm(ev.rig.rmse)) && t.contains(" mm "), "{t}");
+        assert!(!t.contains("e-"), "{t}");
+        // The PNG has a title and numbered colour bar: dark (text) pixels above the views and
+        // under the bar.
+        let im =
+            heatmap_image(&rig.bind.positions, &rig.bind.triangles, &ev.worst_per_vertex(), "t")
+                .unwrap();
+        let (w, h, rgb) = (im.width, im.height, &im.rgb);
+        let dark_rows = |y0: u32, y1: u32| {
+            (y0..y1)
+                .flat_map(|y| (0..w).map(move |x| (x, y)))
+                .filter(|&(x, y)| {
+                    let o = ((y * w + x) * 3) as usize;
+                    rgb[o] < 80 && rgb[o + 1] < 80 && rgb[o + 2] < 80
+                })
+                .count()
+        };
+        assert!(dark_rows(0, 44) > 50, "no title and view names");
+        assert!(dark_rows(h - 40, h) > 100, "no colour-bar labels");
+    }
+
+    #[test]
+    fn colour_bar_ticks_are_round_and_span_the_range() {
+        let t = colour_bar_ticks(40.96);
+        let labels: Vec<&str> = t.iter().map(|x| x.1.as_str()).collect();
+        assert_eq!(labels, ["0", "10", "20", "30", "40"]);
+        let t = colour_bar_ticks(0.7);
+        assert_eq!(t.last().unwrap().1, "0.6");
+        assert_eq!(t.len(), 4, "{t:?}");
+        assert_eq!(colour_bar_ticks(0.0), vec![(0.0, "0".to_string())]);
     }
 }

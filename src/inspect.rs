@@ -329,7 +329,14 @@ fn rig_summary(path: &Path) -> anyhow::Result<Summary> {
 }
 
 fn gltf_summary(path: &Path) -> anyhow::Result<Summary> {
-    let sk = rig::io::gltf::read_skinned(path)?;
+    // A helperbones export (`helperbones export`, a run's `export/rig.glb`) carries its
+    // controllers in `skins[0].extras.helperbones`: its own summary.
+    let bytes = rig::io::input::read_input(path)?;
+    let doc = rig::io::gltf::container::parse(path, &bytes)?;
+    if doc.json.pointer("/skins/0/extras/helperbones").is_some() {
+        return exported_summary(path, &bytes);
+    }
+    let sk = rig::io::gltf::parse_skinned(path, &bytes)?;
     let mut s = Summary::new("glTF", path);
     s.count(sk.mesh.vertex_count(), "vertex", "vertices", "vertices");
     s.count(sk.mesh.triangle_count(), "triangle", "triangles", "triangles");
@@ -345,6 +352,110 @@ fn gltf_summary(path: &Path) -> anyhow::Result<Summary> {
     s.json.insert("influences".into(), sk.weights.as_ref().map_or(0, |w| w.influences).into());
     if sk.exact {
         s.line("exact data", "extras.helperbones (f64 bind positions and skeleton)");
+    }
+    s.files = vec![path.to_path_buf()];
+    Ok(s)
+}
+
+/// An exported GLB ([`rig::io::gltf::export::parse_exported_glb`]): the primary joints and the
+/// DOFs (from the controllers document in `skins[0].extras.helperbones`), the helpers (name,
+/// parent), each controller's non-zero terms per channel, the weights and the clip (frames,
+/// fps, duration).
+fn exported_summary(path: &Path, bytes: &[u8]) -> anyhow::Result<Summary> {
+    let ex = rig::io::gltf::export::parse_exported_glb(path, bytes)?;
+    let sk = rig::io::gltf::parse_skinned(path, bytes)?;
+    let c = &ex.controllers;
+    let h = c.controllers.len();
+    let frames = ex.clip_times.len();
+    let mut s = Summary::new("helperbones export", path);
+    s.count(ex.vertex_count, "vertex", "vertices", "vertices");
+    s.count(sk.mesh.triangle_count(), "triangle", "triangles", "triangles");
+    s.count(ex.primary_count, "primary joint", "primary joints", "joints");
+    s.count(h, "helper", "helpers", "helpers");
+    s.count(ex.doc.dofs.len(), "dof", "dofs", "dofs");
+    s.count(frames, "clip frame", "clip frames", "clip_frames");
+    s.mesh(&sk.mesh);
+    let primaries = &ex.bone_names[..ex.primary_count];
+    s.line("primary joints", primaries.join(", "));
+    s.json.insert("joint_names".into(), json!(primaries));
+    let mut dofs = Vec::new();
+    for (d, dof) in ex.doc.dofs.iter().enumerate() {
+        let deg = |x: f64| if dof.unit.starts_with("radian") { x.to_degrees() } else { x };
+        let unit = if dof.unit.starts_with("radian") { "degrees" } else { dof.unit.as_str() };
+        s.line(
+            format!("  dof {d}"),
+            format!("{} [{}, {}] {unit}", dof.name, num(deg(dof.lower)), num(deg(dof.upper))),
+        );
+        dofs.push(json!({"name": dof.name, "joint": dof.joint, "channel": dof.channel,
+            "lower_degrees": deg(dof.lower), "upper_degrees": deg(dof.upper)}));
+    }
+    s.json.insert("dof_list".into(), Value::Array(dofs));
+    let mut helpers = Vec::new();
+    for (k, ctl) in c.controllers.iter().enumerate() {
+        let nz = ctl.nonzeros();
+        let per_channel: Vec<String> =
+            ex.doc.channels.iter().zip(nz).map(|(ch, n)| format!("{ch} {n}")).collect();
+        s.line(
+            format!("  helper {k}"),
+            format!(
+                "{} (parent {}): {} non-zero terms of {} ({})",
+                c.helper_names[k],
+                c.helper_parents[k],
+                nz.iter().sum::<usize>(),
+                6 * ctl.terms.len(),
+                per_channel.join(", ")
+            ),
+        );
+        helpers.push(json!({"name": c.helper_names[k], "parent": c.helper_parents[k],
+            "terms": ctl.terms.len(), "nonzeros_per_channel": nz,
+            "channels": ex.doc.channels}));
+    }
+    s.json.insert("helper_list".into(), Value::Array(helpers));
+    s.line(
+        "controllers",
+        format!(
+            "{} v{} in skins[0].extras.helperbones (lengths in {}, angles in {})",
+            ex.doc.schema, ex.doc.version, ex.doc.units.length, ex.doc.units.angle
+        ),
+    );
+    let mut hist = [0usize; 5];
+    for i in 0..ex.vertex_count {
+        hist[ex.weights.vertex(i).filter(|x| x.1 > 0.0).count().min(4)] += 1;
+    }
+    s.line(
+        "weights",
+        format!(
+            "4 slots per vertex; vertices with 1/2/3/4 influences: {}/{}/{}/{}",
+            hist[1], hist[2], hist[3], hist[4]
+        ),
+    );
+    s.json.insert("influences".into(), 4.into());
+    match (ex.clip_times.first(), ex.clip_times.last()) {
+        (Some(&a), Some(&b)) if frames > 1 && b > a => {
+            let duration = (b - a) as f64;
+            let fps = (frames - 1) as f64 / duration;
+            s.line(
+                "clip",
+                format!(
+                    "{}: {frames} frames at {} fps, {} s",
+                    rig::io::gltf::export::CLIP_NAME,
+                    num(fps),
+                    num(duration)
+                ),
+            );
+            s.json.insert(
+                "clip".into(),
+                json!({"name": rig::io::gltf::export::CLIP_NAME, "frames": frames, "fps": fps, "duration_seconds": duration}),
+            );
+        }
+        (Some(_), _) => {
+            s.line("clip", format!("{}: {frames} frame", rig::io::gltf::export::CLIP_NAME));
+            s.json.insert("clip".into(), json!({"frames": frames}));
+        }
+        _ => {
+            s.line("clip", "none");
+            s.json.insert("clip".into(), Value::Null);
+        }
     }
     s.files = vec![path.to_path_buf()];
     Ok(s)

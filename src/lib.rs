@@ -6,6 +6,7 @@
 //! - [`engine`]: the resumable, shardable generation work folder (`generate`, `merge`);
 //! - [`evaluate`]: held-out scoring written to a folder (`eval.json`, error maps);
 //! - [`pipeline`]: the manifest, the content-keyed stage cache, `run.json`, `verify`, `study`;
+//! - [`output`]: `--quiet`, progress bars and lines, lengths in mm for people;
 //! - [`threads`]: the worker-thread rule of every command.
 //!
 //! The walk of a `[generator]` table: `pipeline::stages::generate` (or `cmd::generate`) ->
@@ -15,5 +16,6 @@ pub mod bulge;
 pub mod engine;
 pub mod evaluate;
 pub mod inspect;
+pub mod output;
 pub mod pipeline;
 pub mod threads;

@@ -18,6 +18,10 @@ const VERSION: &str =
 #[derive(Parser, Debug)]
 #[command(name = "helperbones", version = VERSION, about, long_about = None)]
 struct Cli {
+    /// No progress bars or progress lines on standard error (every command; warnings and the
+    /// error line still print, results still go to standard output).
+    #[arg(long, global = true)]
+    quiet: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -50,6 +54,7 @@ enum Command {
 
 fn main() {
     let cli = Cli::parse();
+    helperbones::output::set_quiet(cli.quiet);
     let result = match cli.command {
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Generate(a) => cmd::generate::run(a),

@@ -1,5 +1,7 @@
 //! End-to-end tests of `helperbones inspect`.
 mod common;
+#[path = "../rig/tests/export_support/mod.rs"]
+mod export_support;
 use common::rigcommon;
 use std::path::{Path, PathBuf};
 use std::process::Output;
@@ -151,6 +153,57 @@ fn rig_and_gltf_summaries() {
     let out = stdout(&inspect(&[data.join("gltf/CesiumMan.glb").as_os_str()]));
     assert!(out.contains("3,273 vertices, 4,672 triangles, 19 joints"), "{out}");
     assert!(out.contains("closed manifold: no"), "{out}");
+}
+
+#[test]
+fn exported_glb_shows_joints_dofs_helpers_controllers_and_clip() {
+    // `helperbones inspect rig.glb` once said "10 joints, 0 dofs" for an export.
+    let tmp = tempfile::tempdir().unwrap();
+    let r = export_support::rig();
+    let glb = tmp.path().join("rig.glb");
+    let cfg = rig::io::gltf::export::GltfExportConfig { clip_frames: 61, fps: 24.0 };
+    rig::io::gltf::export::write_glb(&glb, &r, &cfg).unwrap();
+    let out = stdout(&inspect(&[glb.as_os_str()]));
+    let n = r.bind.vertex_count();
+    assert!(
+        out.contains(&format!("{n} vertices"))
+            && out.contains("3 primary joints, 2 helpers, 3 dofs, 61 clip frames"),
+        "{out}"
+    );
+    assert!(out.contains("primary joints:") && out.contains("hip, knee, ankle"), "{out}");
+    assert!(out.contains("hip.rotateX [-68.7549, 34.3775] degrees"), "{out}");
+    assert!(out.contains("knee.rotateX [0, 114.5916] degrees"), "{out}");
+    // helper1's controller: non-zero coefficients per channel counted from the rig itself.
+    let nz = r.controllers[0].nonzeros();
+    let total: usize = nz.iter().sum();
+    let want = format!(
+        "helper1 (parent knee): {total} non-zero terms of {} (dtx {}, dty {}, dtz {}, wx {}, wy {}, wz {})",
+        6 * r.controllers[0].terms.len(),
+        nz[0],
+        nz[1],
+        nz[2],
+        nz[3],
+        nz[4],
+        nz[5]
+    );
+    assert!(out.contains(&want), "{want}\n{out}");
+    assert!(out.contains("helper2 (parent hip)"), "{out}");
+    assert!(out.contains("range_of_motion: 61 frames at 24 fps, 2.5 s"), "{out}");
+    let j: serde_json::Value =
+        serde_json::from_str(&stdout(&inspect(&[glb.as_os_str(), "--json".as_ref()]))).unwrap();
+    assert_eq!(j["kind"], "helperbones_export");
+    assert_eq!(
+        (j["joints"].as_u64(), j["helpers"].as_u64(), j["dofs"].as_u64()),
+        (Some(3), Some(2), Some(3))
+    );
+    assert_eq!(j["helper_list"][1]["parent"], "hip");
+    assert_eq!(j["clip"]["frames"], 61);
+    assert!((j["clip"]["duration_seconds"].as_f64().unwrap() - 2.5).abs() < 1e-6);
+    // A damaged export is one error line naming the file.
+    let bytes = std::fs::read(&glb).unwrap();
+    std::fs::write(&glb, &bytes[..bytes.len() / 2]).unwrap();
+    let e = one_error_line(&inspect(&[glb.as_os_str()]));
+    assert!(e.contains("rig.glb"), "{e}");
 }
 
 #[test]

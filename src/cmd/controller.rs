@@ -74,21 +74,21 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
             ds.vertex_count()
         );
     }
-    eprintln!(
+    helperbones::output::note(format!(
         "controller: {} helpers from {} training examples of {}",
         fit.rig.helpers.len(),
         fit.examples.len(),
         args.dataset.display()
-    );
+    ));
     let report = controller_to_dir(&cfg, &ds, &fit, staged.path())
         .with_context(|| format!("{} with {}", args.dataset.display(), args.fit.display()))?;
     staged.commit()?;
     let nonzero: usize = report.helpers.iter().map(|h| h.nonzeros.iter().sum::<usize>()).sum();
     eprintln!(
-        "controller: {nonzero} non-zero terms in all; {} RMSE {:.4e} m (free helpers {:.4e} m on the training set), {:.2} s -> {}",
+        "controller: {nonzero} non-zero terms in all; {} RMSE {} (free helpers {} on the training set), {:.2} s -> {}",
         report.selection_role,
-        report.selection_rmse,
-        report.train_rmse_free_helpers,
+        helperbones::output::mm(report.selection_rmse),
+        helperbones::output::mm(report.train_rmse_free_helpers),
         report.seconds,
         args.out.display()
     );

@@ -18,6 +18,7 @@
 //! (skipped by default; `--keep-not-converged`, `--keep-inverted`).
 use anyhow::{bail, Context};
 use fitter::{DecomposeConfig, FitConfig, FitData, IterationReport};
+use helperbones::output::{mm, mm_of_height, note};
 use rig::io::atomic::write_atomic;
 use rig::io::staged::StagedDir;
 use serde::Serialize;
@@ -67,13 +68,6 @@ pub struct Args {
     pub keep_inverted: bool,
 }
 
-fn progress_line(r: &IterationReport) {
-    eprintln!(
-        "fit: iteration {:>3}  {:<7} helpers {:>2}  rmse {:.6e}  {:>8.2} s",
-        r.iteration, r.stage, r.helpers, r.rmse, r.seconds
-    );
-}
-
 fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
     let bytes = serde_json::to_vec_pretty(value).context("serialising JSON")?;
     write_atomic(path, &bytes)?;
@@ -105,21 +99,27 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
         if let Some(s) = args.smoothness {
             cfg.weights.smoothness = s;
         }
-        eprintln!(
+        note(format!(
             "fit: plain decomposition of {} ({} vertices, {} frames) into {bones} bones",
             args.input.display(),
             data.vertex_count(),
             data.example_count()
-        );
-        let dec = fitter::decompose(&data, &cfg, &mut progress_line)
-            .with_context(|| format!("{}", args.input.display()))?;
+        ));
+        let bar = helperbones::output::bar(cfg.iterations as u64, "fit", "iterations");
+        let mut progress = |r: &IterationReport| {
+            bar.set_position(r.iteration as u64);
+            bar.set_message(format!("(RMSE {})", mm(r.rmse)));
+        };
+        let dec = fitter::decompose(&data, &cfg, &mut progress);
+        bar.finish_and_clear();
+        let dec = dec.with_context(|| format!("{}", args.input.display()))?;
         write_json(&staged.path().join("decomposition.json"), &dec)?;
         write_json(&staged.path().join("report.json"), &dec.report)?;
         staged.commit()?;
         eprintln!(
-            "fit: rmse {:.6e}, max error {:.6e}, {} iterations, {:.2} s -> {}",
-            dec.report.rmse,
-            dec.report.max_error,
+            "fit: RMSE {}, max error {}, {} iterations, {:.2} s -> {}",
+            mm_of_height(dec.report.rmse, dec.report.height),
+            mm_of_height(dec.report.max_error, dec.report.height),
             dec.report.iterations,
             dec.report.seconds,
             args.out.display()
@@ -144,27 +144,25 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
         cfg.weights.smoothness = s;
     }
     cfg.validate().map_err(|e| anyhow::anyhow!("fit settings: {e}"))?;
-    eprintln!(
+    note(format!(
         "fit: {} ({} vertices, {} joints) with {} helpers",
         args.input.display(),
         ds.vertex_count(),
         ds.skeleton.joint_count(),
         cfg.helpers
-    );
+    ));
     let (fit, selection) =
         helperbones::pipeline::stages::fit_to_dir(&cfg, &ds, staged.path(), true)
             .with_context(|| format!("{}", args.input.display()))?;
     if selection.skipped() > 0 {
-        eprintln!(
-            "fit: pass --keep-not-converged / --keep-inverted to fit the skipped examples too"
-        );
+        note("fit: pass --keep-not-converged / --keep-inverted to fit the skipped examples too");
     }
     staged.commit()?;
     eprintln!(
-        "fit: rmse {:.6e} (height {:.4}), max error {:.6e}, {} iterations, {:.2} s -> {}",
-        fit.report.rmse,
+        "fit: training RMSE {}, max error {} (height {:.3} m), {} iterations, {:.2} s -> {}",
+        mm_of_height(fit.report.rmse, fit.report.height),
+        mm(fit.report.max_error),
         fit.report.height,
-        fit.report.max_error,
         fit.report.iterations,
         fit.report.seconds,
         args.out.display()

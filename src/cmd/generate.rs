@@ -5,7 +5,6 @@ use anyhow::{bail, Context};
 use generator::config::GeneratorConfig;
 use generator::generate::{estimated_pose_count, prepare, prepare_asset, Prepared};
 use helperbones::engine::{GenerateRequest, Generated};
-use indicatif::{ProgressBar, ProgressStyle};
 use rig::io::chunks::ShardSpec;
 use std::path::{Path, PathBuf};
 
@@ -40,9 +39,6 @@ pub struct Args {
     /// `helperbones merge` joins the N shard folders into the dataset.
     #[arg(long, value_name = "I/N", value_parser = ShardSpec::parse)]
     pub shard: Option<ShardSpec>,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
 }
 
 /// Reads the generator configuration of `--config` (the built-in DragonLeg without one);
@@ -107,12 +103,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let total = estimated_pose_count(&cfg, args.poses) as u64;
     let share = args.shard.map_or(total, |s| total.div_ceil(s.count as u64));
-    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(share) };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} poses, ETA {eta}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
+    // `--quiet` (global) or a non-terminal standard error: no bar (see helperbones::output).
+    let bar = helperbones::output::bar(share, "generate", "poses");
     let start = std::time::Instant::now();
     let progress = |n| bar.inc(n);
     let (prep, generated) =

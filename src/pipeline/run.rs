@@ -289,7 +289,14 @@ fn run_in_pool(
         };
         let spec = StageSpec { name, dir: stage.folder(), config, inputs, external };
         if opts.verbose {
-            eprintln!("[{}/{}] {name} ...", n + 1, order.len());
+            let what = match stage {
+                Stage::Generate => format!(
+                    ": {} poses",
+                    generator::generate::estimated_pose_count(&manifest.generator, None)
+                ),
+                _ => String::new(),
+            };
+            crate::output::note(format!("[{}/{}] {name}{what} ...", n + 1, order.len()));
         }
         let record = run_stage(out, &spec, opts.force, |tmp| match stage {
             Stage::Generate => stages::generate(&manifest.generator, &base_dir, tmp),
@@ -311,14 +318,18 @@ fn run_in_pool(
             Stage::Study => study::study_stage(manifest, &dir_of(Stage::Generate), tmp),
         })?;
         if opts.verbose {
+            let totals = stage_totals(stage, &record.figures);
             if record.cached {
-                eprintln!("      {name}: up to date (key {}), no work", &record.key[..12]);
+                crate::output::note(format!(
+                    "      {name}: up to date (key {}), no work{totals}",
+                    &record.key[..12]
+                ));
             } else {
-                eprintln!(
-                    "      {name}: done in {:.2} s, {} files",
+                crate::output::note(format!(
+                    "      {name}: done in {:.2} s, {} files{totals}",
                     record.seconds,
                     record.outputs.len()
-                );
+                ));
             }
         }
         done.insert(stage, record);
@@ -326,7 +337,10 @@ fn run_in_pool(
     let stages: Vec<StageRecord> = order.iter().map(|s| done.remove(s).unwrap()).collect();
     let work_done = stages.iter().any(|s| !s.cached);
     if opts.verbose && !work_done {
-        eprintln!("nothing to do: every stage is up to date in {}", out.display());
+        crate::output::note(format!(
+            "nothing to do: every stage is up to date in {}",
+            out.display()
+        ));
     }
     let mut inputs = BTreeMap::new();
     let manifest_hash = match manifest_path {
@@ -365,6 +379,56 @@ fn run_in_pool(
     let path = out.join(&opts.record);
     write_atomic(&path, serde_json::to_string_pretty(&record)?.as_bytes())?;
     Ok(record)
+}
+
+/// The totals of a finished stage for its end line (`; 36 poses (24 train, ...)`), read from
+/// its figures (lengths in mm); empty when the figures lack them.
+fn stage_totals(stage: Stage, f: &serde_json::Value) -> String {
+    let u = |k: &str| f.get(k).and_then(serde_json::Value::as_u64);
+    let x = |k: &str| f.get(k).and_then(serde_json::Value::as_f64);
+    let text = match stage {
+        Stage::Generate => match (u("examples"), u("train"), u("validation"), u("test")) {
+            (Some(e), Some(tr), Some(va), Some(te)) => {
+                format!("{e} poses ({tr} train, {va} validation, {te} test)")
+            }
+            _ => String::new(),
+        },
+        Stage::Fit => match (u("helpers"), u("examples"), x("rmse_train")) {
+            (Some(h), Some(e), Some(r)) => {
+                format!("{h} helpers on {e} examples, training RMSE {}", crate::output::mm(r))
+            }
+            _ => String::new(),
+        },
+        Stage::Controller => match (u("nonzero_terms"), x("selection_rmse")) {
+            (Some(t), Some(r)) => format!(
+                "{t} non-zero terms, {} RMSE {}",
+                f.get("selection_role").and_then(serde_json::Value::as_str).unwrap_or("selection"),
+                crate::output::mm(r)
+            ),
+            _ => String::new(),
+        },
+        Stage::Eval => match (u("examples"), x("rmse")) {
+            (Some(e), Some(r)) => format!(
+                "held-out RMSE {} on {e} test examples",
+                crate::output::mm_of_height(r, x("height").unwrap_or(0.0))
+            ),
+            _ => String::new(),
+        },
+        Stage::Export => f
+            .get("files")
+            .and_then(serde_json::Value::as_array)
+            .map(|a| a.iter().filter_map(|v| v.as_str()).collect::<Vec<_>>().join(", "))
+            .unwrap_or_default(),
+        Stage::Study => match u("cells") {
+            Some(c) => format!("{c} cells"),
+            None => String::new(),
+        },
+    };
+    if text.is_empty() {
+        text
+    } else {
+        format!("; {text}")
+    }
 }
 
 /// The run's headline figures as `(label, value)` rows: what [`summary`] prints and

@@ -102,8 +102,9 @@ pub fn generate(cfg: &GeneratorConfig, _base: &Path, out: &Path) -> anyhow::Resu
 }
 
 /// Fits the train examples of `ds` (or those of `examples`) that `cfg.examples` lets through
-/// (by default not the ones the generator marked not converged or with inverted elements);
-/// prints one line per helper inserted.
+/// (by default not the ones the generator marked not converged or with inverted elements).
+/// With `verbose`: a line with the selection, and on a terminal a bar over the insertion stages
+/// (the initial weight solve, then one stage per helper) with the training RMSE in mm.
 pub fn fit_dataset(
     ds: &rig::Dataset,
     examples: Option<Vec<usize>>,
@@ -113,18 +114,26 @@ pub fn fit_dataset(
     let selection =
         fitter::select_examples(ds, rig::Role::Train, examples.as_deref(), &cfg.examples);
     if verbose {
-        eprintln!("      fit: {}", selection.summary());
+        crate::output::note(format!("      fit: {}", selection.summary()));
     }
     let data = fitter::FitData::with_examples(ds, selection.examples.clone())?;
-    let mut progress = |it: &fitter::IterationReport| {
-        if verbose && it.stage != "update" {
-            eprintln!(
-                "      fit: iteration {:>3}, {} helpers ({}): training RMSE {:.4e} m, {:.1} s",
-                it.iteration, it.helpers, it.stage, it.rmse, it.seconds
-            );
-        }
+    let bar = if verbose {
+        crate::output::bar(cfg.helpers as u64 + 1, "fit", "stages")
+    } else {
+        indicatif::ProgressBar::hidden()
     };
-    Ok((fitter::fit_helpers(&data, cfg, &mut progress)?, selection))
+    let mut progress = |it: &fitter::IterationReport| {
+        bar.set_position((it.helpers as u64 + 1).min(cfg.helpers as u64 + 1));
+        bar.set_message(format!(
+            "({} helpers, iteration {}, training RMSE {})",
+            it.helpers,
+            it.iteration,
+            crate::output::mm(it.rmse)
+        ));
+    };
+    let fit = fitter::fit_helpers(&data, cfg, &mut progress);
+    bar.finish_and_clear();
+    Ok((fit?, selection))
 }
 
 /// The fit report as `report.json` holds it: the fitter's report plus `selection`.
@@ -217,7 +226,13 @@ pub fn controller_to_dir(
     fit: &fitter::HelperFit,
     dir: &Path,
 ) -> anyhow::Result<fitter::controller::ControllerReport> {
-    let (rig, report) = fitter::controller::build_controllers(ds, fit, cfg)?;
+    let spinner = crate::output::spinner(
+        "controller",
+        &format!("sparse quadratic controllers of {} helpers (LASSO)", fit.rig.helpers.len()),
+    );
+    let built = fitter::controller::build_controllers(ds, fit, cfg);
+    spinner.finish_and_clear();
+    let (rig, report) = built?;
     rig::io::rig_file::write_rig(&dir.join(RIG_FILE), &rig)?;
     let mut zeroed = report.clone();
     zeroed.seconds = 0.0;
@@ -266,8 +281,11 @@ pub fn eval(
         maps: cfg.maps,
         weights: weights.clone(),
     };
-    let (_, summary) = crate::evaluate::eval_to_dir(&rig, &ds, out, &opts)
-        .with_context(|| format!("{} on {}", rig_dir.display(), dataset.display()))?;
+    let spinner = crate::output::spinner("eval", "scoring the held-out test examples");
+    let scored = crate::evaluate::eval_to_dir(&rig, &ds, out, &opts);
+    spinner.finish_and_clear();
+    let (_, summary) =
+        scored.with_context(|| format!("{} on {}", rig_dir.display(), dataset.display()))?;
     Ok(StageOutput { figures: serde_json::to_value(&summary)?, volatile: vec![] })
 }
 
@@ -275,18 +293,30 @@ pub fn eval(
 pub fn export(cfg: &ExportConfig, rig_dir: &Path, out: &Path) -> anyhow::Result<StageOutput> {
     let rig = rig::io::rig_file::read_rig(&rig_dir.join(RIG_FILE))?;
     let mut files = Vec::new();
+    let bar = crate::output::bar(
+        [cfg.gltf, cfg.maya, cfg.sidecar].iter().filter(|&&b| b).count() as u64,
+        "export",
+        "files",
+    );
     if cfg.gltf {
+        bar.set_message("rig.glb");
         rig::io::gltf::export::write_glb(&out.join("rig.glb"), &rig, &cfg.glb)?;
         files.push("rig.glb");
+        bar.inc(1);
     }
     if cfg.maya {
+        bar.set_message("rig.mel");
         rig::io::maya::write_mel(&out.join("rig.mel"), &rig, &cfg.mel)?;
         files.push("rig.mel");
+        bar.inc(1);
     }
     if cfg.sidecar {
+        bar.set_message("rig.controllers.json");
         rig::io::controller_json::write_sidecar(&out.join("rig.controllers.json"), &rig)?;
         files.push("rig.controllers.json");
+        bar.inc(1);
     }
+    bar.finish_and_clear();
     Ok(StageOutput { figures: serde_json::json!({ "files": files }), volatile: vec![] })
 }
 

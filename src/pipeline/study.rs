@@ -96,6 +96,7 @@ pub fn study_stage(
     let subsets = nested_subsets(&train, &cfg.examples, cfg.seed);
     let mut rows = Vec::new();
     let total = subsets.len() * cfg.helpers.len();
+    let bar = super::progress::bar(total as u64, "study", "cells");
     for subset in &subsets {
         for &h in &cfg.helpers {
             let score =
@@ -103,16 +104,16 @@ pub fn study_stage(
                     .with_context(|| {
                         format!("study cell: {} examples, {h} helpers", subset.len())
                     })?;
-            eprintln!(
-                "      study {:>3}/{total}: {:>5} examples, {h} helpers: held-out RMSE {:.3e} m, fit {:.2} s",
-                rows.len() + 1,
+            bar.inc(1);
+            bar.set_message(format!(
+                "(last: {} examples, {h} helpers: held-out RMSE {})",
                 subset.len(),
-                score.rmse,
-                score.fit_seconds
-            );
+                crate::output::mm(score.rmse)
+            ));
             rows.push(StudyRow { examples: subset.len(), helpers: h, score });
         }
     }
+    bar.finish_and_clear();
     write_atomic(&out.join("study.csv"), csv(&rows).as_bytes())?;
     write_atomic(&out.join("study.md"), markdown(&rows).as_bytes())?;
     plot(&rows, &out.join("study.png"), &out.join("study.svg"), ds.bind.height())?;
@@ -201,9 +202,26 @@ const COLOURS: [RGBColor; 9] = [
     RGBColor(23, 190, 207),
 ];
 
-/// Draws held-out RMSE (mm, linear from 0) against examples (log axis), one line per helper
-/// count, into a PNG
-/// and an SVG. `height` (m) labels the right-hand axis note with the RMSE in % of the height.
+/// The plot's axes: the x ticks are the data's training-set sizes (ascending, each once), the
+/// x range spans them with 15 % room on a log axis, and the y range (held-out RMSE, mm) is the
+/// data's range with a margin of 8 % of its span (at least 0.05 mm) on each side, never below 0.
+pub fn axes(rows: &[StudyRow]) -> (Vec<f64>, (f64, f64), (f64, f64)) {
+    let mut sizes: Vec<usize> = rows.iter().map(|r| r.examples).collect();
+    sizes.sort_unstable();
+    sizes.dedup();
+    let ticks: Vec<f64> = sizes.iter().map(|&n| n as f64).collect();
+    let (xmin, xmax) =
+        (ticks.first().copied().unwrap_or(1.0), ticks.last().copied().unwrap_or(1.0));
+    let mm = rows.iter().map(|r| r.score.rmse * 1e3);
+    let (ymin, ymax) =
+        mm.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(y), b.max(y)));
+    let margin = (0.08 * (ymax - ymin)).max(0.05);
+    ((ticks), (xmin / 1.15, xmax * 1.15), ((ymin - margin).max(0.0), ymax + margin))
+}
+
+/// Draws held-out RMSE (mm) against examples (log axis, ticks at the data's sizes: [`axes`]),
+/// one line per helper count, with the legend beside the chart, into a PNG and an SVG.
+/// `height` (m) goes into the caption.
 pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::Result<()> {
     register_bundled_font()?;
     if rows.is_empty() {
@@ -235,43 +253,29 @@ where
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
     root.fill(&WHITE).map_err(err)?;
-    let mm = |r: &StudyRow| (r.score.rmse * 1e3).max(1e-6);
-    let xs = rows.iter().map(|r| r.examples as f64);
-    let (xmin, xmax) = xs.clone().fold((f64::INFINITY, 0.0f64), |(a, b), x| (a.min(x), b.max(x)));
-    let (ymin, ymax) =
-        rows.iter().map(mm).fold((f64::INFINITY, 0.0f64), |(a, b), y| (a.min(y), b.max(y)));
-    let (xlo, xhi) = (xmin / 1.3, xmax * 1.3);
-    let _ = ymin;
-    let yhi = ymax * 1.6;
+    let mm = |r: &StudyRow| r.score.rmse * 1e3;
+    let (ticks, (xlo, xhi), (ylo, yhi)) = axes(rows);
     let caption = if height > 0.0 {
         format!("Held-out RMSE vs training examples (mesh height {:.2} m)", height)
     } else {
         "Held-out RMSE vs training examples".to_string()
     };
-    let mut chart = ChartBuilder::on(&root)
+    let (width, _) = root.dim_in_pixel();
+    let (area, legend) = root.split_horizontally(width.saturating_sub(150));
+    let mut chart = ChartBuilder::on(&area)
         .caption(caption, ("sans-serif", 24))
         .margin(16)
         .x_label_area_size(48)
         .y_label_area_size(72)
-        .build_cartesian_2d((xlo..xhi).log_scale(), 0.0..yhi)
+        .build_cartesian_2d((xlo..xhi).log_scale().with_key_points(ticks), ylo..yhi)
         .map_err(err)?;
     chart
         .configure_mesh()
-        .x_desc("training examples (log)")
+        .x_desc("training examples (log scale)")
         .y_desc("held-out RMSE (mm)")
         .label_style(("sans-serif", 15))
         .axis_desc_style(("sans-serif", 17))
-        .x_label_formatter(&|x| {
-            // Label 1, 2 and 5 times a power of ten only, so that labels never collide.
-            let n = x.round() as i64;
-            let lead = n.to_string().chars().next().unwrap_or('0');
-            let round = n.to_string().chars().skip(1).all(|c| c == '0');
-            if round && matches!(lead, '1' | '2' | '5') {
-                n.to_string()
-            } else {
-                String::new()
-            }
-        })
+        .x_label_formatter(&|x| format!("{}", x.round() as i64))
         .y_label_formatter(&|y| format!("{y:.1}"))
         .draw()
         .map_err(err)?;
@@ -282,24 +286,22 @@ where
         let colour = COLOURS[n % COLOURS.len()];
         let pts: Vec<(f64, f64)> =
             rows.iter().filter(|r| r.helpers == h).map(|r| (r.examples as f64, mm(r))).collect();
-        let label = if h == 1 { "1 helper".to_string() } else { format!("{h} helpers") };
-        chart
-            .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
-            .map_err(err)?
-            .label(label)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
+        chart.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2))).map_err(err)?;
         chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled()))).map_err(err)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(err)?;
+    // The legend beside the chart (inside it, it would cover the flat H = 0 line at the top).
+    for (n, &h) in helpers.iter().enumerate() {
+        let colour = COLOURS[n % COLOURS.len()];
+        let y = 80 + 24 * n as i32;
+        legend
+            .draw(&PathElement::new(vec![(8, y), (32, y)], colour.stroke_width(2)))
+            .map_err(err)?;
+        legend.draw(&Circle::new((20, y), 3, colour.filled())).map_err(err)?;
+        let label = if h == 1 { "1 helper".to_string() } else { format!("{h} helpers") };
+        legend
+            .draw(&Text::new(label, (40, y - 8), ("sans-serif", 15).into_font().color(&BLACK)))
+            .map_err(err)?;
+    }
     root.present().map_err(err)?;
     Ok(())
 }
@@ -319,6 +321,43 @@ mod tests {
         assert!(s[0].iter().all(|k| train.contains(k)));
         assert_eq!(s, nested_subsets(&train, &[50, 100, 200, 1000], 7));
         assert_ne!(s[0], nested_subsets(&train, &[50], 8)[0], "the seed matters");
+    }
+
+    fn row(examples: usize, helpers: usize, rmse: f64) -> StudyRow {
+        StudyRow {
+            examples,
+            helpers,
+            score: Score { rmse, max_error: 0.05, fit_seconds: 0.1, nonzero_terms: 3 },
+        }
+    }
+
+    #[test]
+    fn ticks_are_the_data_sizes_and_the_y_range_fits_the_data() {
+        // The README's study: sizes 50 ... 800, RMSE 3.47 ... 13.49 mm.
+        let mut rows = Vec::new();
+        for n in [50usize, 100, 200, 400, 800] {
+            rows.push(row(n, 0, 0.01349));
+            rows.push(row(n, 8, 0.00347 + n as f64 * 1e-7));
+        }
+        let (ticks, (xlo, xhi), (ylo, yhi)) = axes(&rows);
+        assert_eq!(ticks, vec![50.0, 100.0, 200.0, 400.0, 800.0]);
+        assert!(xlo < 50.0 && xlo > 40.0 && xhi > 800.0 && xhi < 1000.0, "{xlo} {xhi}");
+        let (lo, hi) = (3.47, 13.49);
+        assert!(ylo < lo && ylo > lo - 0.1 * (hi - lo), "{ylo}");
+        assert!(yhi > hi && yhi < hi + 0.1 * (hi - lo), "{yhi}");
+        // The x labels the SVG draws are exactly the sizes, once each.
+        let t = tempfile::tempdir().unwrap();
+        plot(&rows, &t.path().join("p.png"), &t.path().join("p.svg"), 2.0).unwrap();
+        let svg = std::fs::read_to_string(t.path().join("p.svg")).unwrap();
+        let texts: Vec<&str> = svg
+            .split("</text>")
+            .filter_map(|piece| piece.rsplit_once('>').map(|(_, t)| t.trim()))
+            .collect();
+        for label in ["50", "100", "200", "400", "800", "1000", "500"] {
+            let n = texts.iter().filter(|t| **t == label).count();
+            let want = usize::from(["50", "100", "200", "400", "800"].contains(&label));
+            assert_eq!(n, want, "x label {label} drawn {n} times");
+        }
     }
 
     #[test]
