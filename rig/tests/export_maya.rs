@@ -1,9 +1,9 @@
-//! Maya MEL export: a golden file on a small hand-built rig, and the expressions' numbers
-//! evaluated back against the controllers (so the golden cannot freeze a wrong conversion).
+//! Maya MEL export: a golden file on a small hand-built rig, and the expressions' polynomials
+//! evaluated back against the controllers (so the golden cannot freeze a wrong conversion; the
+//! whole script is read back and deformed in `tests/maya.rs`).
 //! Regenerate the golden with `UPDATE_GOLDEN=1 cargo test -p rig --test export_maya`.
 mod export_support;
 
-use nalgebra::Vector3;
 use rig::io::maya::{mel_script, write_mel, MayaConfig, MayaError};
 use rig::model::{Controller, PolyTerm, Rig};
 use std::path::Path;
@@ -61,48 +61,57 @@ fn parse_expression(rhs: &str) -> (f64, Vec<(f64, Vec<String>)>) {
 }
 
 #[test]
-fn expressions_evaluate_to_the_controllers_in_maya_units() {
+fn expressions_evaluate_to_the_controllers() {
     let rig = export_support::rig();
     let text = mel_script(&rig, &MayaConfig::default()).unwrap();
     let sk = &rig.skeleton;
     let rest = sk.rest_world_transforms();
-    let deg = 180.0 / std::f64::consts::PI;
     let pose = [0.37, -0.21, 1.3];
-    let attr_value = |name: &str| -> f64 {
-        let d = sk
-            .dof_names()
-            .iter()
-            .position(|n| n == name)
-            .unwrap_or_else(|| panic!("{name} is not a DOF"));
-        pose[d] * deg
-    };
     let mut seen = 0;
     for (h, hb) in rig.helpers.iter().enumerate() {
+        // The expression's lines: `    "float $dx = ...;\n" +`.
+        let head = format!("expression -name \"{}_controller\"", hb.name);
+        let body: Vec<&str> = text
+            .lines()
+            .skip_while(|l| !l.starts_with(&head))
+            .skip(1)
+            .take_while(|l| l.starts_with("    \""))
+            .map(|l| l.trim().trim_start_matches('"').split("\\n\"").next().unwrap())
+            .collect();
+        assert!(!body.is_empty(), "no expression for {}", hb.name);
+        // `$tD = deg_to_rad(joint.rotateX)`: the DOF's Maya attribute, in radians.
+        for l in body.iter().filter(|l| l.starts_with("float $t")) {
+            let (var, rhs) = l.trim_start_matches("float $t").split_once(" = ").unwrap();
+            let d: usize = var.parse().unwrap();
+            assert_eq!(rhs, format!("deg_to_rad({});", sk.dof_name(d)));
+        }
+        let value = |name: &str| -> f64 {
+            let d: usize = name.trim_start_matches("$t").parse().unwrap();
+            pose[d]
+        };
         let want = rig.controllers[h].channels(&pose);
-        let local_t = (rest[hb.parent].inverse() * hb.rest).translation.vector;
-        for (c, attr) in ["translateX", "translateY", "translateZ", "rotateX", "rotateY", "rotateZ"]
-            .iter()
-            .enumerate()
-        {
-            let key = format!("-string \"{}.{attr} = ", hb.name);
-            let line = text
-                .lines()
-                .find(|l| l.contains(&key))
-                .unwrap_or_else(|| panic!("no expression for {}.{attr}", hb.name));
-            let rhs = line.split(&key).nth(1).unwrap().trim_end_matches("\";");
-            let (k, terms) = parse_expression(rhs);
-            let value = k + terms
+        for (c, v) in ["dx", "dy", "dz", "wx", "wy", "wz"].iter().enumerate() {
+            let key = format!("float ${v} = ");
+            let line = body.iter().find(|l| l.starts_with(&key)).unwrap();
+            let (k, terms) = parse_expression(&line[key.len()..]);
+            let got = k + terms
                 .iter()
-                .map(|(c, names)| c * names.iter().map(|n| attr_value(n)).product::<f64>())
+                .map(|(c, names)| c * names.iter().map(|n| value(n)).product::<f64>())
                 .sum::<f64>();
-            let expect = if c < 3 { 100.0 * (local_t[c] + want[c]) } else { deg * want[c] };
-            assert!(
-                (value - expect).abs() < 1e-6 * (1.0 + expect.abs()),
-                "{}.{attr}: {value} vs {expect}",
-                hb.name
-            );
+            assert!((got - want[c]).abs() < 1e-8, "{}.{v}: {got} vs {}", hb.name, want[c]);
             seen += 1;
         }
+        let t = (rest[hb.parent].inverse() * hb.rest).translation.vector;
+        for (c, a) in ["X", "Y", "Z"].iter().enumerate() {
+            let line = format!(
+                "{}.translate{a} = {} + 100 * $d{};",
+                hb.name,
+                rig::io::maya::fmt_num(100.0 * t[c], 9),
+                a.to_lowercase()
+            );
+            assert!(body.contains(&line.as_str()), "{line}");
+        }
+        assert!(body.contains(&format!("{}.rotateX = rad_to_deg($rx);", hb.name).as_str()));
     }
     assert_eq!(seen, 6 * rig.helpers.len());
     assert!(text.contains("currentUnit -linear cm -angle deg;"));
@@ -110,21 +119,6 @@ fn expressions_evaluate_to_the_controllers_in_maya_units() {
     // Helpers are parented under their parent joints.
     assert!(text.contains("parent -relative \"helper1\" \"knee\";"));
     assert!(text.contains("parent -relative \"helper2\" \"hip\";"));
-}
-
-#[test]
-fn first_order_rotation_map_error_is_as_documented() {
-    // rotate = (180/pi) w as XYZ Euler vs exp([w]x): angle between them <= |w|^2 / 2.
-    for w in [
-        Vector3::new(0.1, 0.0, 0.0),
-        Vector3::new(0.05, -0.07, 0.03),
-        Vector3::new(0.12, 0.1, -0.09),
-    ] {
-        let exact = nalgebra::UnitQuaternion::from_scaled_axis(w);
-        let approx = rig::skeleton::euler_xyz([w.x, w.y, w.z]);
-        let err = exact.angle_to(&approx);
-        assert!(err <= 0.5 * w.norm_squared() + 1e-12, "|w| = {}: error {err}", w.norm());
-    }
 }
 
 #[test]
@@ -148,6 +142,20 @@ fn bad_names_and_config_are_errors() {
     let e =
         mel_script(&small_rig(), &MayaConfig { centimetres_per_unit: 0.0, ..Default::default() });
     assert!(matches!(e, Err(MayaError::Config(_))));
+    let mut r = small_rig();
+    r.helpers[0].name = "helperbonesMesh".into();
+    assert!(matches!(
+        mel_script(&r, &MayaConfig::default()),
+        Err(MayaError::ReservedName { what: "helper", index: 0, .. })
+    ));
+    let mut r = small_rig();
+    r.skeleton.dofs.push(r.skeleton.dofs[0].clone());
+    let e = mel_script(&r, &MayaConfig::default()).unwrap_err();
+    assert!(matches!(e, MayaError::SharedChannel { dof: 3, first: 0, .. }), "{e}");
+    assert!(e.to_string().contains("hip.rotateX"), "{e}");
+    let mut r = small_rig();
+    r.bind.triangles.clear();
+    assert_eq!(mel_script(&r, &MayaConfig::default()), Err(MayaError::NoTriangles));
     let dir = tempfile::tempdir().unwrap();
     let mut r = small_rig();
     r.skeleton.joints[0].name = "1hip".into();

@@ -1,6 +1,7 @@
 //! `helperbones export RIG --gltf out.glb --maya out.mel [--sidecar out.json] [--clip-frames N]`:
 //! the rig as glTF 2.0 (helper joints, weights, a baked range-of-motion clip, the controllers in
-//! `extras`), as a Maya MEL script (helper joints and one expression per helper channel) and as a
+//! `extras`), as a Maya MEL script (mesh, joints, skinCluster with the fitted weights, one exact
+//! expression per helper: [`rig::io::maya`]) and as a
 //! controller JSON sidecar (schema `helperbones.controllers` v1).
 use anyhow::Context;
 use rig::io::controller_json;
@@ -16,7 +17,8 @@ pub struct Args {
     /// Write the glTF 2.0 binary (GLB) here.
     #[arg(long)]
     pub gltf: Option<PathBuf>,
-    /// Write the Maya MEL script here.
+    /// Write the Maya MEL script here: run once in an empty scene, it builds the mesh, the
+    /// joints, the skinCluster and the helper expressions.
     #[arg(long)]
     pub maya: Option<PathBuf>,
     /// Write the controller JSON sidecar here.
@@ -89,10 +91,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             other => rig::FormatError::field(out, "rig", other.to_string()),
         })?;
         said.push(format!(
-            "{}: {} helper joints, {} expressions (cm, degrees; 1 m = 100 cm)",
+            "{}: mesh of {} vertices, {} joints + {} helper joints, skinCluster ({} weights per \
+             vertex at most), {} exact helper expressions; {} bytes (cm, degrees; 1 m = 100 cm)",
             out.display(),
+            rig.bind.vertex_count(),
+            rig.skeleton.joint_count(),
             rig.helpers.len(),
-            6 * rig.helpers.len()
+            rig.weights.influences,
+            rig.helpers.len(),
+            text.len()
         ));
         files.push((out.clone(), Output::Bytes(text.into_bytes())));
     }
