@@ -1,8 +1,10 @@
-//! `helperbones export RIG --gltf out.glb --maya out.mel [--sidecar out.json] [--clip-frames N]`:
-//! the rig as glTF 2.0 (helper joints, weights, a baked range-of-motion clip, the controllers in
-//! `extras`), as a Maya MEL script (helper joints and one expression per helper channel) and as a
-//! controller JSON sidecar (schema `helperbones.controllers` v1).
+//! `helperbones export RIG --gltf out.glb --maya out.mel [--blender out.py] [--sidecar out.json]
+//! [--clip-frames N]`: the rig as glTF 2.0 (helper joints, weights, a baked range-of-motion clip,
+//! the controllers in `extras`), as a Maya MEL script (helper joints and one expression per
+//! helper channel), as a Blender Python script (the rig with a driver on every helper channel,
+//! `rig::io::blender`) and as a controller JSON sidecar (schema `helperbones.controllers` v1).
 use anyhow::Context;
+use rig::io::blender::{self, BlenderConfig};
 use rig::io::controller_json;
 use rig::io::gltf::export::{self as gltf_export, GltfExportConfig};
 use rig::io::maya::{self, MayaConfig};
@@ -19,6 +21,11 @@ pub struct Args {
     /// Write the Maya MEL script here.
     #[arg(long)]
     pub maya: Option<PathBuf>,
+    /// Write the Blender Python script here: run in Blender (`blender --python FILE` or the Text
+    /// Editor) it builds the armature and the skinned mesh, with a driver on every helper
+    /// channel (simple expressions). Self-contained: it does not read the GLB.
+    #[arg(long)]
+    pub blender: Option<PathBuf>,
     /// Write the controller JSON sidecar here.
     #[arg(long)]
     pub sidecar: Option<PathBuf>,
@@ -49,10 +56,11 @@ pub fn rig_path(rig: &Path) -> PathBuf {
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.gltf.is_none()
         && args.maya.is_none()
+        && args.blender.is_none()
         && args.sidecar.is_none()
         && args.preview.is_none()
     {
-        anyhow::bail!("nothing to export: give --gltf, --maya, --sidecar and/or --preview");
+        anyhow::bail!("nothing to export: give --gltf, --maya, --blender, --sidecar and/or --preview");
     }
     if args.clip_frames > MAX_CLIP_FRAMES {
         anyhow::bail!("--clip-frames {}: must be 0 to {MAX_CLIP_FRAMES}", args.clip_frames);
@@ -93,6 +101,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             out.display(),
             rig.helpers.len(),
             6 * rig.helpers.len()
+        ));
+        files.push((out.clone(), Output::Bytes(text.into_bytes())));
+    }
+    if let Some(out) = &args.blender {
+        let config = BlenderConfig::default();
+        let text =
+            blender::blender_script(&rig, &config).map_err(|e| blender::script_error(out, e))?;
+        said.push(format!(
+            "{}: Blender script: {} joints + {} helpers, {} vertices, {} drivers (simple expressions; run: blender --python {})",
+            out.display(),
+            rig.skeleton.joint_count(),
+            rig.helpers.len(),
+            rig.bind.vertex_count(),
+            blender::driver_count(&rig, &config),
+            out.display()
         ));
         files.push((out.clone(), Output::Bytes(text.into_bytes())));
     }

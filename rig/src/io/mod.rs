@@ -1,6 +1,7 @@
 //! Readers and writers. Every reader checks counts, shapes, hashes and finite values and names
 //! the file and field in its error; every writer writes to a temporary name and renames.
 pub mod atomic;
+pub mod blender;
 pub mod chunks;
 pub mod controller_json;
 pub mod dataset_dir;
