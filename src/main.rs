@@ -46,6 +46,8 @@ enum Command {
     Study(cmd::study::Args),
     /// Picture of the bulge: bind pose + poses along a DOF, FEM shape vs plain LBS (PNG).
     Render(cmd::render::Args),
+    /// Write a browser viewer of a rig (sliders, helpers live, nearest example, error colours).
+    View(cmd::view::Args),
 }
 
 fn main() {
@@ -62,6 +64,7 @@ fn main() {
         Command::Verify(a) => cmd::verify::run(a),
         Command::Study(a) => cmd::study::run(a),
         Command::Render(a) => cmd::render::run(a),
+        Command::View(a) => cmd::view::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {}", error_line(&e));

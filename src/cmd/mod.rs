@@ -11,3 +11,4 @@ pub mod render;
 pub mod run;
 pub mod study;
 pub mod verify;
+pub mod view;
