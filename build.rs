@@ -23,6 +23,7 @@ const SOURCES: &[&str] = &[
     "fitter/src",
     "data/dragonleg.toml",
     "data/fonts/DejaVuSans.ttf",
+    "web",
 ];
 
 /// Editor and patch leftovers that are never sources.

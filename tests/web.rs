@@ -8,6 +8,9 @@
 //! - mode "LBS alone" agrees with the rig evaluated with its helpers at rest (no controllers);
 //! - mode "nearest example" shows the dataset example nearest in the range-scaled DOF space
 //!   (chosen in Rust the same way) and the per-vertex errors are `|Rig::deform - example|`.
+//! And `HelperBoneRig.update()` under Node (`scripts/js/update-check.mjs`): the DOFs read back
+//! from primaries posed by an `AnimationMixer` on the run's baked clip, and the helpers set from
+//! them, agree with the clip's poses and helper keys.
 //!
 //! Needs node, Debian's chromium and playwright-core (`scripts/setup.sh` installs them all; the
 //! npm packages through `scripts/check-gltf.sh install`): without them the test FAILS, unless
@@ -148,6 +151,22 @@ fn viewer_in_chromium_matches_the_rig_runtime() {
     let mut at_rest = rig.clone();
     at_rest.controllers.clear();
     let h = rig.bind.height();
+
+    // update(): the DOFs read back from primaries posed by an AnimationMixer (the run's GLB and
+    // its baked clip, under Node), and the helpers set from them, against the clip's own keys.
+    let o = Command::new("node")
+        .arg(root().join("scripts/js/update-check.mjs"))
+        .arg(run.join("export/rig.glb"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "update-check.mjs failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    let u: Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    say(&format!("HelperBoneRig.update() on the clip of export/rig.glb: {u}"));
+    assert!(u["keys"].as_u64().unwrap() >= 2);
+    assert!(u["dof"].as_f64().unwrap() < 1e-6, "DOFs read back: {u}");
+    assert!(u["translation"].as_f64().unwrap() < 1e-6 * h, "helper translations: {u}");
+    assert!(u["rotation"].as_f64().unwrap() < 1e-6, "helper rotations: {u}");
+    assert!(u["helper_moved"].as_f64().unwrap() > 1e-3 * h, "the clip must move the helpers: {u}");
 
     let viewer = dir.path().join("viewer");
     let server = serve(&run, &viewer);

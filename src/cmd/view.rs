@@ -101,6 +101,12 @@ const STATIC_FILES: [(&str, &[u8]); 10] = [
     ),
 ];
 
+/// Whether `input` names a run folder or its `run.json`.
+fn is_run(input: &Path) -> bool {
+    (input.is_dir() && input.join("run.json").is_file())
+        || (input.is_file() && input.file_name().is_some_and(|n| n == "run.json"))
+}
+
 /// Where the rig and the dataset of `input` are.
 fn locate(input: &Path, dataset: Option<&Path>) -> anyhow::Result<(PathBuf, Option<PathBuf>)> {
     let run_dir = if input.is_dir() && input.join("run.json").is_file() {
@@ -224,8 +230,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             (value, scale, note, Some((p.clone(), count, ds.example_count())))
         }
     };
-    let name = match rig_path.parent().and_then(Path::parent).and_then(Path::file_name) {
-        Some(run) if ds_path.is_some() => run.to_string_lossy().into_owned(),
+    // The page's title: the run folder's name, or the rig file.
+    let name = match (is_run(&args.input), args.input.canonicalize()) {
+        (true, Ok(p)) => {
+            let dir = if p.is_file() { rig::io::atomic::parent_of(&p).to_path_buf() } else { p };
+            dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+        }
         _ => rig_path.display().to_string(),
     };
     let meta = json!({
