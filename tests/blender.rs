@@ -65,9 +65,7 @@ fn have_blender(what: &str) -> bool {
 fn random_poses(rig: &Rig, count: usize, seed: u64) -> Vec<Vec<f64>> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     (0..count)
-        .map(|_| {
-            rig.skeleton.dofs.iter().map(|d| rng.random_range(d.lower..=d.upper)).collect()
-        })
+        .map(|_| rig.skeleton.dofs.iter().map(|d| rng.random_range(d.lower..=d.upper)).collect())
         .collect()
 }
 
@@ -295,7 +293,11 @@ fn blender_drivers_match_rig_deform_on_a_hand_built_rig() {
     let dir = tempfile::tempdir().unwrap();
     if let Some(m) = check_in_blender(&rig, dir.path(), "hand-built rig", 11) {
         // Without the drivers the mesh would be off by far more than the tolerance.
-        assert!(m.helper_effect > 1000.0 * TOLERANCE, "helpers move too little: {}", m.helper_effect);
+        assert!(
+            m.helper_effect > 1000.0 * TOLERANCE,
+            "helpers move too little: {}",
+            m.helper_effect
+        );
         assert!(m.drivers > 2 * 13, "{} drivers", m.drivers);
     }
 }

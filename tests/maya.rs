@@ -703,16 +703,13 @@ fn maya_deform(
         assert_eq!(k, 1);
         joints.get_mut(node).unwrap().rotate[c] = pose[d].to_degrees();
     }
-    let locals: Vec<_> = sc.expressions.iter().map(|(_, b)| run_expression(b, &mut joints)).collect();
+    let locals: Vec<_> =
+        sc.expressions.iter().map(|(_, b)| run_expression(b, &mut joints)).collect();
     let world = world_matrices(sc, &joints);
     let skin = sc.skin.as_ref().unwrap();
     let g = skin.geom.unwrap();
-    let m: Vec<Matrix4<f64>> = skin
-        .influences
-        .iter()
-        .enumerate()
-        .map(|(j, n)| world[n] * skin.bind_pre[&j] * g)
-        .collect();
+    let m: Vec<Matrix4<f64>> =
+        skin.influences.iter().enumerate().map(|(j, n)| world[n] * skin.bind_pre[&j] * g).collect();
     let out = sc
         .vertices
         .iter()
@@ -755,7 +752,14 @@ fn check_scene(rig: &Rig, text: &str) -> Scene {
         assert_eq!(f.len(), 3);
         let walk: Vec<[usize; 2]> = f
             .iter()
-            .map(|&e| if e >= 0 { sc.edges[e as usize] } else { let [a, b] = sc.edges[(-e - 1) as usize]; [b, a] })
+            .map(|&e| {
+                if e >= 0 {
+                    sc.edges[e as usize]
+                } else {
+                    let [a, b] = sc.edges[(-e - 1) as usize];
+                    [b, a]
+                }
+            })
             .collect();
         for k in 0..3 {
             assert_eq!(walk[k][1], walk[(k + 1) % 3][0], "face edges must chain");
@@ -906,10 +910,12 @@ fn maya_script_of_hand_built_rig_with_large_rotations_deforms_as_rig() {
     // The helper rotations really are large at these poses.
     let norms: Vec<f64> = poses
         .iter()
-        .flat_map(|p| rig.controllers.iter().map(|c| {
-            let x = c.channels(p);
-            Vector3::new(x[3], x[4], x[5]).norm()
-        }))
+        .flat_map(|p| {
+            rig.controllers.iter().map(|c| {
+                let x = c.channels(p);
+                Vector3::new(x[3], x[4], x[5]).norm()
+            })
+        })
         .collect();
     let (lo, hi) = norms.iter().fold((f64::MAX, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
     assert!(lo > 0.3 && hi > 0.8 && hi < 1.6, "|w| from {lo} to {hi}");
@@ -1007,4 +1013,3 @@ fn reader_sees_a_wrong_weight() {
     let off = (maya[30] - ours[30]).norm();
     assert!(off > 1e-3 * rig.bind.height(), "{off}");
 }
-

@@ -8,6 +8,7 @@
 //! - mode "LBS alone" agrees with the rig evaluated with its helpers at rest (no controllers);
 //! - mode "nearest example" shows the dataset example nearest in the range-scaled DOF space
 //!   (chosen in Rust the same way) and the per-vertex errors are `|Rig::deform - example|`.
+//!
 //! And `HelperBoneRig.update()` under Node (`scripts/js/update-check.mjs`): the DOFs read back
 //! from primaries posed by an `AnimationMixer` on the run's baked clip, and the helpers set from
 //! them, agree with the clip's poses and helper keys.

@@ -62,7 +62,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         && args.sidecar.is_none()
         && args.preview.is_none()
     {
-        anyhow::bail!("nothing to export: give --gltf, --maya, --blender, --sidecar and/or --preview");
+        anyhow::bail!(
+            "nothing to export: give --gltf, --maya, --blender, --sidecar and/or --preview"
+        );
     }
     if args.clip_frames > MAX_CLIP_FRAMES {
         anyhow::bail!("--clip-frames {}: must be 0 to {MAX_CLIP_FRAMES}", args.clip_frames);

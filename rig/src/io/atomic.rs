@@ -108,6 +108,23 @@ pub fn remove_stale_temps(dir: &Path) -> Vec<PathBuf> {
     removed
 }
 
+/// A builder of exclusive temporary files or folders whose final permissions are what
+/// `File::create` and `create_dir` give (`0o666` and `0o777` less the umask), instead of
+/// tempfile's owner-only `0o600`/`0o700`: outputs are as readable as any file the user makes.
+/// Creation stays exclusive (`O_EXCL`).
+pub fn plain_temp_builder(name_prefix: &str, dir: bool) -> tempfile::Builder<'_, 'static> {
+    let mut b = tempfile::Builder::new();
+    b.prefix(name_prefix).rand_bytes(8);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        b.permissions(std::fs::Permissions::from_mode(if dir { 0o777 } else { 0o666 }));
+    }
+    #[cfg(not(unix))]
+    let _ = dir;
+    b
+}
+
 /// Writes `bytes` to `path` through an exclusive temporary file that is renamed when complete;
 /// on failure the temporary file is removed and `path` is untouched.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
@@ -121,9 +138,8 @@ pub fn write_atomic_with(
 ) -> Result<(), FormatError> {
     let name = file_name_of(path)?;
     let dir = parent_of(path);
-    let tmp = tempfile::Builder::new()
-        .prefix(&temp_prefix(&name))
-        .rand_bytes(8)
+    let prefix = temp_prefix(&name);
+    let tmp = plain_temp_builder(&prefix, false)
         .tempfile_in(dir)
         .map_err(|e| FormatError::io(path, e))?;
     let (file, tmp_path) = tmp.into_parts();
@@ -175,6 +191,28 @@ mod tests {
             .collect();
         v.sort();
         v
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn atomic_writes_get_the_umask_permissions_of_a_plain_file() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let plain = dir.path().join("plain");
+        std::fs::File::create(&plain).unwrap();
+        let ours = dir.path().join("ours");
+        write_atomic(&ours, b"x").unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(
+            mode(&ours),
+            mode(&plain),
+            "written {:o}, File::create {:o}",
+            mode(&ours),
+            mode(&plain)
+        );
+        let sub = plain_temp_builder("d", true).tempdir_in(dir.path()).unwrap();
+        std::fs::create_dir(dir.path().join("plain_dir")).unwrap();
+        assert_eq!(mode(sub.path()), mode(&dir.path().join("plain_dir")));
     }
 
     #[test]

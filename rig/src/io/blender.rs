@@ -128,7 +128,10 @@ fn name_problem(name: &str, limit: usize) -> Option<String> {
 fn check(rig: &Rig, config: &BlenderConfig) -> Result<(), BlenderError> {
     rig.validate()?;
     if let Some(reason) = name_problem(&config.name, NAME_LIMIT - "_mesh".len()) {
-        return Err(BlenderError::Config { field: "name", reason: format!("{:?} {reason}", config.name) });
+        return Err(BlenderError::Config {
+            field: "name",
+            reason: format!("{:?} {reason}", config.name),
+        });
     }
     if !(1..=17).contains(&config.digits) {
         return Err(BlenderError::Config {
@@ -139,13 +142,23 @@ fn check(rig: &Rig, config: &BlenderConfig) -> Result<(), BlenderError> {
     let mut seen = std::collections::HashSet::new();
     for (j, joint) in rig.skeleton.joints.iter().enumerate() {
         if let Some(reason) = name_problem(&joint.name, NAME_LIMIT) {
-            return Err(BlenderError::Name { what: "joint", index: j, name: joint.name.clone(), reason });
+            return Err(BlenderError::Name {
+                what: "joint",
+                index: j,
+                name: joint.name.clone(),
+                reason,
+            });
         }
         seen.insert(joint.name.as_str());
     }
     for (h, hb) in rig.helpers.iter().enumerate() {
         if let Some(reason) = name_problem(&hb.name, NAME_LIMIT) {
-            return Err(BlenderError::Name { what: "helper", index: h, name: hb.name.clone(), reason });
+            return Err(BlenderError::Name {
+                what: "helper",
+                index: h,
+                name: hb.name.clone(),
+                reason,
+            });
         }
         if !seen.insert(hb.name.as_str()) {
             return Err(BlenderError::DuplicateName { helper: h, name: hb.name.clone() });
@@ -185,7 +198,8 @@ pub fn channel_expressions(controller: &Controller, c: usize, digits: usize) -> 
             continue;
         }
         let m = monomial(*t);
-        let term = if m.is_empty() { fmt_num(v, digits) } else { format!("{}*{m}", fmt_num(v, digits)) };
+        let term =
+            if m.is_empty() { fmt_num(v, digits) } else { format!("{}*{m}", fmt_num(v, digits)) };
         let extra = term.len() + usize::from(!term.starts_with('-'));
         if !cur.is_empty() && cur.len() + extra > EXPRESSION_LIMIT {
             parts.push(std::mem::take(&mut cur));
@@ -295,20 +309,42 @@ pub fn blender_script(rig: &Rig, config: &BlenderConfig) -> Result<String, Blend
     let lengths = bone_lengths(rig, &rest);
     let mut s = String::new();
     let w = &mut s;
-    let _ = writeln!(w, "# helperbones {}: the rig for Blender, helper bones driven by their controllers.", crate::TOOL_VERSION);
+    let _ = writeln!(
+        w,
+        "# helperbones {}: the rig for Blender, helper bones driven by their controllers.",
+        crate::TOOL_VERSION
+    );
     let _ = writeln!(w, "#");
-    let _ = writeln!(w, "# Run: blender --python THIS_FILE (or open it in the Text Editor and press Run Script).");
-    let _ = writeln!(w, "# Builds, in a new collection, an armature (the primary joints and the helper bones), the");
+    let _ = writeln!(
+        w,
+        "# Run: blender --python THIS_FILE (or open it in the Text Editor and press Run Script)."
+    );
+    let _ = writeln!(
+        w,
+        "# Builds, in a new collection, an armature (the primary joints and the helper bones), the"
+    );
     let _ = writeln!(w, "# bind mesh with one vertex group per bone and an Armature modifier, and a driver on every");
     let _ = writeln!(w, "# helper channel. Pose the primary joints with their Euler XYZ rotation channels (the DOFs");
     let _ = writeln!(w, "# below, radians): the helpers follow. Every driver is a simple expression, so no auto-run");
     let _ = writeln!(w, "# Python is needed. The script reads no other file.");
     let _ = writeln!(w, "#");
-    let _ = writeln!(w, "# Convention (rig::model): helper h with parent joint p has the posed local transform");
-    let _ = writeln!(w, "# L_h = T(t_h + dt) R_h exp([w]_x); the channels dt (metres) and w (radians) are the pose");
+    let _ = writeln!(
+        w,
+        "# Convention (rig::model): helper h with parent joint p has the posed local transform"
+    );
+    let _ = writeln!(
+        w,
+        "# L_h = T(t_h + dt) R_h exp([w]_x); the channels dt (metres) and w (radians) are the pose"
+    );
     let _ = writeln!(w, "# bone's custom properties dt_x .. w_z, each a polynomial in the DOFs q0, q1, ...; the bone's");
-    let _ = writeln!(w, "# location is R_h^T dt and its rotation (AXIS_ANGLE) is angle |w| about w. Units: metres,");
-    let _ = writeln!(w, "# radians; the rig is Y up, the armature object turns it Z up (rotation X +90 degrees).");
+    let _ = writeln!(
+        w,
+        "# location is R_h^T dt and its rotation (AXIS_ANGLE) is angle |w| about w. Units: metres,"
+    );
+    let _ = writeln!(
+        w,
+        "# radians; the rig is Y up, the armature object turns it Z up (rotation X +90 degrees)."
+    );
     let _ = writeln!(w, "import base64");
     let _ = writeln!(w, "import json");
     let _ = writeln!(w, "import re");
@@ -336,8 +372,15 @@ pub fn blender_script(rig: &Rig, config: &BlenderConfig) -> Result<String, Blend
     }
     let _ = writeln!(w, "]");
     let _ = writeln!(w);
-    let _ = writeln!(w, "# Bones: the {j_count} primary joints, then the {} helpers. (name, parent bone or None,", rig.helpers.len());
-    let _ = writeln!(w, "# display length, rest matrix in the rig's space: W_j(0) for a joint, B_h for a helper).");
+    let _ = writeln!(
+        w,
+        "# Bones: the {j_count} primary joints, then the {} helpers. (name, parent bone or None,",
+        rig.helpers.len()
+    );
+    let _ = writeln!(
+        w,
+        "# display length, rest matrix in the rig's space: W_j(0) for a joint, B_h for a helper)."
+    );
     let _ = writeln!(w, "BONES = [");
     for (j, joint) in sk.joints.iter().enumerate() {
         let parent = joint.parent.map(|p| p.to_string()).unwrap_or_else(|| "None".into());
@@ -363,7 +406,10 @@ pub fn blender_script(rig: &Rig, config: &BlenderConfig) -> Result<String, Blend
     let _ = writeln!(w, "PRIMARY_COUNT = {j_count}");
     let _ = writeln!(w);
     let _ = writeln!(w, "# Per helper: the expressions of its channels dt_x, dt_y, dt_z, w_x, w_y, w_z (several parts");
-    let _ = writeln!(w, "# are summed; none: 0) and of its bone's location in x, y, z = dt_x, dt_y, dt_z.");
+    let _ = writeln!(
+        w,
+        "# are summed; none: 0) and of its bone's location in x, y, z = dt_x, dt_y, dt_z."
+    );
     let _ = writeln!(w, "HELPERS = [");
     let empty = Controller::default();
     for (h, hb) in rig.helpers.iter().enumerate() {
@@ -398,7 +444,13 @@ pub fn blender_script(rig: &Rig, config: &BlenderConfig) -> Result<String, Blend
     let bones: Vec<u8> = rig.weights.bones.iter().flat_map(|b| b.to_le_bytes()).collect();
     let weights: Vec<u8> =
         rig.weights.weights.iter().flat_map(|x| (*x as f32).to_le_bytes()).collect();
-    let _ = writeln!(w, "# The bind mesh: {} vertices (in the rig's order), {} triangles; weights: {} slots per", rig.bind.vertex_count(), rig.bind.triangles.len(), rig.weights.influences);
+    let _ = writeln!(
+        w,
+        "# The bind mesh: {} vertices (in the rig's order), {} triangles; weights: {} slots per",
+        rig.bind.vertex_count(),
+        rig.bind.triangles.len(),
+        rig.weights.influences
+    );
     let _ = writeln!(w, "# vertex (bone index into BONES, weight). Base64 of little-endian f32 (\"f\") or u32 (\"I\").");
     let _ = writeln!(w, "VERTEX_COUNT = {}", rig.bind.vertex_count());
     let _ = writeln!(w, "INFLUENCES = {}", rig.weights.influences);
@@ -725,13 +777,22 @@ mod tests {
                 assert!(p.chars().all(|ch| ch.is_ascii_digit() || "+-*.eq".contains(ch)), "{p}");
             }
             let got: f64 = parts.iter().map(|p| eval(p, &pose)).sum();
-            assert!((got - want[c]).abs() <= 1e-12 * (1.0 + want[c].abs()), "{c}: {got} vs {}", want[c]);
+            assert!(
+                (got - want[c]).abs() <= 1e-12 * (1.0 + want[c].abs()),
+                "{c}: {got} vs {}",
+                want[c]
+            );
         }
         assert!(split, "45 terms must need several parts");
         // 9 digits: within 5e-9 relative per term.
         let parts = channel_expressions(&ctl, 3, 9);
         let got: f64 = parts.iter().map(|p| eval(p, &pose)).sum();
-        let bound: f64 = ctl.terms.iter().zip(&ctl.coefficients).map(|(t, k)| (k[3] * t.value(&pose)).abs()).sum();
+        let bound: f64 = ctl
+            .terms
+            .iter()
+            .zip(&ctl.coefficients)
+            .map(|(t, k)| (k[3] * t.value(&pose)).abs())
+            .sum();
         assert!((got - want[3]).abs() <= 1e-8 * bound, "{got} vs {}", want[3]);
     }
 

@@ -120,7 +120,9 @@ pub enum MayaError {
     Name { what: &'static str, index: usize, name: String },
     #[error("helper {helper} ({name}): the name is already used by a joint or another helper")]
     DuplicateName { helper: usize, name: String },
-    #[error("{what} {index} ({name}): the name is the script's own node {name:?} (mesh or skinCluster)")]
+    #[error(
+        "{what} {index} ({name}): the name is the script's own node {name:?} (mesh or skinCluster)"
+    )]
     ReservedName { what: &'static str, index: usize, name: String },
     #[error("dof {dof} ({name}): the channel is already driven by dof {first}; a Maya attribute holds one DOF")]
     SharedChannel { dof: usize, first: usize, name: String },
@@ -215,7 +217,11 @@ fn check_names(rig: &Rig) -> Result<(), MayaError> {
             return Err(MayaError::Name { what: "helper", index: h, name: hb.name.clone() });
         }
         if reserved.contains(&hb.name.as_str()) {
-            return Err(MayaError::ReservedName { what: "helper", index: h, name: hb.name.clone() });
+            return Err(MayaError::ReservedName {
+                what: "helper",
+                index: h,
+                name: hb.name.clone(),
+            });
         }
         if !seen.insert(hb.name.as_str()) {
             return Err(MayaError::DuplicateName { helper: h, name: hb.name.clone() });
@@ -375,7 +381,10 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
         "// helperbones {}: the whole rig (mesh, joints, skinCluster, helper controllers).",
         crate::TOOL_VERSION
     );
-    let _ = writeln!(w, "// Run it once in an empty scene (it can be rerun: it replaces what it made).");
+    let _ = writeln!(
+        w,
+        "// Run it once in an empty scene (it can be rerun: it replaces what it made)."
+    );
     let _ = writeln!(w, "// Units: centimetres and degrees; scale: 1 rig metre = {} cm.", num(cm));
     let _ = writeln!(
         w,
@@ -388,7 +397,10 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
         w,
         "// Helper h: translate = 100 (t_h + dt) cm, jointOrient = R_h, rotate = the exact XYZ Euler"
     );
-    let _ = writeln!(w, "// angles of exp([w]x); dt, w = the controller polynomial in the DOFs (radians).");
+    let _ = writeln!(
+        w,
+        "// angles of exp([w]x); dt, w = the controller polynomial in the DOFs (radians)."
+    );
     let _ = writeln!(w, "currentUnit -linear cm -angle deg;");
     let _ = writeln!(w);
     let _ = writeln!(
@@ -545,7 +557,10 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
     let _ = writeln!(w, "}}");
     let _ = writeln!(w, "// Replace Maya's default bind weights by the fitted ones.");
     let _ = writeln!(w, "setAttr \"{SKIN_NAME}.normalizeWeights\" 0;");
-    let _ = writeln!(w, "skinPercent -pruneWeights 100 -normalize false \"{SKIN_NAME}\" \"{MESH_NAME}\";");
+    let _ = writeln!(
+        w,
+        "skinPercent -pruneWeights 100 -normalize false \"{SKIN_NAME}\" \"{MESH_NAME}\";"
+    );
     let mut slots: Vec<(u32, f64)> = Vec::with_capacity(k);
     for i in 0..n_vert {
         slots.clear();
@@ -583,11 +598,8 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
     let _ = writeln!(w, "setAttr \"{SKIN_NAME}.maintainMaxInfluences\" 1;");
     let _ = writeln!(w, "// bindPreMatrix[j] = the inverse of bone j's bind world matrix (cm).");
     for (j, b) in bones.iter().enumerate() {
-        let bind = if j < sk.joint_count() {
-            rest[j]
-        } else {
-            rig.helpers[j - sk.joint_count()].rest
-        };
+        let bind =
+            if j < sk.joint_count() { rest[j] } else { rig.helpers[j - sk.joint_count()].rest };
         let _ = writeln!(
             w,
             "setAttr \"{SKIN_NAME}.bindPreMatrix[{j}]\" -type \"matrix\" {}; // {b}",
@@ -770,7 +782,10 @@ mod tests {
             assert!(err < 1e-12, "w = {w:?}: recomposed Euler {e:?} is off by {err}");
             assert!(e[1].abs() <= std::f64::consts::FRAC_PI_2 + 1e-12);
         }
-        eprintln!("Euler decomposition: {} rotations, worst matrix entry error {worst:.1e}", cases.len());
+        eprintln!(
+            "Euler decomposition: {} rotations, worst matrix entry error {worst:.1e}",
+            cases.len()
+        );
     }
 
     /// A 15k-vertex rig: the script holds every vertex, face and weight and is built fast.

@@ -262,9 +262,8 @@ pub fn temp_dir_beside(target: &Path, tag: &str) -> Result<PathBuf, FormatError>
         .map(|n| n.to_string_lossy().into_owned())
         .ok_or_else(|| FormatError::field(target, "path", "an output folder needs a name"))?;
     let parent = parent_of(target);
-    let t = tempfile::Builder::new()
-        .prefix(&format!("{}{tag}", temp_prefix(&name)))
-        .rand_bytes(8)
+    let prefix = format!("{}{tag}", temp_prefix(&name));
+    let t = super::atomic::plain_temp_builder(&prefix, true)
         .tempdir_in(parent)
         .map_err(|e| FormatError::io(parent, e))?;
     Ok(t.keep())
