@@ -336,6 +336,9 @@ fn blender_drivers_match_rig_deform_on_the_default_dragonleg_rig() {
     assert!(nonzero > 0, "the controllers must have terms");
     let out = dir.path().join("blender");
     std::fs::create_dir(&out).unwrap();
+    // The run's export/rig.py ([export] blender, the default) is the CLI's script.
+    let cli = rig::io::blender::blender_script(&rig, &Default::default()).unwrap();
+    assert_eq!(std::fs::read_to_string(run.join("export/rig.py")).unwrap(), cli);
     if let Some(m) = check_in_blender(&rig, &out, "default DragonLeg rig (helperbones run)", 12) {
         // The fitted helpers matter: without their drivers the deviation would be far larger.
         assert!(m.helper_effect > 10.0 * TOLERANCE, "helpers move too little: {}", m.helper_effect);

@@ -68,7 +68,7 @@ fn run_quiet_is_silent_piped_run_prints_stage_lines_and_lengths_are_in_mm() {
     assert!(err.contains("[1/5] generate: 36 poses"), "{err}");
     assert!(err.contains("36 poses (24 train, 6 validation, 6 test)"), "{err}");
     assert!(err.contains("held-out RMSE ") && err.contains(" mm ("), "{err}");
-    assert!(err.contains("rig.glb, rig.mel, rig.controllers.json"), "{err}");
+    assert!(err.contains("rig.glb, rig.mel, rig.py, rig.controllers.json"), "{err}");
     assert!(lines.len() <= 11, "more than the stage lines: {err}");
     // eval prints mm with units, not metres in scientific notation.
     let rig = out.join("rig/rig.json");

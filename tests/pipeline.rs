@@ -72,6 +72,7 @@ fn run_rerun_change_verify_and_threads() {
         "rig/eval.json",
         "export/rig.glb",
         "export/rig.mel",
+        "export/rig.py",
         "study/study.csv",
         "study/study.png",
         "study/study.svg",

@@ -58,7 +58,14 @@ impl Manifest {
         })?;
         let base = Manifest { generator: asset_base(&text, path)?, ..Manifest::default() };
         let m = Manifest::parse_over(&text, path, &base)?;
-        m.validate(path)?;
+        m.validate(path).map_err(|e| match e {
+            // A refused value is shown on its key's line (or its table's, the deepest present).
+            ManifestError::Key { path, line: 0, key, message } => {
+                let line = key_line(&text, &key);
+                ManifestError::Key { path, line, key, message }
+            }
+            other => other,
+        })?;
         Ok(m)
     }
 
@@ -138,6 +145,12 @@ impl Manifest {
                 bad(&format!("generator.{field}"), reason)
             }
             other => bad("generator", other.to_string()),
+        })?;
+        self.export.py.validate().map_err(|e| match e {
+            rig::io::blender::BlenderError::Config { field, reason } => {
+                bad(&format!("export.py.{field}"), reason)
+            }
+            other => bad("export.py", other.to_string()),
         })?;
         if self.study.examples.is_empty() || self.study.examples.contains(&0) {
             return Err(bad("study.examples", "expected a non-empty list of integers >= 1".into()));
@@ -277,6 +290,17 @@ fn merge(base: &mut toml::Table, user: &toml::Table) {
             }
         }
     }
+}
+
+/// The line of the dotted `key` (`export.py.digits`; an index such as `dofs[0]` ends the
+/// lookup) in the user's `text`, or of the deepest table along it present there; 0 if none.
+fn key_line(text: &str, key: &str) -> usize {
+    let parts: Vec<String> =
+        key.split('.').take_while(|p| !p.contains('[')).map(str::to_string).collect();
+    toml::de::DeTable::parse(text)
+        .ok()
+        .and_then(|d| span_of_path(d.get_ref(), &parts))
+        .map_or(0, |s| line_of(text, s.start))
 }
 
 /// The span of the deepest key along `path` present in the user's document.

@@ -45,23 +45,31 @@ impl Default for EvalConfig {
 pub struct ExportConfig {
     /// Write `export/rig.glb` (glTF 2.0 binary). Default: true.
     pub gltf: bool,
-    /// Write `export/rig.mel` (Maya expressions). Default: true.
+    /// Write `export/rig.mel` (the whole Maya rig: mesh, joints, skinCluster, exact helper
+    /// expressions). Default: true.
     pub maya: bool,
+    /// Write `export/rig.py` (the Blender rig: armature, skinned mesh, a driver on every helper
+    /// channel). Default: true.
+    pub blender: bool,
     /// Write `export/rig.controllers.json` (the controllers' JSON sidecar). Default: true.
     pub sidecar: bool,
     /// glTF settings (`clip_frames`, `fps`). Default: see the type.
     pub glb: rig::io::gltf::export::GltfExportConfig,
     /// Maya settings (`centimetres_per_unit`, `digits`). Default: see the type.
     pub mel: rig::io::maya::MayaConfig,
+    /// Blender settings (`name`, `digits`). Default: see the type.
+    pub py: rig::io::blender::BlenderConfig,
 }
 impl Default for ExportConfig {
     fn default() -> Self {
         ExportConfig {
             gltf: true,
             maya: true,
+            blender: true,
             sidecar: true,
             glb: Default::default(),
             mel: Default::default(),
+            py: Default::default(),
         }
     }
 }
@@ -289,12 +297,13 @@ pub fn eval(
     Ok(StageOutput { figures: serde_json::to_value(&summary)?, volatile: vec![] })
 }
 
-/// `export`: reads the final rig, writes `rig.glb`, `rig.mel` and `rig.controllers.json`.
+/// `export`: reads the final rig, writes `rig.glb`, `rig.mel`, `rig.py` and
+/// `rig.controllers.json`.
 pub fn export(cfg: &ExportConfig, rig_dir: &Path, out: &Path) -> anyhow::Result<StageOutput> {
     let rig = rig::io::rig_file::read_rig(&rig_dir.join(RIG_FILE))?;
     let mut files = Vec::new();
     let bar = crate::output::bar(
-        [cfg.gltf, cfg.maya, cfg.sidecar].iter().filter(|&&b| b).count() as u64,
+        [cfg.gltf, cfg.maya, cfg.blender, cfg.sidecar].iter().filter(|&&b| b).count() as u64,
         "export",
         "files",
     );
@@ -308,6 +317,12 @@ pub fn export(cfg: &ExportConfig, rig_dir: &Path, out: &Path) -> anyhow::Result<
         bar.set_message("rig.mel");
         rig::io::maya::write_mel(&out.join("rig.mel"), &rig, &cfg.mel)?;
         files.push("rig.mel");
+        bar.inc(1);
+    }
+    if cfg.blender {
+        bar.set_message("rig.py");
+        rig::io::blender::write_blender(&out.join("rig.py"), &rig, &cfg.py)?;
+        files.push("rig.py");
         bar.inc(1);
     }
     if cfg.sidecar {

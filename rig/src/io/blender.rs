@@ -125,20 +125,30 @@ fn name_problem(name: &str, limit: usize) -> Option<String> {
     }
 }
 
+impl BlenderConfig {
+    /// Checks the options alone (before any rig): the name fits Blender's object names, 1 to
+    /// 17 digits. Errors name the field ([`BlenderError::Config`]).
+    pub fn validate(&self) -> Result<(), BlenderError> {
+        let config = self;
+        if let Some(reason) = name_problem(&config.name, NAME_LIMIT - "_mesh".len()) {
+            return Err(BlenderError::Config {
+                field: "name",
+                reason: format!("{:?} {reason}", config.name),
+            });
+        }
+        if !(1..=17).contains(&config.digits) {
+            return Err(BlenderError::Config {
+                field: "digits",
+                reason: format!("must be 1..=17, found {}", config.digits),
+            });
+        }
+        Ok(())
+    }
+}
+
 fn check(rig: &Rig, config: &BlenderConfig) -> Result<(), BlenderError> {
     rig.validate()?;
-    if let Some(reason) = name_problem(&config.name, NAME_LIMIT - "_mesh".len()) {
-        return Err(BlenderError::Config {
-            field: "name",
-            reason: format!("{:?} {reason}", config.name),
-        });
-    }
-    if !(1..=17).contains(&config.digits) {
-        return Err(BlenderError::Config {
-            field: "digits",
-            reason: format!("must be 1..=17, found {}", config.digits),
-        });
-    }
+    config.validate()?;
     let mut seen = std::collections::HashSet::new();
     for (j, joint) in rig.skeleton.joints.iter().enumerate() {
         if let Some(reason) = name_problem(&joint.name, NAME_LIMIT) {
