@@ -161,7 +161,7 @@ fn exported_glb_shows_joints_dofs_helpers_controllers_and_clip() {
     let tmp = tempfile::tempdir().unwrap();
     let r = export_support::rig();
     let glb = tmp.path().join("rig.glb");
-    let cfg = rig::io::gltf::export::GltfExportConfig { clip_frames: 61, fps: 24.0 };
+    let cfg = rig::io::gltf::export::GltfExportConfig { clip_frames: 61, fps: 24.0, dress: None };
     rig::io::gltf::export::write_glb(&glb, &r, &cfg).unwrap();
     let out = stdout(&inspect(&[glb.as_os_str()]));
     let n = r.bind.vertex_count();

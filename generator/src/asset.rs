@@ -520,19 +520,15 @@ pub fn iso(t: Vector3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(t), UnitQuaternion::identity())
 }
 
-/// Merges coincident vertices (bit-identical positions; the first occurrence wins) and drops
-/// triangles that become degenerate. Vertices that are merely close stay apart: a seam that is
-/// not exactly closed is a hole.
+/// Merges coincident vertices (bit-identical positions, [`rig::mesh::position_key`]; the first
+/// occurrence wins) and drops triangles that become degenerate. Vertices that are merely close
+/// stay apart: a seam that is not exactly closed is a hole.
 pub fn merge_coincident(mesh: &Mesh) -> Mesh {
-    let key = |p: &Vector3<f64>| {
-        let z = |v: f64| if v == 0.0 { 0u64 } else { v.to_bits() };
-        (z(p.x), z(p.y), z(p.z))
-    };
-    let mut map: std::collections::HashMap<(u64, u64, u64), u32> = std::collections::HashMap::new();
+    let mut map: std::collections::HashMap<[u64; 3], u32> = std::collections::HashMap::new();
     let mut positions = Vec::new();
     let mut remap = Vec::with_capacity(mesh.positions.len());
     for p in &mesh.positions {
-        let id = *map.entry(key(p)).or_insert_with(|| {
+        let id = *map.entry(rig::mesh::position_key(p)).or_insert_with(|| {
             positions.push(*p);
             (positions.len() - 1) as u32
         });

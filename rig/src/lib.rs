@@ -22,6 +22,7 @@
 //! writers live in [`io`].
 
 pub mod dataset;
+pub mod dress;
 pub mod error;
 pub mod io;
 pub mod mesh;

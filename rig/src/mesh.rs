@@ -209,6 +209,15 @@ pub fn vertex_normals(positions: &[Vector3<f64>], triangles: &[[u32; 3]]) -> Vec
     n
 }
 
+/// The weld key of a position: its coordinates' bits, with `-0.0` taken as `0.0`. Two positions
+/// have the same key exactly when they are bit-identical up to the sign of zero: the rule by
+/// which the generator welds a user's mesh (`generator::asset::merge_coincident`) and by which
+/// [`crate::dress`] finds a source vertex's welded vertex.
+pub fn position_key(p: &Vector3<f64>) -> [u64; 3] {
+    let z = |v: f64| if v == 0.0 { 0u64 } else { v.to_bits() };
+    [z(p.x), z(p.y), z(p.z)]
+}
+
 /// Signed enclosed volume of a triangle surface over the given positions.
 pub fn volume_of(positions: &[Vector3<f64>], triangles: &[[u32; 3]]) -> f64 {
     triangles

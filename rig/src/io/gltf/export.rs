@@ -13,6 +13,13 @@
 //!   primitive has `POSITION`, `NORMAL` (area-weighted unit vertex normals of the bind mesh,
 //!   [`crate::mesh::vertex_normals`]), `JOINTS_0`, `WEIGHTS_0`, triangle indices and the default
 //!   material of [`super::dress`] (a mesh without triangles is written as points, bare).
+//! - Dressed ([`GltfExportConfig::dress`], [`crate::dress`]): the mesh is instead the source's
+//!   vertex list and triangles (wound as the rig's), each source vertex `s` written as its
+//!   welded bind vertex `b(s)` ([`crate::dress::map_to_bind`]): `POSITION` and
+//!   `JOINTS_0`/`WEIGHTS_0` of `b(s)`, `NORMAL` the source's (else the computed normal of
+//!   `b(s)`), `TEXCOORD_0` and `TANGENT` the source's when it has them (see
+//!   [`super::dress`]). So the copies of a seam vertex get one position and one set of weights,
+//!   and move as one. Everything else is as undressed.
 //! - If the skeleton has several roots, one more node `helperbones_root` (identity) parents them
 //!   and is appended to `skin.joints` after the helpers, so that the joints share a common root.
 //! - `skin.joints` = `[0..J, J..J+H]` (bone `j` of the rig is joint `j` of the skin);
@@ -33,6 +40,7 @@
 //!   pose (radians) of every frame.
 use super::container::{parse_glb, AccessorType, Container, GlbBuilder, Target};
 pub use super::weights::gltf_weights;
+use crate::dress::{map_to_bind, Dressing};
 use crate::error::FormatError;
 use crate::io::controller_json::{self, ControllerDoc, ParsedControllers};
 use crate::model::{Rig, SparseWeights};
@@ -41,6 +49,7 @@ use crate::skeleton::Skeleton;
 use nalgebra::{Isometry3, Matrix4, UnitQuaternion};
 use serde_json::{json, Value};
 use std::path::Path;
+use std::sync::Arc;
 
 /// Options of the glTF export.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -50,11 +59,17 @@ pub struct GltfExportConfig {
     pub clip_frames: usize,
     /// Frames per second of the clip. Default: 30.
     pub fps: f64,
+    /// Dress the mesh from the mesh the rig was fitted on (see the module doc): its vertices
+    /// (UV-seam copies kept), triangles, UVs, normals and tangents. Set by `helperbones export
+    /// --dress-from`, never read from a manifest. Default: none (the rig's welded bind mesh
+    /// with computed normals).
+    #[serde(skip)]
+    pub dress: Option<Arc<Dressing>>,
 }
 
 impl Default for GltfExportConfig {
     fn default() -> Self {
-        GltfExportConfig { clip_frames: 121, fps: 30.0 }
+        GltfExportConfig { clip_frames: 121, fps: 30.0, dress: None }
     }
 }
 
@@ -129,6 +144,11 @@ fn same_hemisphere(prev: Option<[f64; 4]>, q: [f64; 4]) -> [f64; 4] {
     }
 }
 
+/// The rows `order[v]` of `data` (rows of `k` values), shape `(V, k)`.
+fn gather<T: Copy>(data: &[T], order: &[u32], k: usize) -> Vec<T> {
+    order.iter().flat_map(|&i| &data[k * i as usize..k * (i as usize + 1)]).copied().collect()
+}
+
 /// Builds the GLB of `rig` (see the module doc). `path` only names the output in errors.
 pub fn export_glb(
     rig: &Rig,
@@ -168,11 +188,36 @@ pub fn export_glb(
         rig.helpers.iter().map(|h| rest[h.parent].inverse() * h.rest).collect();
     let mut b = GlbBuilder::new();
 
-    // Mesh.
-    let pos: Vec<f32> =
-        rig.bind.positions.iter().flat_map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
+    // Mesh: the bind mesh, or the dressing source's vertices, each as its bind vertex `order[v]`.
+    let dressed = match config.dress.as_deref() {
+        None => None,
+        Some(d) => {
+            let bad = |e: crate::dress::DressError| {
+                FormatError::field(&d.source, "mesh", format!("cannot dress this rig: {e}"))
+            };
+            d.attributes.check(d.mesh.vertex_count()).map_err(bad)?;
+            Some((d, map_to_bind(&d.mesh, &rig.bind).map_err(bad)?))
+        }
+    };
+    let order: Vec<u32> = match &dressed {
+        Some((_, m)) => m.bind_vertex.clone(),
+        None => (0..rig.bind.vertex_count() as u32).collect(),
+    };
+    let triangles: Vec<[u32; 3]> = match &dressed {
+        Some((d, m)) if m.reversed => d.mesh.triangles.iter().map(|t| [t[0], t[2], t[1]]).collect(),
+        Some((d, _)) => d.mesh.triangles.clone(),
+        None => rig.bind.triangles.clone(),
+    };
+    let pos: Vec<f32> = order
+        .iter()
+        .flat_map(|&i| {
+            let p = &rig.bind.positions[i as usize];
+            [p.x as f32, p.y as f32, p.z as f32]
+        })
+        .collect();
     let pos_acc = b.push_f32(&pos, AccessorType::Vec3, Some(Target::ArrayBuffer), true);
     let (joints4, weights4) = gltf_weights(&rig.weights);
+    let (joints4, weights4) = (gather(&joints4, &order, 4), gather(&weights4, &order, 4));
     let joints_acc = if bones <= 256 {
         let j8: Vec<u8> = joints4.iter().map(|&j| j as u8).collect();
         b.push_u8(&j8, AccessorType::Vec4, Some(Target::ArrayBuffer), false)
@@ -182,14 +227,29 @@ pub fn export_glb(
     };
     let weights_acc = b.push_f32(&weights4, AccessorType::Vec4, Some(Target::ArrayBuffer), false);
     let mut prim = json!({"attributes": {"POSITION": pos_acc, "JOINTS_0": joints_acc, "WEIGHTS_0": weights_acc}, "mode": 4});
-    if !rig.bind.triangles.is_empty() {
-        prim["attributes"]["NORMAL"] = super::dress::push_normals(&mut b, &rig.bind).into();
+    if !triangles.is_empty() {
+        let computed = gather(&super::dress::normals_f32(&rig.bind), &order, 1);
+        let source = dressed.as_ref().map(|(d, _)| &d.attributes);
+        let normals =
+            super::dress::dressed_normals(source.and_then(|a| a.normals.as_deref()), &computed);
+        prim["attributes"]["NORMAL"] = super::dress::push_vec3(&mut b, &normals).into();
+        if let Some(uv) = source.and_then(|a| a.texcoords.as_ref()) {
+            let flat: Vec<f32> = uv.iter().flatten().copied().collect();
+            prim["attributes"]["TEXCOORD_0"] =
+                b.push_f32(&flat, AccessorType::Vec2, Some(Target::ArrayBuffer), false).into();
+        }
+        if let Some(t) = source.and_then(|a| a.tangents.as_ref()) {
+            let flat: Vec<f32> =
+                super::dress::dressed_tangents(t, &normals).into_iter().flatten().collect();
+            prim["attributes"]["TANGENT"] =
+                b.push_f32(&flat, AccessorType::Vec4, Some(Target::ArrayBuffer), false).into();
+        }
         prim["material"] = super::dress::push_default_material(&mut b).into();
-        let idx = if rig.bind.vertex_count() <= u16::MAX as usize {
-            let v: Vec<u16> = rig.bind.triangles.iter().flatten().map(|&x| x as u16).collect();
+        let idx = if order.len() <= u16::MAX as usize {
+            let v: Vec<u16> = triangles.iter().flatten().map(|&x| x as u16).collect();
             b.push_u16(&v, AccessorType::Scalar, Some(Target::ElementArrayBuffer), false)
         } else {
-            let v: Vec<u32> = rig.bind.triangles.iter().flatten().copied().collect();
+            let v: Vec<u32> = triangles.iter().flatten().copied().collect();
             b.push_u32(&v, AccessorType::Scalar, Some(Target::ElementArrayBuffer))
         };
         prim["indices"] = idx.into();

@@ -7,7 +7,8 @@
 //!   is read.
 //! - [`weights`]: the one rule by which skin weights become `JOINTS_n`/`WEIGHTS_n`.
 //! - [`bind`]: the dataset's `bind.glb` (writer, and its exact f64 data).
-//! - [`skinned`]: the reader of skinned meshes (a user's asset, a dataset's `bind.glb`).
+//! - [`skinned`]: the reader of skinned meshes (a user's asset, a dataset's `bind.glb`), and of
+//!   their UVs, normals and tangents for dressing an export ([`crate::dress`]).
 //! - [`export`]: the exported rig (`rig.glb`): writer and reader.
 //! - [`dress`]: normals, the default material and the vertex-animation-texture lookup UV that
 //!   both writers add.
@@ -20,4 +21,6 @@ pub mod uri;
 pub mod weights;
 
 pub use bind::{write_bind_glb, write_bind_glb_with, BIND_SCHEMA};
-pub use skinned::{parse_skinned, read_skinned, SkinnedMesh};
+pub use skinned::{
+    parse_skinned, parse_skinned_dressing, read_skinned, read_skinned_dressing, SkinnedMesh,
+};

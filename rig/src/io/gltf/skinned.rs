@@ -4,9 +4,18 @@
 //! mesh), all its triangle primitives concatenated, joints topologically sorted from the skin.
 //! A file that carries helperbones' exact data (`bind.glb`, see [`super::bind`]) gives them
 //! back bit for bit.
+//!
+//! [`read_skinned_dressing`] reads the same mesh (the same code, the same vertices in the same
+//! order, the same bits) and also what its vertices carry for an exported rig's dressing
+//! ([`crate::dress`]): `TEXCOORD_0` (float, or normalized unsigned byte/short), `NORMAL` and
+//! `TANGENT` (float), each kept only when every concatenated primitive has it. Normals and
+//! tangents are placed like the positions: untouched when the placement is the identity, else
+//! turned by its linear part `L` (normals by `L^-T`, tangents by `L`, both renormalised; a
+//! tangent's `w` times the sign of `det L`).
 
 use super::bind::parse_exact;
 use super::container::{parse, AccessorType, ComponentType, Container};
+use crate::dress::SurfaceAttributes;
 use crate::error::FormatError;
 use crate::mesh::Mesh;
 use crate::model::SparseWeights;
@@ -120,7 +129,120 @@ pub fn read_skinned(path: &Path) -> Result<SkinnedMesh, FormatError> {
 /// [`super::uri`]).
 pub fn parse_skinned(path: &Path, bytes: &[u8]) -> Result<SkinnedMesh, FormatError> {
     let c = parse(path, bytes)?;
-    read_document(&c)
+    Ok(read_document(&c, false)?.0)
+}
+
+/// [`read_skinned`], plus the attributes of the mesh's vertices (see the module doc), one
+/// entry per vertex of `SkinnedMesh::mesh` (whose triangles are the input's).
+pub fn read_skinned_dressing(path: &Path) -> Result<(SkinnedMesh, SurfaceAttributes), FormatError> {
+    let bytes = crate::io::input::read_input(path)?;
+    parse_skinned_dressing(path, &bytes)
+}
+
+/// [`parse_skinned`], plus the attributes (see [`read_skinned_dressing`]).
+pub fn parse_skinned_dressing(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<(SkinnedMesh, SurfaceAttributes), FormatError> {
+    let c = parse(path, bytes)?;
+    let (mesh, attributes) = read_document(&c, true)?;
+    Ok((mesh, attributes.unwrap_or_default()))
+}
+
+/// The attributes of the primitives read so far: `None` once a primitive lacks one.
+struct AttributeLists {
+    texcoords: Option<Vec<[f32; 2]>>,
+    normals: Option<Vec<[f32; 3]>>,
+    tangents: Option<Vec<[f32; 4]>>,
+}
+
+/// Reads `TEXCOORD_0`, `NORMAL` and `TANGENT` of a primitive of `n` vertices into `lists`
+/// (`f` names a field of the primitive).
+fn read_attributes(
+    c: &Container,
+    attrs: &Map<String, Value>,
+    n: usize,
+    f: &dyn Fn(&str) -> String,
+    lists: &mut AttributeLists,
+) -> Result<(), FormatError> {
+    let values = |key: &str,
+                  ty: AccessorType,
+                  components: &[ComponentType]|
+     -> Result<Option<Vec<f32>>, FormatError> {
+        let Some(v) = attrs.get(key) else { return Ok(None) };
+        let field = f(&format!("attributes.{key}"));
+        let a = typed_accessor(c, v, &field, ty, components)?;
+        if a.count != n {
+            return Err(ferr(c, field, format!("{} entries for {n} vertices", a.count)));
+        }
+        if a.component != ComponentType::F32 && !a.normalized {
+            return Err(ferr(
+                c,
+                field,
+                format!("{:?} values must be normalized (glTF 2.0 §3.7.2.1)", a.component),
+            ));
+        }
+        let out: Vec<f32> = match a.component {
+            // Exact quotients (the container's `floats` multiplies by the reciprocal).
+            ComponentType::U8 => a.bytes.iter().map(|&x| x as f32 / 255.0).collect(),
+            ComponentType::U16 => a
+                .bytes
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]) as f32 / 65535.0)
+                .collect(),
+            _ => a.floats(false),
+        };
+        if let Some(k) = out.iter().position(|x| !x.is_finite()) {
+            let vertex = k / ty.components();
+            return Err(ferr(c, field, format!("vertex {vertex} is not finite")));
+        }
+        Ok(Some(out))
+    };
+    if let Some(l) = lists.texcoords.as_mut() {
+        let unorm = [ComponentType::F32, ComponentType::U8, ComponentType::U16];
+        match values("TEXCOORD_0", AccessorType::Vec2, &unorm)? {
+            Some(v) => l.extend(v.chunks_exact(2).map(|x| [x[0], x[1]])),
+            None => lists.texcoords = None,
+        }
+    }
+    if let Some(l) = lists.normals.as_mut() {
+        match values("NORMAL", AccessorType::Vec3, &[ComponentType::F32])? {
+            Some(v) => l.extend(v.chunks_exact(3).map(|x| [x[0], x[1], x[2]])),
+            None => lists.normals = None,
+        }
+    }
+    if let Some(l) = lists.tangents.as_mut() {
+        match values("TANGENT", AccessorType::Vec4, &[ComponentType::F32])? {
+            Some(v) => l.extend(v.chunks_exact(4).map(|x| [x[0], x[1], x[2], x[3]])),
+            None => lists.tangents = None,
+        }
+    }
+    Ok(())
+}
+
+/// Places normals and tangents by the mesh's placement `m` (see the module doc); `None` when
+/// its linear part is singular.
+fn place_attributes(a: &mut SurfaceAttributes, m: &Matrix4<f64>) -> Option<()> {
+    if *m == Matrix4::identity() {
+        return Some(());
+    }
+    let l: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let normal_m = l.try_inverse()?.transpose();
+    let sign = if l.determinant() < 0.0 { -1.0f32 } else { 1.0 };
+    let unit = |v: Vector3<f64>| {
+        let len = v.norm();
+        let v = if len > 0.0 && len.is_finite() { v / len } else { v };
+        [v.x as f32, v.y as f32, v.z as f32]
+    };
+    let vec = |x: &[f32]| Vector3::new(x[0] as f64, x[1] as f64, x[2] as f64);
+    for n in a.normals.iter_mut().flatten() {
+        *n = unit(normal_m * vec(n));
+    }
+    for t in a.tangents.iter_mut().flatten() {
+        let [x, y, z] = unit(l * vec(t));
+        *t = [x, y, z, t[3] * sign];
+    }
+    Some(())
 }
 
 /// A node, its references checked.
@@ -304,7 +426,11 @@ fn joint_order(joint_parent: &[Option<usize>]) -> Option<Vec<usize>> {
     Some(order)
 }
 
-fn read_document(c: &Container) -> Result<SkinnedMesh, FormatError> {
+/// The skinned mesh of `c`, and with `with_attributes` its vertices' attributes.
+fn read_document(
+    c: &Container,
+    with_attributes: bool,
+) -> Result<(SkinnedMesh, Option<SurfaceAttributes>), FormatError> {
     let path = c.path.as_path();
     let err = |field: String, msg: String| FormatError::field(path, field, msg);
     let nodes = read_nodes(c)?;
@@ -504,6 +630,11 @@ fn read_document(c: &Container) -> Result<SkinnedMesh, FormatError> {
     let mut any_weights = false;
     let mut sets_max = 0u32;
     let no_attributes = Map::new();
+    let mut lists = with_attributes.then_some(AttributeLists {
+        texcoords: Some(Vec::new()),
+        normals: Some(Vec::new()),
+        tangents: Some(Vec::new()),
+    });
     for (pi, prim) in prims.iter().enumerate() {
         let f = |s: &str| format!("{mf}.primitives[{pi}].{s}");
         let mode = match prim.get("mode") {
@@ -544,6 +675,9 @@ fn read_document(c: &Container) -> Result<SkinnedMesh, FormatError> {
             } else {
                 node_world.transform_point(&v.into()).coords
             });
+        }
+        if let Some(lists) = lists.as_mut() {
+            read_attributes(c, attrs, n, &f, lists)?;
         }
         let idx: Vec<u32> = match prim.get("indices") {
             Some(iv) => typed_accessor(
@@ -671,7 +805,26 @@ fn read_document(c: &Container) -> Result<SkinnedMesh, FormatError> {
         skeleton = skel;
         exact = true;
     }
-    Ok(SkinnedMesh {
+    let attributes = match lists {
+        None => None,
+        Some(l) => {
+            let mut a = SurfaceAttributes {
+                texcoords: l.texcoords,
+                normals: l.normals,
+                tangents: l.tangents,
+            };
+            let m = if skinned_node { placement } else { node_world };
+            place_attributes(&mut a, &m).ok_or_else(|| {
+                err(
+                    format!("nodes[{mesh_i}]"),
+                    "the mesh's placement is singular: its normals and tangents cannot follow"
+                        .into(),
+                )
+            })?;
+            Some(a)
+        }
+    };
+    let skinned = SkinnedMesh {
         mesh,
         skeleton,
         weights,
@@ -679,7 +832,8 @@ fn read_document(c: &Container) -> Result<SkinnedMesh, FormatError> {
         mesh_node: mesh_i,
         skin,
         exact,
-    })
+    };
+    Ok((skinned, attributes))
 }
 
 #[cfg(test)]
@@ -706,6 +860,58 @@ mod tests {
         b.push("scenes", json!({"nodes": [node]}));
         edit(b.json_mut());
         b.to_bytes(Path::new("t.glb")).unwrap()
+    }
+
+    #[test]
+    fn dress_attributes_are_read_per_vertex_and_placed() {
+        // Two primitives: f32 UVs + normals + tangents, then u16 normalized UVs only.
+        let mut b = GlbBuilder::new();
+        let tri = [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.5];
+        let arr = Some(Target::ArrayBuffer);
+        let pos0 = b.push_f32(&tri, AccessorType::Vec3, arr, true);
+        let pos1 = b.push_f32(&tri.map(|x| x + 2.0), AccessorType::Vec3, arr, true);
+        let uv0 = b.push_f32(&[0.1, 0.2, 0.3, 0.4, 0.5, 0.6], AccessorType::Vec2, arr, false);
+        let uv1 = b.push_u16(&[0, 65535, 13107, 1, 2, 3], AccessorType::Vec2, arr, true);
+        let n0 = b.push_f32(&[0.0, 0.0, 1.0].repeat(3), AccessorType::Vec3, arr, false);
+        let t0 = b.push_f32(&[1.0, 0.0, 0.0, -1.0].repeat(3), AccessorType::Vec4, arr, false);
+        let mesh = b.push(
+            "meshes",
+            json!({"primitives": [
+                {"attributes": {"POSITION": pos0, "TEXCOORD_0": uv0, "NORMAL": n0, "TANGENT": t0}},
+                {"attributes": {"POSITION": pos1, "TEXCOORD_0": uv1}},
+            ]}),
+        );
+        // A quarter turn about Y places the plain mesh.
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        let node = b.push("nodes", json!({"mesh": mesh, "rotation": [0.0, h, 0.0, h]}));
+        b.push("scenes", json!({"nodes": [node]}));
+        let bytes = b.to_bytes(Path::new("t.glb")).unwrap();
+        let (s, a) = parse_skinned_dressing(Path::new("t.glb"), &bytes).unwrap();
+        assert_eq!(s, parse_skinned(Path::new("t.glb"), &bytes).unwrap(), "the same mesh");
+        let uv = a.texcoords.unwrap();
+        assert_eq!(uv.len(), 6);
+        assert_eq!(uv[..3], [[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]]);
+        assert_eq!(uv[3..], [[0.0, 1.0], [0.2, 1.0 / 65535.0], [2.0 / 65535.0, 3.0 / 65535.0]]);
+        assert_eq!((a.normals, a.tangents), (None, None), "the second primitive lacks them");
+
+        // Its normals and tangents turn with the node: +Z -> +X, +X -> -Z, w kept.
+        let mut b = GlbBuilder::new();
+        let pos = b.push_f32(&tri, AccessorType::Vec3, arr, true);
+        let n = b.push_f32(&[0.0, 0.0, 1.0].repeat(3), AccessorType::Vec3, arr, false);
+        let t = b.push_f32(&[1.0, 0.0, 0.0, -1.0].repeat(3), AccessorType::Vec4, arr, false);
+        let mesh = b.push(
+            "meshes",
+            json!({"primitives": [{"attributes": {"POSITION": pos, "NORMAL": n, "TANGENT": t}}]}),
+        );
+        let node = b.push("nodes", json!({"mesh": mesh, "rotation": [0.0, h, 0.0, h]}));
+        b.push("scenes", json!({"nodes": [node]}));
+        let bytes = b.to_bytes(Path::new("t.glb")).unwrap();
+        let (s, a) = parse_skinned_dressing(Path::new("t.glb"), &bytes).unwrap();
+        assert!((s.mesh.positions[1] - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-6);
+        let (n, t) = (a.normals.unwrap()[0], a.tangents.unwrap()[0]);
+        assert!((n[0] - 1.0).abs() < 1e-6 && n[1].abs() < 1e-6 && n[2].abs() < 1e-6, "{n:?}");
+        assert!(t[0].abs() < 1e-6 && (t[2] + 1.0).abs() < 1e-6 && t[3] == -1.0, "{t:?}");
+        assert_eq!(a.texcoords, None);
     }
 
     #[test]
