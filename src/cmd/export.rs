@@ -3,7 +3,9 @@
 //! the controllers in `extras`), as a Maya MEL script (mesh, joints, skinCluster with the fitted
 //! weights, one exact expression per helper: [`rig::io::maya`]), as a Blender Python script (the
 //! rig with a driver on every helper channel: [`rig::io::blender`]) and as a controller JSON
-//! sidecar (schema `helperbones.controllers` v1).
+//! sidecar (schema `helperbones.controllers` v1). `--dress-from INPUT.glb` dresses the GLB from
+//! the mesh the rig was fitted on ([`rig::dress`]): its vertices, triangles, UVs, normals and
+//! tangents.
 use anyhow::Context;
 use rig::io::blender::{self, BlenderConfig};
 use rig::io::controller_json;
@@ -19,6 +21,14 @@ pub struct Args {
     /// Write the glTF 2.0 binary (GLB) here.
     #[arg(long)]
     pub gltf: Option<PathBuf>,
+    /// Dress the GLB from the user's glTF the rig was fitted on (the file given to `generate
+    /// --mesh`; only read): the GLB's mesh is then that file's vertex list and triangles, with
+    /// its TEXCOORD_0, NORMAL and TANGENT where it has them; the copies of a vertex along a UV
+    /// seam (one position, several vertices) each get the position and weights of the one
+    /// welded vertex the rig has there. Refused, naming the vertex, when the file's vertices
+    /// are not the rig's. Default: none (the rig's welded mesh, computed normals, no UVs).
+    #[arg(long, value_name = "INPUT.glb", requires = "gltf")]
+    pub dress_from: Option<PathBuf>,
     /// Write the Maya MEL script here: run once in an empty scene, it builds the mesh, the
     /// joints, the skinCluster and the helper expressions.
     #[arg(long)]
@@ -62,7 +72,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         && args.sidecar.is_none()
         && args.preview.is_none()
     {
-        anyhow::bail!("nothing to export: give --gltf, --maya, --blender, --sidecar and/or --preview");
+        anyhow::bail!(
+            "nothing to export: give --gltf, --maya, --blender, --sidecar and/or --preview"
+        );
     }
     if args.clip_frames > MAX_CLIP_FRAMES {
         anyhow::bail!("--clip-frames {}: must be 0 to {MAX_CLIP_FRAMES}", args.clip_frames);
@@ -78,16 +90,49 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut files: Vec<(PathBuf, Output)> = Vec::new();
     let mut said: Vec<String> = Vec::new();
     if let Some(out) = &args.gltf {
-        let config = GltfExportConfig { clip_frames: args.clip_frames, fps: args.fps };
+        let dress = match &args.dress_from {
+            None => None,
+            Some(p) => {
+                let (sm, attributes) = rig::io::gltf::read_skinned_dressing(p)?;
+                let d = rig::dress::Dressing::new(p, sm.mesh, attributes)
+                    .map_err(|e| rig::FormatError::field(p, "mesh", e.to_string()))?;
+                Some(std::sync::Arc::new(d))
+            }
+        };
+        let dressed = dress.as_ref().map(|d| {
+            let a = &d.attributes;
+            let carried: Vec<&str> = [
+                ("TEXCOORD_0", a.texcoords.is_some()),
+                ("NORMAL", a.normals.is_some()),
+                ("TANGENT", a.tangents.is_some()),
+            ]
+            .iter()
+            .filter(|x| x.1)
+            .map(|x| x.0)
+            .collect();
+            format!(
+                " (dressed from {}: its {} vertices on the rig's {} welded ones{})",
+                d.source.display(),
+                d.mesh.vertex_count(),
+                rig.bind.vertex_count(),
+                if carried.is_empty() {
+                    String::new()
+                } else {
+                    format!(", with its {}", carried.join(", "))
+                }
+            )
+        });
+        let config = GltfExportConfig { clip_frames: args.clip_frames, fps: args.fps, dress };
         let bytes = gltf_export::export_glb(&rig, &config, out)?;
         let back = gltf_export::parse_exported_glb(out, &bytes)
             .context("reading the exported GLB back")?;
         said.push(format!(
-            "{}: {} joints + {} helpers, {} vertices, clip {} frames at {} fps",
+            "{}: {} joints + {} helpers, {} vertices{}, clip {} frames at {} fps",
             out.display(),
             back.primary_count,
             back.bone_names.len() - back.primary_count,
             back.vertex_count,
+            dressed.unwrap_or_default(),
             back.clip_times.len(),
             args.fps
         ));
