@@ -307,21 +307,8 @@ fn blender_drivers_match_rig_deform_on_a_hand_built_rig() {
 /// eval, export), as `tests/export.rs` makes it.
 #[test]
 fn blender_drivers_match_rig_deform_on_the_default_dragonleg_rig() {
-    let root = export_support::repo_root();
-    let mut m: toml::Table =
-        std::fs::read_to_string(root.join("pipeline.toml")).unwrap().parse().unwrap();
-    let generator = m.entry("generator").or_insert(toml::Table::new().into());
-    let sampling: toml::Table = toml::toml! {
-        mode = "lhs"
-        poses = 40
-        validation_fraction = 0.2
-        test_fraction = 0.2
-        chunk = 10
-    };
-    generator.as_table_mut().unwrap().insert("sampling".into(), sampling.into());
     let dir = tempfile::tempdir().unwrap();
-    let manifest = dir.path().join("dragonleg-lhs40.toml");
-    std::fs::write(&manifest, toml::to_string(&m).unwrap()).unwrap();
+    let manifest = common::dragonleg_lhs40_manifest(dir.path());
     let run = dir.path().join("run");
     let start = Instant::now();
     common::succeeded(

@@ -191,27 +191,9 @@ fn source_glb(s: &Source) -> Vec<u8> {
     b.to_bytes(Path::new("source.glb")).unwrap()
 }
 
-fn ok(cmd: &mut Command, what: &str) -> String {
-    let o = cmd.output().unwrap();
-    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-    assert!(o.status.success(), "{what} failed ({:?}):\n{out}\n{err}", o.status.code());
-    out.into_owned()
-}
+use common::ok;
 
-/// Whether the node checks run (see tests/export.rs).
-fn gltf_tools(what: &str) -> bool {
-    let ok = |c: &str| {
-        Command::new(c).arg("--version").output().map(|o| o.status.success()).unwrap_or(false)
-    };
-    if ok("node") && ok("npm") {
-        return true;
-    }
-    if std::env::var("HELPERBONES_SKIP_GLTF_CHECKS").is_ok_and(|v| v == "1") {
-        say(&format!("note: {what}: glTF-Validator and three.js checks SKIPPED (node/npm absent)"));
-        return false;
-    }
-    panic!("{what}: node/npm not found (scripts/setup.sh installs them)");
-}
+use common::gltf_tools;
 
 fn check_gltf(args: &[&str]) -> std::process::Output {
     Command::new("bash")
@@ -230,7 +212,6 @@ fn attribute(c: &rig::io::gltf::container::Container, name: &str) -> Option<Vec<
 
 #[test]
 fn dress_from_the_input_gltf_keeps_its_seam_uvs_normals_and_tangents() {
-    use generator::config::{DofDesc, GeneratorConfig};
     let dir = tempfile::tempdir().unwrap();
     let src = source();
     let input = dir.path().join("limb.glb");
@@ -240,44 +221,7 @@ fn dress_from_the_input_gltf_keeps_its_seam_uvs_normals_and_tangents() {
     assert_eq!(v_count, RINGS * (SEGMENTS + 1) + 2 * (SEGMENTS + 1));
 
     // generate --mesh (mid rotateX within +-60 degrees, 16 LHS poses), fit, controller.
-    let mut cfg = GeneratorConfig {
-        dofs: vec![DofDesc {
-            joint: "mid".into(),
-            channel: "rotateX".into(),
-            lower: -60.0,
-            upper: 60.0,
-            samples: 5,
-        }],
-        ..Default::default()
-    };
-    cfg.muscles.clear();
-    cfg.meshing.bone_point_spacing = 0.08;
-    cfg.sampling.validation_fraction = 0.25;
-    cfg.sampling.test_fraction = 0.25;
-    cfg.sampling.chunk = 4;
-    let config = dir.path().join("limb.toml");
-    std::fs::write(&config, toml::to_string(&cfg).unwrap()).unwrap();
-    let ds = dir.path().join("dataset");
-    ok(
-        common::bin()
-            .args(["generate", "--quiet", "--poses", "16", "--config"])
-            .arg(&config)
-            .arg("--mesh")
-            .arg(&input)
-            .arg("--out")
-            .arg(&ds),
-        "helperbones generate --mesh limb.glb",
-    );
-    let fit = dir.path().join("fit");
-    ok(
-        common::bin().arg("fit").arg(&ds).arg("--out").arg(&fit).args(["--helpers", "2"]),
-        "helperbones fit",
-    );
-    let rig_dir = dir.path().join("rig");
-    ok(
-        common::bin().arg("controller").arg(&ds).arg("--fit").arg(&fit).arg("--out").arg(&rig_dir),
-        "helperbones controller",
-    );
+    let (_, _, rig_dir) = common::rig_of_user_mesh(dir.path(), &input, "mid");
     let rig = rig::io::rig_file::read_rig(&rig_dir.join("rig.json")).unwrap();
     assert_eq!(rig.bind.vertex_count(), welded, "the generator welds the seam and cap copies");
     assert_eq!(rig.helpers.len(), 2);

@@ -28,26 +28,7 @@ fn say(line: &str) {
     let _ = writeln!(std::io::stderr(), "{line}");
 }
 
-/// Whether the node checks run: true when node and npm are installed; panics when they are
-/// not, unless `HELPERBONES_SKIP_GLTF_CHECKS=1` (then false, with a note in the test output).
-fn gltf_tools(what: &str) -> bool {
-    let ok = |c: &str| {
-        Command::new(c).arg("--version").output().map(|o| o.status.success()).unwrap_or(false)
-    };
-    if ok("node") && ok("npm") {
-        return true;
-    }
-    if std::env::var("HELPERBONES_SKIP_GLTF_CHECKS").is_ok_and(|v| v == "1") {
-        say(&format!(
-            "note: {what}: glTF-Validator and three.js checks SKIPPED (node/npm absent, HELPERBONES_SKIP_GLTF_CHECKS=1)"
-        ));
-        return false;
-    }
-    panic!(
-        "{what}: node/npm not found: the glTF-Validator and three.js checks need them \
-         (scripts/setup.sh installs them; set HELPERBONES_SKIP_GLTF_CHECKS=1 to skip locally)"
-    );
-}
+use common::gltf_tools;
 
 fn export(rig_arg: &Path, out: &Path, frames: usize) -> (PathBuf, PathBuf, PathBuf) {
     let (glb, mel, json) = (out.join("rig.glb"), out.join("rig.mel"), out.join("controllers.json"));
@@ -338,12 +319,7 @@ fn export_pipeline_rigs_from_env() {
     }
 }
 
-fn ok(cmd: &mut Command, what: &str) -> String {
-    let o = cmd.output().unwrap();
-    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-    assert!(o.status.success(), "{what} failed ({:?}):\n{out}\n{err}", o.status.code());
-    out.into_owned()
-}
+use common::ok;
 
 /// `helperbones run MANIFEST --print-config` as a TOML table without `[generator.sampling]`.
 fn config_but_sampling(manifest: &Path) -> toml::Table {
@@ -363,21 +339,9 @@ fn config_but_sampling(manifest: &Path) -> toml::Table {
 /// and three.js. About 10 s of generation in the dev profile on 2 cores.
 #[test]
 fn export_default_dragonleg_rig_checked_by_validator_and_three() {
-    let root = export_support::repo_root();
-    let pipeline = root.join("pipeline.toml");
-    let mut m: toml::Table = std::fs::read_to_string(&pipeline).unwrap().parse().unwrap();
-    let generator = m.entry("generator").or_insert(toml::Table::new().into());
-    let sampling: toml::Table = toml::toml! {
-        mode = "lhs"
-        poses = 40
-        validation_fraction = 0.2
-        test_fraction = 0.2
-        chunk = 10
-    };
-    generator.as_table_mut().unwrap().insert("sampling".into(), sampling.into());
+    let pipeline = export_support::repo_root().join("pipeline.toml");
     let dir = tempfile::tempdir().unwrap();
-    let manifest = dir.path().join("dragonleg-lhs40.toml");
-    std::fs::write(&manifest, toml::to_string(&m).unwrap()).unwrap();
+    let manifest = common::dragonleg_lhs40_manifest(dir.path());
     // Only the sampling differs from the default run.
     let full = config_but_sampling(&pipeline);
     assert_eq!(config_but_sampling(&manifest), full, "the reduced manifest must be pipeline.toml");
@@ -452,56 +416,13 @@ fn export_default_dragonleg_rig_checked_by_validator_and_three() {
 /// CLI has no controller subcommand outside `run`), `export`, then the validator and three.js.
 #[test]
 fn export_riggedsimple_rig_fitted_from_examples_checked_by_validator_and_three() {
-    use generator::config::{DofDesc, GeneratorConfig};
     let mesh = export_support::repo_root().join("data/gltf/RiggedSimple.glb");
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = GeneratorConfig {
-        dofs: vec![DofDesc {
-            joint: "Bone_001".into(),
-            channel: "rotateX".into(),
-            lower: -60.0,
-            upper: 60.0,
-            samples: 5,
-        }],
-        ..Default::default()
-    };
-    cfg.muscles.clear();
-    cfg.meshing.bone_point_spacing = 0.08;
-    cfg.sampling.validation_fraction = 0.25;
-    cfg.sampling.test_fraction = 0.25;
-    cfg.sampling.chunk = 4;
-    let config = dir.path().join("riggedsimple.toml");
-    std::fs::write(&config, toml::to_string(&cfg).unwrap()).unwrap();
-    let ds_dir = dir.path().join("dataset");
-    ok(
-        common::bin()
-            .args(["generate", "--quiet", "--poses", "16", "--config"])
-            .arg(&config)
-            .arg("--mesh")
-            .arg(&mesh)
-            .arg("--out")
-            .arg(&ds_dir),
-        "helperbones generate --mesh RiggedSimple.glb",
-    );
-    let fit_dir = dir.path().join("fit");
-    ok(
-        common::bin().arg("fit").arg(&ds_dir).arg("--out").arg(&fit_dir).args(["--helpers", "2"]),
-        "helperbones fit",
-    );
+    // generate --mesh, fit and the controllers through the binary, as a user runs them on a
+    // mesh of their own.
+    let (ds_dir, _, rig_dir) = common::rig_of_user_mesh(dir.path(), &mesh, "Bone_001");
     let ds = rig::io::dataset_dir::read_dataset(&ds_dir).unwrap();
     assert_eq!(ds.role_counts(), (16, 4, 4));
-    // The controllers through the binary, as a user runs it on a fit of their own mesh.
-    let rig_dir = dir.path().join("rig");
-    ok(
-        common::bin()
-            .arg("controller")
-            .arg(&ds_dir)
-            .arg("--fit")
-            .arg(&fit_dir)
-            .arg("--out")
-            .arg(&rig_dir),
-        "helperbones controller",
-    );
     let rig = rig::io::rig_file::read_rig(&rig_dir.join("rig.json")).unwrap();
     assert_eq!(rig.helpers.len(), 2);
     assert_eq!(rig.controllers.len(), 2, "one controller per helper");

@@ -940,26 +940,7 @@ fn maya_script_of_hand_built_rig_with_large_rotations_deforms_as_rig() {
 #[test]
 fn maya_script_of_fitted_rig_deforms_as_rig() {
     // A reduced DragonLeg run: coarse surface, 24 Latin-hypercube poses, 2 helpers.
-    let manifest = r#"
-[generator.surface]
-rings = 17
-ring_vertices = 10
-[generator.sampling]
-mode = "lhs"
-poses = 24
-validation_fraction = 0.25
-test_fraction = 0.25
-chunk = 6
-[generator.solver]
-tolerance = 1e-4
-[fitter]
-helpers = 2
-iterations = 4
-[controller]
-path_length = 10
-[export.glb]
-clip_frames = 5
-"#;
+    let manifest = common::reduced_manifest_without_study();
     let dir = tempfile::tempdir().unwrap();
     let m = dir.path().join("reduced.toml");
     std::fs::write(&m, manifest).unwrap();

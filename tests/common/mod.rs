@@ -72,3 +72,115 @@ enabled = true
 examples = [8, 24]
 helpers = [0, 1]
 "#;
+
+/// [`REDUCED_MANIFEST`] without its `[study]` table (a run of generate, fit, controller, eval and
+/// export only).
+pub fn reduced_manifest_without_study() -> &'static str {
+    REDUCED_MANIFEST.split("[study]").next().expect("split yields a first part")
+}
+
+/// Runs `cmd` and asserts that it succeeded (the panic shows both streams); its stdout.
+pub fn ok(cmd: &mut std::process::Command, what: &str) -> String {
+    let o = cmd.output().unwrap();
+    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{what} failed ({:?}):\n{out}\n{err}", o.status.code());
+    out.into_owned()
+}
+
+/// `pipeline.toml` with its 6,750-pose grid replaced by 40 Latin-hypercube training poses (+ 8
+/// validation, 8 test), written to `dir/dragonleg-lhs40.toml`: the default rig, quickly.
+pub fn dragonleg_lhs40_manifest(dir: &std::path::Path) -> std::path::PathBuf {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut m: toml::Table =
+        std::fs::read_to_string(root.join("pipeline.toml")).unwrap().parse().unwrap();
+    let generator = m.entry("generator").or_insert(toml::Table::new().into());
+    let sampling: toml::Table = toml::toml! {
+        mode = "lhs"
+        poses = 40
+        validation_fraction = 0.2
+        test_fraction = 0.2
+        chunk = 10
+    };
+    generator.as_table_mut().unwrap().insert("sampling".into(), sampling.into());
+    let manifest = dir.join("dragonleg-lhs40.toml");
+    std::fs::write(&manifest, toml::to_string(&m).unwrap()).unwrap();
+    manifest
+}
+
+/// A user's mesh through the CLI as a user runs it: `generate --mesh MESH` with `joint.rotateX`
+/// within +-60 degrees (16 Latin-hypercube poses + 4 validation + 4 test, no muscles), `fit
+/// --helpers 2`, `controller`, in `dir/{dataset, fit, rig}`; returns those three folders.
+pub fn rig_of_user_mesh(
+    dir: &std::path::Path,
+    mesh: &std::path::Path,
+    joint: &str,
+) -> (std::path::PathBuf, std::path::PathBuf, std::path::PathBuf) {
+    use generator::config::DofDesc;
+    let mut cfg = GeneratorConfig {
+        dofs: vec![DofDesc {
+            joint: joint.into(),
+            channel: "rotateX".into(),
+            lower: -60.0,
+            upper: 60.0,
+            samples: 5,
+        }],
+        ..Default::default()
+    };
+    cfg.muscles.clear();
+    cfg.meshing.bone_point_spacing = 0.08;
+    cfg.sampling.validation_fraction = 0.25;
+    cfg.sampling.test_fraction = 0.25;
+    cfg.sampling.chunk = 4;
+    let config = dir.join("limb.toml");
+    std::fs::write(&config, toml::to_string(&cfg).unwrap()).unwrap();
+    let (ds, fit, rig) = (dir.join("dataset"), dir.join("fit"), dir.join("rig"));
+    let name = mesh.file_name().unwrap().to_string_lossy().into_owned();
+    ok(
+        bin()
+            .args(["generate", "--quiet", "--poses", "16", "--config"])
+            .arg(&config)
+            .arg("--mesh")
+            .arg(mesh)
+            .arg("--out")
+            .arg(&ds),
+        &format!("helperbones generate --mesh {name}"),
+    );
+    ok(
+        bin().arg("fit").arg(&ds).arg("--out").arg(&fit).args(["--helpers", "2"]),
+        "helperbones fit",
+    );
+    ok(
+        bin().arg("controller").arg(&ds).arg("--fit").arg(&fit).arg("--out").arg(&rig),
+        "helperbones controller",
+    );
+    (ds, fit, rig)
+}
+
+/// Whether the node checks run: true when node and npm are installed; panics when they are
+/// not, unless `HELPERBONES_SKIP_GLTF_CHECKS=1` (then false, with a note in the test output).
+pub fn gltf_tools(what: &str) -> bool {
+    let ok = |c: &str| {
+        std::process::Command::new(c)
+            .arg("--version")
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
+    };
+    if ok("node") && ok("npm") {
+        return true;
+    }
+    if std::env::var("HELPERBONES_SKIP_GLTF_CHECKS").is_ok_and(|v| v == "1") {
+        // Past the test harness's capture, as the tests' own notes.
+        let _ = std::io::Write::write_fmt(
+            &mut std::io::stderr(),
+            format_args!(
+                "note: {what}: glTF-Validator and three.js checks SKIPPED (node/npm absent, HELPERBONES_SKIP_GLTF_CHECKS=1)\n"
+            ),
+        );
+        return false;
+    }
+    panic!(
+        "{what}: node/npm not found: the glTF-Validator and three.js checks need them \
+         (scripts/setup.sh installs them; set HELPERBONES_SKIP_GLTF_CHECKS=1 to skip locally)"
+    );
+}
