@@ -193,7 +193,7 @@ fn source_glb(s: &Source) -> Vec<u8> {
 
 use common::ok;
 
-use common::gltf_tools;
+use export_support::have_node as gltf_tools;
 
 fn check_gltf(args: &[&str]) -> std::process::Output {
     Command::new("bash")

@@ -28,7 +28,7 @@ fn say(line: &str) {
     let _ = writeln!(std::io::stderr(), "{line}");
 }
 
-use common::gltf_tools;
+use export_support::have_node as gltf_tools;
 
 fn export(rig_arg: &Path, out: &Path, frames: usize) -> (PathBuf, PathBuf, PathBuf) {
     let (glb, mel, json) = (out.join("rig.glb"), out.join("rig.mel"), out.join("controllers.json"));

@@ -155,32 +155,3 @@ pub fn rig_of_user_mesh(
     );
     (ds, fit, rig)
 }
-
-/// Whether the node checks run: true when node and npm are installed; panics when they are
-/// not, unless `HELPERBONES_SKIP_GLTF_CHECKS=1` (then false, with a note in the test output).
-pub fn gltf_tools(what: &str) -> bool {
-    let ok = |c: &str| {
-        std::process::Command::new(c)
-            .arg("--version")
-            .output()
-            .map(|o| o.status.success())
-            .unwrap_or(false)
-    };
-    if ok("node") && ok("npm") {
-        return true;
-    }
-    if std::env::var("HELPERBONES_SKIP_GLTF_CHECKS").is_ok_and(|v| v == "1") {
-        // Past the test harness's capture, as the tests' own notes.
-        let _ = std::io::Write::write_fmt(
-            &mut std::io::stderr(),
-            format_args!(
-                "note: {what}: glTF-Validator and three.js checks SKIPPED (node/npm absent, HELPERBONES_SKIP_GLTF_CHECKS=1)\n"
-            ),
-        );
-        return false;
-    }
-    panic!(
-        "{what}: node/npm not found: the glTF-Validator and three.js checks need them \
-         (scripts/setup.sh installs them; set HELPERBONES_SKIP_GLTF_CHECKS=1 to skip locally)"
-    );
-}
