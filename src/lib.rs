@@ -4,6 +4,7 @@
 //!
 //! - [`build_info`]: the build identity, SIMD level and CPU features recorded with outputs;
 //! - [`engine`]: the resumable, shardable generation work folder (`generate`, `merge`);
+//! - [`compare`]: the distance between two datasets' shapes of the same poses (`compare`);
 //! - [`evaluate`]: held-out scoring written to a folder (`eval.json`, error maps);
 //! - [`pipeline`]: the manifest, the content-keyed stage cache, `run.json`, `verify`, `study`;
 //! - [`output`]: `--quiet`, progress bars and lines, lengths in mm for people;
@@ -13,6 +14,7 @@
 //! [`engine::generate`] -> `generator` (plan, solve) and `rig::io` (chunks, dataset writer).
 pub mod build_info;
 pub mod bulge;
+pub mod compare;
 pub mod engine;
 pub mod evaluate;
 pub mod inspect;

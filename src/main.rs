@@ -40,6 +40,8 @@ enum Command {
     Controller(cmd::controller::Args),
     /// Evaluate a rig on the held-out test examples of a dataset.
     Eval(cmd::eval::Args),
+    /// Distance between the shapes of two datasets of the same poses (RMSE, p95, max).
+    Compare(cmd::compare::Args),
     /// Export a rig as glTF 2.0 and/or Maya MEL.
     Export(cmd::export::Args),
     /// Run the pipeline (pipeline.toml): every stage, cached by the hash of its config and inputs.
@@ -64,6 +66,7 @@ fn main() {
         Command::Fit(a) => cmd::fit::run(a),
         Command::Controller(a) => cmd::controller::run(a),
         Command::Eval(a) => cmd::eval::run(a),
+        Command::Compare(a) => cmd::compare::run(a),
         Command::Export(a) => cmd::export::run(a),
         Command::Run(a) => cmd::run::run(a),
         Command::Verify(a) => cmd::verify::run(a),

@@ -28,6 +28,8 @@ fn every_command_accepts_quiet() {
         "verify",
         "study",
         "render",
+        "view",
+        "compare",
     ] {
         let o = ok(&[cmd, "--quiet", "--help"]);
         assert!(text(&o.stdout).contains("--quiet"), "{cmd} --help: {}", text(&o.stdout));

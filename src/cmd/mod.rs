@@ -1,5 +1,6 @@
 //! One module per subcommand: `Args` (clap derive) and `run`, which turns the flags into a
 //! config and calls the library function the pipeline stage calls (`helperbones::...`).
+pub mod compare;
 pub mod controller;
 pub mod eval;
 pub mod export;
