@@ -110,8 +110,11 @@ pub fn check_comparable(a: &Dataset, b: &Dataset) -> Result<(), CompareError> {
 pub fn compare(a: &Dataset, b: &Dataset) -> Result<Comparison, CompareError> {
     check_comparable(a, b)?;
     let n = a.vertex_count();
-    // Per role: the squared distances of every vertex of every compared example.
-    let mut groups: [(Vec<f64>, usize, Option<(usize, usize)>, f64); 3] = Default::default();
+    // Per role: the squared distances of every vertex of every compared example, the examples
+    // compared, where the largest is and its square.
+    #[derive(Default)]
+    struct Group(Vec<f64>, usize, Option<(usize, usize)>, f64);
+    let mut groups: [Group; 3] = Default::default();
     let mut not_converged = 0;
     for k in 0..a.example_count() {
         if !(a.status[k].converged && b.status[k].converged) {
