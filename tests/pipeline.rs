@@ -232,6 +232,7 @@ fn pipelines_manifests_load_with_their_assets() {
     for (m, expect) in [
         ("pipelines/stylized-dragonleg.toml", "ring_vertices = 64"),
         ("pipelines/miranda-arm.toml", "[generator.body]"),
+        ("pipelines/dragonleg-embedded.toml", "ring_vertices = 12"),
     ] {
         let out = ok(&["run", root.join(m).to_str().unwrap(), "--print-config"]);
         let text = String::from_utf8_lossy(&out.stdout);
