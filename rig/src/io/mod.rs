@@ -14,6 +14,7 @@ pub mod maya;
 pub mod npy;
 pub mod obj;
 pub mod png;
+pub mod pointcache;
 pub mod poses_csv;
 pub mod rig_file;
 pub mod sequence;
