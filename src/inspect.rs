@@ -1,5 +1,5 @@
 //! The summaries `helperbones inspect` prints: of a dataset directory, a mesh sequence (OBJ +
-//! NPY), a rig (`rig.json`) or a glTF file. Reading is the full, checked read, so a summary
+//! NPY), a rig (`rig.json`), a glTF file or a point cache (`.pc2`, `.mdd`). Reading is the full, checked read, so a summary
 //! also verifies the input (hashes, counts, finite values).
 use anyhow::{bail, Context};
 use nalgebra::Vector3;
@@ -163,6 +163,7 @@ pub enum Kind {
     Sequence(PathBuf),
     Rig(PathBuf),
     Gltf(PathBuf),
+    PointCache(PathBuf),
 }
 
 pub fn classify(path: &Path) -> anyhow::Result<Kind> {
@@ -193,8 +194,10 @@ pub fn classify(path: &Path) -> anyhow::Result<Kind> {
         "glb" | "gltf" => Ok(Kind::Gltf(path.to_path_buf())),
         "obj" => Ok(Kind::Sequence(path.to_path_buf())),
         "npy" => Ok(Kind::Sequence(parent())),
+        "pc2" | "mdd" => Ok(Kind::PointCache(path.to_path_buf())),
         _ => bail!(
-            "{}: not a dataset, mesh sequence (.obj + .npy), rig (.json) or glTF (.glb/.gltf)",
+            "{}: not a dataset, mesh sequence (.obj + .npy), rig (.json), glTF (.glb/.gltf) \
+             or point cache (.pc2/.mdd)",
             path.display()
         ),
     }
@@ -461,6 +464,40 @@ fn exported_summary(path: &Path, bytes: &[u8]) -> anyhow::Result<Summary> {
     Ok(s)
 }
 
+fn point_cache_summary(path: &Path) -> anyhow::Result<Summary> {
+    let c = rig::io::pointcache::read_point_cache(path)?;
+    let mut s = Summary::new("point cache", path);
+    s.count(c.points, "point", "points", "points");
+    s.count(c.frames, "frame", "frames", "frames");
+    let (first, last) = (c.times[0] as f64, c.times[c.frames - 1] as f64);
+    let range = format!("{} to {}", num(first), num(last));
+    match c.pc2 {
+        Some(t) => {
+            s.line("format", "PC2 (little-endian)");
+            let every = match t.sample_rate {
+                1.0 => "every frame".to_string(),
+                r => format!("every {} frames", num(r as f64)),
+            };
+            s.line("samples", format!("frames {range}, {every}"));
+            s.json.insert("format".into(), "pc2".into());
+            s.json.insert("sample_rate".into(), t.sample_rate.into());
+        }
+        None => {
+            s.line("format", "MDD (big-endian)");
+            s.line("times", format!("{range} (as stored; Blender writes seconds)"));
+            s.json.insert("format".into(), "mdd".into());
+        }
+    }
+    s.json.insert("times".into(), json!({"first": first, "last": last}));
+    if let Some((lo, hi)) = c.bounds() {
+        let v = |p: [f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        s.line("bounds", format!("min {} max {}", vec3(&v(lo)), vec3(&v(hi))));
+        s.json.insert("bounds".into(), json!({"min": lo, "max": hi}));
+    }
+    s.files = vec![path.to_path_buf()];
+    Ok(s)
+}
+
 /// The summary of whatever `path` is (see [`classify`]).
 pub fn summarize(path: &Path) -> anyhow::Result<Summary> {
     match classify(path)? {
@@ -468,6 +505,7 @@ pub fn summarize(path: &Path) -> anyhow::Result<Summary> {
         Kind::Sequence(p) => sequence(&p),
         Kind::Rig(p) => rig_summary(&p),
         Kind::Gltf(p) => gltf_summary(&p),
+        Kind::PointCache(p) => point_cache_summary(&p),
     }
 }
 

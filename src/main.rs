@@ -28,7 +28,7 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Print the summary of a dataset, a mesh sequence (OBJ + NPY) or a rig.
+    /// Print the summary of a dataset, a mesh sequence (OBJ + NPY), a rig or a point cache.
     Inspect(cmd::inspect::Args),
     /// Generate examples: sample the DOFs and solve the FEM muscle model per pose.
     Generate(cmd::generate::Args),

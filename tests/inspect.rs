@@ -213,3 +213,35 @@ fn help_explains_the_flags() {
     assert!(o.status.success());
     assert!(h.contains("--json") && h.contains("dataset") && h.contains("rig.json"), "{h}");
 }
+
+#[test]
+fn point_caches_print_frames_points_times_and_bounds() {
+    // Written by Blender 3.4's exporters (data/pointcache/README.md).
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/pointcache");
+    let out = stdout(&inspect(&[dir.join("cube-world-half.pc2").as_os_str()]));
+    assert!(out.starts_with("point cache: "), "{out}");
+    assert!(out.contains("8 points, 5 frames"), "{out}");
+    assert!(out.contains("PC2 (little-endian)"), "{out}");
+    assert!(out.contains("frames 1 to 3, every 0.5 frames"), "{out}");
+    assert!(out.contains("bounds:") && out.contains("cube-world-half.pc2  512 bytes"), "{out}");
+    let out = stdout(&inspect(&[dir.join("cube.mdd").as_os_str(), "--json".as_ref()]));
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["kind"], "point_cache");
+    assert_eq!(v["format"], "mdd");
+    assert_eq!((v["points"].as_u64(), v["frames"].as_u64()), (Some(8), Some(3)));
+    assert_eq!(v["times"]["first"].as_f64(), Some(0.0));
+    assert!((v["times"]["last"].as_f64().unwrap() - 2.0 / 24.0).abs() < 1e-6, "{v}");
+    // The MDD and the world-space PC2 hold the same frames: the same box.
+    let pc2 = stdout(&inspect(&[dir.join("cube-world-half.pc2").as_os_str(), "--json".as_ref()]));
+    let w: serde_json::Value = serde_json::from_str(&pc2).unwrap();
+    assert_eq!(v["bounds"], w["bounds"]);
+    // A truncated cache: one error line naming the file and the sizes.
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("short.mdd");
+    std::fs::write(&bad, &std::fs::read(dir.join("cube.mdd")).unwrap()[..300]).unwrap();
+    let e = one_error_line(&inspect(&[bad.as_os_str()]));
+    assert!(
+        e.contains("short.mdd: size: 3 frames × 8 points need 308 bytes, the file has 300"),
+        "{e}"
+    );
+}
