@@ -195,13 +195,7 @@ use common::ok;
 
 use export_support::have_node as gltf_tools;
 
-fn check_gltf(args: &[&str]) -> std::process::Output {
-    Command::new("bash")
-        .arg(export_support::repo_root().join("scripts/check-gltf.sh"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+use export_support::check_gltf;
 
 /// Accessor `name` of the first primitive of the GLB's first mesh, as f32 (or the integers
 /// converted).

@@ -52,13 +52,7 @@ fn export(rig_arg: &Path, out: &Path, frames: usize) -> (PathBuf, PathBuf, PathB
     (glb, mel, json)
 }
 
-fn check_gltf(args: &[&str]) -> std::process::Output {
-    Command::new("bash")
-        .arg(export_support::repo_root().join("scripts/check-gltf.sh"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+use export_support::check_gltf;
 
 /// Validator (0 errors, 0 warnings) and three.js vs `Rig::deform` at several key frames; returns
 /// the max deviation / mesh height (None without node).

@@ -2,7 +2,7 @@
 //! installed) the Khronos validator and three.js's skinning against `Rig::deform`.
 mod export_support;
 
-use export_support::{have_node, repo_root, rig, rig_with};
+use export_support::{have_node, rig, rig_with};
 use nalgebra::{Matrix3, Matrix4, Quaternion, UnitQuaternion, Vector3};
 use rig::io::controller_json;
 use rig::io::gltf::container::parse_glb;
@@ -394,14 +394,7 @@ fn bad_input_is_an_error_not_a_panic() {
     assert!(e.contains("foreign.glb") && e.contains("skins[0].extras"), "{e}");
 }
 
-/// Runs scripts/check-gltf.sh; `None` when node is missing.
-fn check_gltf(args: &[&str]) -> std::process::Output {
-    std::process::Command::new("bash")
-        .arg(repo_root().join("scripts/check-gltf.sh"))
-        .args(args)
-        .output()
-        .expect("bash runs")
-}
+use export_support::check_gltf;
 
 #[test]
 fn khronos_validator_and_three_js_agree() {

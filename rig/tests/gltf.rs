@@ -232,11 +232,12 @@ fn bind_glb_with_weights_passes_the_khronos_validator() {
     write_bind_glb(&two, &ds.bind, &ds.skeleton, Some(&sw)).unwrap();
     let none = dir.path().join("none.glb");
     write_bind_glb(&none, &ds.bind, &ds.skeleton, None).unwrap();
-    let out = std::process::Command::new("bash")
-        .arg(export_support::repo_root().join("scripts/check-gltf.sh"))
-        .args(["validate", six.to_str().unwrap(), two.to_str().unwrap(), none.to_str().unwrap()])
-        .output()
-        .expect("bash runs");
+    let out = export_support::check_gltf(&[
+        "validate",
+        six.to_str().unwrap(),
+        two.to_str().unwrap(),
+        none.to_str().unwrap(),
+    ]);
     let text = String::from_utf8_lossy(&out.stdout);
     eprintln!("{text}{}", String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "glTF-Validator reported errors or warnings");

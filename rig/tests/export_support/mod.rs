@@ -132,6 +132,16 @@ pub fn repo_root() -> std::path::PathBuf {
         .to_path_buf()
 }
 
+/// `bash scripts/check-gltf.sh ARGS...` (the Khronos validator and three.js checks), run to
+/// completion.
+pub fn check_gltf(args: &[&str]) -> std::process::Output {
+    std::process::Command::new("bash")
+        .arg(repo_root().join("scripts/check-gltf.sh"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
 /// Whether node and npm are on PATH; panics when not, unless `HELPERBONES_SKIP_GLTF_CHECKS=1`.
 pub fn have_node(test: &str) -> bool {
     let ok = |c: &str| {
