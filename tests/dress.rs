@@ -21,7 +21,6 @@ use rig::runtime::RigWorkspace;
 use serde_json::{json, Value};
 use std::io::Write;
 use std::path::Path;
-use std::process::Command;
 
 fn say(line: &str) {
     let _ = writeln!(std::io::stderr(), "{line}");

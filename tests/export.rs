@@ -20,7 +20,6 @@ use rig::skeleton::{Channel, Dof};
 use serde_json::Value;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 /// A line in the test output even when libtest captures the test's output (it captures only
 /// the `print!` family): what a test checked.
