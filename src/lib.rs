@@ -2,6 +2,7 @@
 //! runner share. Each command (`src/cmd/*.rs`) turns its flags into a config and calls the same
 //! function the pipeline stage calls:
 //!
+//! - [`assemble`]: a dataset from the user's own examples (`dataset`);
 //! - [`build_info`]: the build identity, SIMD level and CPU features recorded with outputs;
 //! - [`engine`]: the resumable, shardable generation work folder (`generate`, `merge`);
 //! - [`compare`]: the distance between two datasets' shapes of the same poses (`compare`);
@@ -12,6 +13,7 @@
 //!
 //! The walk of a `[generator]` table: `pipeline::stages::generate` (or `cmd::generate`) ->
 //! [`engine::generate`] -> `generator` (plan, solve) and `rig::io` (chunks, dataset writer).
+pub mod assemble;
 pub mod build_info;
 pub mod bulge;
 pub mod compare;

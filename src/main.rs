@@ -32,6 +32,8 @@ enum Command {
     Inspect(cmd::inspect::Args),
     /// Generate examples: sample the DOFs and solve the FEM muscle model per pose.
     Generate(cmd::generate::Args),
+    /// A dataset from your own examples: a skinned glTF, poses.csv and a point cache (PC2/MDD/NPY).
+    Dataset(cmd::dataset::Args),
     /// Join the shard folders of `generate --shard i/n` into the dataset.
     Merge(cmd::merge::Args),
     /// Fit skinning weights and helper bones to a dataset, or decompose a mesh sequence.
@@ -63,6 +65,7 @@ fn main() {
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Generate(a) => cmd::generate::run(a),
         Command::Merge(a) => cmd::merge::run(a),
+        Command::Dataset(a) => cmd::dataset::run(a),
         Command::Fit(a) => cmd::fit::run(a),
         Command::Controller(a) => cmd::controller::run(a),
         Command::Eval(a) => cmd::eval::run(a),

@@ -30,6 +30,7 @@ fn every_command_accepts_quiet() {
         "render",
         "view",
         "compare",
+        "dataset",
     ] {
         let o = ok(&[cmd, "--quiet", "--help"]);
         assert!(text(&o.stdout).contains("--quiet"), "{cmd} --help: {}", text(&o.stdout));

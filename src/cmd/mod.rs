@@ -2,6 +2,7 @@
 //! config and calls the library function the pipeline stage calls (`helperbones::...`).
 pub mod compare;
 pub mod controller;
+pub mod dataset;
 pub mod eval;
 pub mod export;
 pub mod fit;

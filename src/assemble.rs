@@ -1,0 +1,221 @@
+//! `helperbones dataset`: a dataset folder from a user's own examples (a studio's muscle
+//! simulation, sculpted correctives, captured shapes) instead of the generator: the bind mesh
+//! and skeleton of a skinned glTF, one pose per example (`poses.csv`, DOFs named
+//! `joint.rotateX|Y|Z` in radians) and one shape per example (a point cache: PC2, MDD or NPY).
+//!
+//! The rules ([`assemble`], no I/O):
+//! - the DOFs are the `poses.csv` header's columns, in that order; each names a joint of the
+//!   glTF's skin and a rotation channel, once; a DOF's limits are the smallest and largest
+//!   value of its column (joints and channels not named stay at bind);
+//! - the cache has one frame per `poses.csv` row (frame `k` is example `k`) and one point per
+//!   bind vertex, in the glTF's vertex order; every position is finite;
+//! - `up = Z` turns a Z-up cache (Blender's MDD export: world space, Z up) into glTF's Y up:
+//!   `(x, y, z) -> (x, z, -y)`; `up = Y` takes the positions as stored;
+//! - roles: `test_fraction` and `validation_fraction` of the examples (rounded) are drawn in
+//!   one seeded order (ChaCha8), the rest train, as the generator splits its poses;
+//! - every example is marked converged (the data is the user's), `dataset.json`'s provenance
+//!   records the three inputs and the options.
+use rig::io::gltf::skinned::SkinnedMesh;
+use rig::skeleton::{Channel, Dof};
+use rig::{Dataset, ExampleStatus, Provenance, Role};
+
+/// The cache's up axis.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+pub enum Up {
+    /// Y up, as glTF: positions taken as stored.
+    Y,
+    /// Z up (Blender's world space, its MDD export): `(x, y, z) -> (x, z, -y)`.
+    Z,
+}
+
+/// Options of [`assemble`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AssembleConfig {
+    /// The cache's up axis. Default: `Y`.
+    pub up: Up,
+    /// Fraction of the examples that become validation examples. Default: 0.1.
+    pub validation_fraction: f64,
+    /// Fraction of the examples that become test examples. Default: 0.1.
+    pub test_fraction: f64,
+    /// Seed of the split. Default: 1.
+    pub seed: u64,
+}
+
+impl Default for AssembleConfig {
+    fn default() -> Self {
+        AssembleConfig { up: Up::Y, validation_fraction: 0.1, test_fraction: 0.1, seed: 1 }
+    }
+}
+
+/// Why the inputs do not make a dataset. `what` names the input (`poses`, `shapes`, `bind`).
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum AssembleError {
+    /// A `poses.csv` column that is not `joint.rotateX|Y|Z` of the skin.
+    #[error("poses: column {column} {name:?}: {reason}")]
+    Dof { column: usize, name: String, reason: String },
+    /// Counts that do not match.
+    #[error("{what}: {reason}")]
+    Count { what: &'static str, reason: String },
+    /// A position that is not finite.
+    #[error("shapes: frame {frame}, point {point}: the position is not finite")]
+    NotFinite { frame: usize, point: usize },
+    /// Bad options.
+    #[error("{field}: {reason}")]
+    Config { field: &'static str, reason: String },
+    /// The assembled dataset is not valid.
+    #[error("dataset: {0}")]
+    Model(#[from] rig::ModelError),
+}
+
+/// The examples' shapes: `frames x points x 3` positions (C order, the cache's axes).
+pub struct Shapes<'a> {
+    /// Number of frames.
+    pub frames: usize,
+    /// Points per frame.
+    pub points: usize,
+    /// The positions.
+    pub positions: &'a [f32],
+}
+
+/// The dataset of `bind` (the skinned glTF as read), `names`/`poses` (`poses.csv`: header and
+/// values, shape `(K, D)`) and `shapes` (see the module doc for the rules). `provenance` is
+/// what `dataset.json` records of the inputs.
+pub fn assemble(
+    bind: &SkinnedMesh,
+    names: &[String],
+    poses: &[f64],
+    shapes: &Shapes,
+    cfg: &AssembleConfig,
+    provenance: serde_json::Value,
+) -> Result<Dataset, AssembleError> {
+    let fractions = cfg.validation_fraction + cfg.test_fraction;
+    for (field, f) in
+        [("validation_fraction", cfg.validation_fraction), ("test_fraction", cfg.test_fraction)]
+    {
+        if !(0.0..=1.0).contains(&f) {
+            return Err(AssembleError::Config { field, reason: format!("{f} is not in 0..1") });
+        }
+    }
+    if !(fractions < 1.0) {
+        return Err(AssembleError::Config {
+            field: "validation_fraction",
+            reason: format!("with test_fraction it is {fractions}: no training examples are left"),
+        });
+    }
+    // The DOFs from the header.
+    let mut skeleton = bind.skeleton.clone();
+    skeleton.dofs.clear();
+    let d_count = names.len();
+    let k_count = poses.len().checked_div(d_count).unwrap_or(0);
+    if d_count == 0 {
+        return Err(AssembleError::Count {
+            what: "poses",
+            reason: "the header names no DOF (expected columns like knee.rotateX)".into(),
+        });
+    }
+    for (c, name) in names.iter().enumerate() {
+        let bad = |reason: String| AssembleError::Dof { column: c, name: name.clone(), reason };
+        let (joint, channel) = name
+            .rsplit_once('.')
+            .ok_or_else(|| bad("expected joint.rotateX, joint.rotateY or joint.rotateZ".into()))?;
+        let channel = Channel::parse(channel)
+            .ok_or_else(|| bad(format!("{channel:?} is not rotateX, rotateY or rotateZ")))?;
+        let j = skeleton.joint_index(joint).ok_or_else(|| {
+            let joints: Vec<&str> = skeleton.joints.iter().map(|j| j.name.as_str()).collect();
+            bad(format!("no joint {joint:?} in the skin (joints: {})", joints.join(", ")))
+        })?;
+        if skeleton.dofs.iter().any(|d| d.joint == j && d.channel == channel) {
+            return Err(bad("named twice".into()));
+        }
+        let column = (0..k_count).map(|k| poses[k * d_count + c]);
+        let lower = column.clone().fold(f64::INFINITY, f64::min);
+        let upper = column.fold(f64::NEG_INFINITY, f64::max);
+        skeleton.dofs.push(Dof { joint: j, channel, lower, upper });
+    }
+    // Counts.
+    let i_count = bind.mesh.vertex_count();
+    if shapes.frames != k_count {
+        return Err(AssembleError::Count {
+            what: "shapes",
+            reason: format!(
+                "{} frames, the poses have {k_count} rows (frame k is example k)",
+                shapes.frames
+            ),
+        });
+    }
+    if shapes.points != i_count {
+        return Err(AssembleError::Count {
+            what: "shapes",
+            reason: format!(
+                "{} points per frame, the bind mesh has {i_count} vertices (same vertices, same order)",
+                shapes.points
+            ),
+        });
+    }
+    if shapes.positions.len() != k_count * i_count * 3 {
+        return Err(AssembleError::Count {
+            what: "shapes",
+            reason: format!(
+                "{} values, expected {}",
+                shapes.positions.len(),
+                k_count * i_count * 3
+            ),
+        });
+    }
+    // Offsets from the bind positions, in the glTF's axes.
+    let mut offsets = Vec::with_capacity(shapes.positions.len());
+    for k in 0..k_count {
+        for (i, u) in bind.mesh.positions.iter().enumerate() {
+            let p = &shapes.positions[(k * i_count + i) * 3..][..3];
+            let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+            let v = match cfg.up {
+                Up::Y => [x, y, z],
+                Up::Z => [x, z, -y],
+            };
+            if !v.iter().all(|c| c.is_finite()) {
+                return Err(AssembleError::NotFinite { frame: k, point: i });
+            }
+            offsets.extend((0..3).map(|c| (v[c] - u[c]) as f32));
+        }
+    }
+    let roles = split_roles(k_count, cfg);
+    let status =
+        vec![ExampleStatus { converged: true, residual: 0.0, iterations: 0, inverted: 0 }; k_count];
+    let ds = Dataset {
+        bind: bind.mesh.clone(),
+        skeleton,
+        poses: poses.to_vec(),
+        offsets,
+        roles,
+        status,
+        provenance: Provenance {
+            generator: provenance,
+            seed: cfg.seed,
+            tool_version: rig::TOOL_VERSION.to_string(),
+        },
+    };
+    ds.validate()?;
+    Ok(ds)
+}
+
+/// `round(test_fraction K)` test and `round(validation_fraction K)` validation examples drawn
+/// in one seeded order; the rest train.
+pub fn split_roles(k_count: usize, cfg: &AssembleConfig) -> Vec<Role> {
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    let mut order: Vec<usize> = (0..k_count).collect();
+    order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed));
+    let n_test = (cfg.test_fraction * k_count as f64).round() as usize;
+    let n_val = ((cfg.validation_fraction * k_count as f64).round() as usize)
+        .min(k_count.saturating_sub(n_test + 1));
+    let mut roles = vec![Role::Train; k_count];
+    for &k in &order[..n_test.min(k_count)] {
+        roles[k] = Role::Test;
+    }
+    for &k in order.iter().skip(n_test).take(n_val) {
+        roles[k] = Role::Validation;
+    }
+    roles
+}
