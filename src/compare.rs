@@ -110,10 +110,16 @@ pub fn check_comparable(a: &Dataset, b: &Dataset) -> Result<(), CompareError> {
 pub fn compare(a: &Dataset, b: &Dataset) -> Result<Comparison, CompareError> {
     check_comparable(a, b)?;
     let n = a.vertex_count();
-    // Per role: the squared distances of every vertex of every compared example, the examples
-    // compared, where the largest is and its square.
+    // Per role: the squared distances of every vertex of every compared example, their sum,
+    // the examples compared, and where the largest is with its square.
     #[derive(Default)]
-    struct Group(Vec<f64>, usize, Option<(usize, usize)>, f64);
+    struct Group {
+        sq: Vec<f64>,
+        sum: f64,
+        examples: usize,
+        argmax: Option<(usize, usize)>,
+        max2: f64,
+    }
     let mut groups: [Group; 3] = Default::default();
     let mut not_converged = 0;
     for k in 0..a.example_count() {
@@ -122,49 +128,50 @@ pub fn compare(a: &Dataset, b: &Dataset) -> Result<Comparison, CompareError> {
             continue;
         }
         let g = &mut groups[role_index(a.roles[k])];
-        g.1 += 1;
+        g.examples += 1;
         let (oa, ob) = (a.offsets_of(k), b.offsets_of(k));
-        for i in 0..n {
+        for (i, (pa, pb)) in oa.chunks_exact(3).zip(ob.chunks_exact(3)).enumerate() {
             // Same bind: the distance is that of the offsets (in f64).
-            let d2: f64 = (0..3)
-                .map(|c| {
-                    let e = oa[3 * i + c] as f64 - ob[3 * i + c] as f64;
-                    e * e
-                })
-                .sum();
-            if d2 > g.3 {
-                g.2 = Some((k, i));
-                g.3 = d2;
+            let d2: f64 = pa.iter().zip(pb).map(|(&x, &y)| (x as f64 - y as f64).powi(2)).sum();
+            if d2 > g.max2 {
+                g.argmax = Some((k, i));
+                g.max2 = d2;
             }
-            g.0.push(d2);
+            g.sum += d2;
+            g.sq.push(d2);
         }
     }
-    let stats = |sq: &[f64], examples: usize, argmax: Option<(usize, usize)>| -> Distances {
+    // The 95th percentile by selection (the square is monotone in the distance), no sort.
+    let p95 = |sq: &mut [f64]| -> f64 {
+        let at = ((0.95 * (sq.len() - 1) as f64).round() as usize).min(sq.len() - 1);
+        sq.select_nth_unstable_by(at, f64::total_cmp).1.sqrt()
+    };
+    let stats = |sq: &mut [f64], sum: f64, examples: usize, argmax, max2: f64| {
         if sq.is_empty() {
             return Distances::default();
         }
-        let mut d: Vec<f64> = sq.iter().map(|x| x.sqrt()).collect();
-        d.sort_by(f64::total_cmp);
-        let p95 = d[((0.95 * (d.len() - 1) as f64).round() as usize).min(d.len() - 1)];
-        Distances {
-            examples,
-            rmse: (sq.iter().sum::<f64>() / sq.len() as f64).sqrt(),
-            p95,
-            max: *d.last().expect("non-empty"),
-            argmax,
-        }
+        let rmse = (sum / sq.len() as f64).sqrt();
+        Distances { examples, rmse, p95: p95(sq), max: max2.sqrt(), argmax }
     };
-    let role = |r: usize| stats(&groups[r].0, groups[r].1, groups[r].2);
-    let all_sq: Vec<f64> = groups.iter().flat_map(|g| g.0.iter().copied()).collect();
-    let best = groups.iter().filter(|g| g.2.is_some()).max_by(|x, y| x.3.total_cmp(&y.3));
-    let all = stats(&all_sq, groups.iter().map(|g| g.1).sum(), best.and_then(|g| g.2));
+    let mut all_sq: Vec<f64> = groups.iter().flat_map(|g| g.sq.iter().copied()).collect();
+    let best = groups.iter().max_by(|x, y| x.max2.total_cmp(&y.max2)).expect("three groups");
+    let all = stats(
+        &mut all_sq,
+        groups.iter().map(|g| g.sum).sum(),
+        groups.iter().map(|g| g.examples).sum(),
+        best.argmax,
+        best.max2,
+    );
+    drop(all_sq);
+    let [train, validation, test] =
+        groups.map(|mut g| stats(&mut g.sq, g.sum, g.examples, g.argmax, g.max2));
     Ok(Comparison {
         height: a.bind.height(),
         vertices: n,
         all,
-        train: role(0),
-        validation: role(1),
-        test: role(2),
+        train,
+        validation,
+        test,
         not_converged,
     })
 }

@@ -9,13 +9,7 @@
 //   SCREENSHOT.png: after the last pose, a picture of the page in mode "helpers", moved to the
 //   nearest example's pose, its per-vertex error as colour.
 import { readFile, writeFile, rename } from 'node:fs/promises';
-import { createRequire } from 'node:module';
-import path from 'node:path';
-import { fileURLToPath } from 'node:url';
-
-const here = path.dirname(fileURLToPath(import.meta.url));
-const require = createRequire(path.join(here, 'screenshot', 'package.json'));
-const { chromium } = require('playwright-core');
+import { launchChromium } from './screenshot/page-server.mjs';
 
 const [url, posesFile, out, shot, w, h] = process.argv.slice(2);
 if (!url || !posesFile || !out) {
@@ -23,10 +17,7 @@ if (!url || !posesFile || !out) {
   process.exit(2);
 }
 const spec = JSON.parse(await readFile(posesFile, 'utf8'));
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
-  args: ['--no-sandbox', '--use-angle=swiftshader', '--enable-unsafe-swiftshader', '--ignore-gpu-blocklist'],
-});
+const browser = await launchChromium();
 let status = 0;
 try {
   const page = await browser.newPage({ viewport: { width: Number(w || 1280), height: Number(h || 800) } });

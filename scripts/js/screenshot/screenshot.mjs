@@ -5,11 +5,9 @@
 // Serves the page, the GLB and three (../node_modules/three, installed by check-gltf.sh) on
 // 127.0.0.1, drives Chromium ($CHROMIUM, default /usr/bin/chromium) with playwright-core, and
 // prints one JSON line: three.js revision, frame, time, the joints drawn.
-import http from 'node:http';
 import { readFile, rename } from 'node:fs/promises';
 import path from 'node:path';
-import { fileURLToPath } from 'node:url';
-import { chromium } from 'playwright-core';
+import { servePage, launchChromium } from './page-server.mjs';
 
 const [file, out, frameArg, widthArg, heightArg] = process.argv.slice(2);
 if (!file || !out) {
@@ -18,8 +16,6 @@ if (!file || !out) {
 }
 const width = Number(widthArg ?? 900);
 const height = Number(heightArg ?? 900);
-const here = path.dirname(fileURLToPath(import.meta.url));
-const threeDir = path.resolve(here, '../node_modules/three');
 const glb = await readFile(file);
 
 const page = `<!doctype html>
@@ -123,39 +119,8 @@ try {
 }
 </script></body></html>`;
 
-const server = http.createServer(async (req, res) => {
-  const url = new URL(req.url, 'http://localhost');
-  try {
-    if (url.pathname === '/') {
-      res.writeHead(200, { 'content-type': 'text/html' });
-      res.end(page);
-    } else if (url.pathname === '/rig.glb') {
-      res.writeHead(200, { 'content-type': 'model/gltf-binary' });
-      res.end(glb);
-    } else if (url.pathname.startsWith('/three/')) {
-      const p = path.resolve(threeDir, '.' + url.pathname.slice('/three'.length));
-      if (!p.startsWith(threeDir + path.sep)) throw new Error('outside three');
-      const body = await readFile(p);
-      res.writeHead(200, { 'content-type': p.endsWith('.js') ? 'text/javascript' : 'application/octet-stream' });
-      res.end(body);
-    } else if (url.pathname === '/favicon.ico') {
-      res.writeHead(204);
-      res.end();
-    } else {
-      res.writeHead(404);
-      res.end();
-    }
-  } catch {
-    res.writeHead(404);
-    res.end();
-  }
-});
-await new Promise((r) => server.listen(0, '127.0.0.1', r));
-const port = server.address().port;
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
-  args: ['--no-sandbox', '--use-angle=swiftshader', '--enable-unsafe-swiftshader', '--ignore-gpu-blocklist'],
-});
+const { server, port } = await servePage(page, { '/rig.glb': { body: glb, type: 'model/gltf-binary' } });
+const browser = await launchChromium();
 let status = 0;
 try {
   const tab = await browser.newPage({ viewport: { width, height } });

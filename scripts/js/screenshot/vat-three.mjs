@@ -9,11 +9,9 @@
 // top row at v = 1). Each vertex writes its animated position into its own texel of a float
 // render target, which the page reads back. Output: {"three": revision, "vertex_count": n,
 // "frames": [{"frame": k, "positions": [x0, y0, z0, ...]}]} in bind.glb's vertex order.
-import http from 'node:http';
 import { readFile, writeFile, rename } from 'node:fs/promises';
 import path from 'node:path';
-import { fileURLToPath } from 'node:url';
-import { chromium } from 'playwright-core';
+import { servePage, launchChromium } from './page-server.mjs';
 
 const [dir, out, ...frameArgs] = process.argv.slice(2);
 if (!dir || !out || frameArgs.length === 0) {
@@ -21,9 +19,10 @@ if (!dir || !out || frameArgs.length === 0) {
   process.exit(2);
 }
 const frames = frameArgs.map(Number);
-const here = path.dirname(fileURLToPath(import.meta.url));
-const threeDir = path.resolve(here, '../node_modules/three');
-const files = { '/bind.glb': await readFile(path.join(dir, 'bind.glb')), '/shapes.exr': await readFile(path.join(dir, 'shapes.exr')) };
+const files = {
+  '/bind.glb': { body: await readFile(path.join(dir, 'bind.glb')) },
+  '/shapes.exr': { body: await readFile(path.join(dir, 'shapes.exr')) },
+};
 
 const page = `<!doctype html>
 <html><head><meta charset="utf-8">
@@ -99,36 +98,8 @@ try {
 }
 </script></body></html>`;
 
-const server = http.createServer(async (req, res) => {
-  const url = new URL(req.url, 'http://localhost');
-  try {
-    if (url.pathname === '/') {
-      res.writeHead(200, { 'content-type': 'text/html' });
-      res.end(page);
-    } else if (files[url.pathname]) {
-      res.writeHead(200, { 'content-type': 'application/octet-stream' });
-      res.end(files[url.pathname]);
-    } else if (url.pathname.startsWith('/three/')) {
-      const p = path.resolve(threeDir, '.' + url.pathname.slice('/three'.length));
-      if (!p.startsWith(threeDir + path.sep)) throw new Error('outside three');
-      const body = await readFile(p);
-      res.writeHead(200, { 'content-type': p.endsWith('.js') ? 'text/javascript' : 'application/octet-stream' });
-      res.end(body);
-    } else {
-      res.writeHead(404);
-      res.end();
-    }
-  } catch {
-    res.writeHead(404);
-    res.end();
-  }
-});
-await new Promise((r) => server.listen(0, '127.0.0.1', r));
-const port = server.address().port;
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
-  args: ['--no-sandbox', '--use-angle=swiftshader', '--enable-unsafe-swiftshader', '--ignore-gpu-blocklist'],
-});
+const { server, port } = await servePage(page, files);
+const browser = await launchChromium();
 let status = 0;
 try {
   const tab = await browser.newPage();
