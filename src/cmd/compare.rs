@@ -21,6 +21,12 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(out) = &args.out {
+        // Refused before any work: the JSON goes to a file, never over a folder.
+        if out.is_dir() || out.as_os_str().to_string_lossy().ends_with('/') {
+            anyhow::bail!("--out {}: is a folder; give the JSON file's path", out.display());
+        }
+    }
     let a = rig::io::dataset_dir::read_dataset(&args.a)?;
     let b = rig::io::dataset_dir::read_dataset(&args.b)?;
     let c = compare(&a, &b)

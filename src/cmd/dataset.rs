@@ -2,7 +2,6 @@
 //! folder from the user's own examples (see [`helperbones::assemble`] for the rules): the bind
 //! mesh and skeleton of a skinned glTF, the poses as `poses.csv` (DOF names `joint.rotateX`,
 //! radians), the shapes as a point cache (`.pc2`, `.mdd`) or an NPY array `(K, I, 3)`.
-use anyhow::Context;
 use helperbones::assemble::{assemble, AssembleConfig, Shapes, Up};
 use std::path::PathBuf;
 
@@ -41,7 +40,23 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    // Refused before anything is read: a folder holding files helperbones did not write.
+    // Refused before anything is read: bad fractions, a folder holding files helperbones did
+    // not write.
+    for (flag, f) in [
+        ("--validation-fraction", args.validation_fraction),
+        ("--test-fraction", args.test_fraction),
+    ] {
+        if !(0.0..1.0).contains(&f) {
+            anyhow::bail!("{flag} {f}: must be at least 0 and below 1");
+        }
+    }
+    if !(args.validation_fraction + args.test_fraction < 1.0) {
+        anyhow::bail!(
+            "--validation-fraction {} + --test-fraction {}: no training examples would be left",
+            args.validation_fraction,
+            args.test_fraction
+        );
+    }
     rig::io::staged::check_output_dir(&args.out)?;
     let bind = rig::io::gltf::skinned::read_skinned(&args.bind)?;
     let text = rig::io::input::read_input_text(&args.poses)?;
@@ -77,8 +92,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "options": cfg,
     });
     let shapes = Shapes { frames, points, positions: &positions };
-    let ds = assemble(&bind, &names, &poses, &shapes, &cfg, provenance).with_context(|| {
-        format!("{} + {} + {}", args.bind.display(), args.poses.display(), args.shapes.display())
+    // Each error names the input it is about.
+    let ds = assemble(&bind, &names, &poses, &shapes, &cfg, provenance).map_err(|e| {
+        use helperbones::assemble::AssembleError as E;
+        let file = match &e {
+            E::Dof { .. } | E::Count { what: "poses", .. } => args.poses.display().to_string(),
+            E::Count { .. } | E::NotFinite { .. } => args.shapes.display().to_string(),
+            E::Config { .. } => "options".to_string(),
+            E::Model(_) => format!("{} + {}", args.bind.display(), args.poses.display()),
+        };
+        anyhow::anyhow!("{file}: {e}")
     })?;
     rig::io::dataset_dir::write_dataset_with(&args.out, &ds, args.force)?;
     let (train, val, test) = ds.role_counts();
