@@ -98,6 +98,7 @@ pub fn render_bulge(ds: &rig::Dataset, name: &str, opts: &BulgeOptions) -> anyho
             weights: vec![1.0; ds.vertex_count()],
         },
         controllers: Vec::new(),
+        dynamics: Vec::new(),
     };
     let lbs = fitter::eval::lbs_baseline(&start, ds, &fitter::WeightConfig::default())
         .with_context(|| format!("{}: fitting plain LBS weights", name))?;

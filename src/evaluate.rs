@@ -255,6 +255,7 @@ mod tests {
             helpers: vec![],
             weights,
             controllers: vec![],
+            dynamics: Vec::new(),
         };
         let dir = tempfile::tempdir().unwrap();
         let (ev, summary) = eval_to_dir(&rig, &ds, dir.path(), &EvalOptions::default()).unwrap();

@@ -269,7 +269,7 @@ fn hand_built_rig() -> Rig {
             ],
         },
     ];
-    let rig = Rig { skeleton, bind, helpers, weights, controllers };
+    let rig = Rig { skeleton, bind, helpers, weights, controllers, dynamics: Vec::new() };
     rig.validate().unwrap();
     rig
 }

@@ -271,6 +271,7 @@ fn sample_rig(path: &Path) -> Rig {
         helpers: vec![helper],
         weights: SparseWeights { influences: 4, bones, weights },
         controllers,
+        dynamics: Vec::new(),
     };
     rig.validate().unwrap();
     rig

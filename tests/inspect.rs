@@ -128,6 +128,7 @@ fn rig_and_gltf_summaries() {
         }],
         weights: rig::SparseWeights { influences: 1, bones: vec![0; n], weights: vec![1.0; n] },
         controllers: vec![],
+        dynamics: Vec::new(),
     };
     let rp = tmp.path().join("rig.json");
     rig::io::rig_file::write_rig(&rp, &r).unwrap();

@@ -180,6 +180,7 @@ pub fn lbs_baseline(rig: &Rig, dataset: &Dataset, cfg: &WeightConfig) -> Result<
         helpers: Vec::new(),
         weights: sol.weights,
         controllers: Vec::new(),
+        dynamics: Vec::new(),
     })
 }
 

@@ -23,6 +23,7 @@ pub mod config;
 pub mod controller;
 pub mod data;
 pub mod decompose;
+pub mod dynamic;
 pub mod error;
 pub mod eval;
 pub mod features;

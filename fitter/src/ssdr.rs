@@ -229,6 +229,7 @@ pub fn fit_helpers<S: Sample>(
         helpers,
         weights: sol.weights,
         controllers: Vec::new(),
+        dynamics: Vec::new(),
     };
     let report = FitReport {
         rmse: exact.rmse,

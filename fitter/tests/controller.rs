@@ -84,6 +84,7 @@ fn known_rig() -> Rig {
         helpers,
         weights: SparseWeights { influences: 4, bones, weights },
         controllers,
+        dynamics: Vec::new(),
     };
     rig.validate().unwrap();
     rig

@@ -58,6 +58,7 @@ fn leg() -> Rig {
         helpers,
         weights: SparseWeights { influences: 4, bones, weights },
         controllers,
+        dynamics: Vec::new(),
     };
     rig.validate().expect("bench rig is valid");
     assert_eq!(n, 663);

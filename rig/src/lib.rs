@@ -23,6 +23,7 @@
 
 pub mod dataset;
 pub mod dress;
+pub mod dynamic;
 pub mod error;
 pub mod io;
 pub mod mesh;
@@ -35,6 +36,7 @@ pub mod skeleton;
 pub mod testing;
 
 pub use dataset::{Dataset, ExampleStatus, MeshSequence, Provenance, Role, SolvedPose};
+pub use dynamic::{ChannelRef, DynamicController, DynamicInput, DynamicState};
 pub use error::{error_chain, FormatError, ModelError};
 pub use mesh::Mesh;
 pub use model::{Controller, HelperBone, PolyTerm, Rig, SparseWeights};

@@ -175,6 +175,10 @@ pub struct Rig {
     pub weights: SparseWeights,
     /// One controller per helper, shape `(H,)`; empty before the controller stage.
     pub controllers: Vec<Controller>,
+    /// Dynamic controllers whose outputs add to helper channels ([`crate::dynamic`]); empty
+    /// (and not written) for a static rig.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub dynamics: Vec<crate::dynamic::DynamicController>,
 }
 
 impl Rig {
@@ -228,6 +232,9 @@ impl Rig {
                     "controller {h}: a coefficient is not finite"
                 )));
             }
+        }
+        for (g, dynamic) in self.dynamics.iter().enumerate() {
+            dynamic.validate(g, self.helpers.len(), d)?;
         }
         Ok(())
     }

@@ -147,6 +147,13 @@ impl RigWorkspace {
         &self.world
     }
 
+    /// The FK scratch `W_j`, `L_h` and `B_h^-1`, for [`Rig::step`] (`crate::dynamic`).
+    pub(crate) fn step_parts(
+        &mut self,
+    ) -> (&mut [Isometry3<f64>], &[Isometry3<f64>], &[Isometry3<f64>]) {
+        (&mut self.world, &self.helper_rest_local, &self.helper_bind_inv)
+    }
+
     fn check(&self, rig: &Rig) -> Result<(), ModelError> {
         let (j, h) = (rig.skeleton.joint_count(), rig.helpers.len());
         if self.world.len() != j || self.helper_rest_local.len() != h {
@@ -304,6 +311,7 @@ mod tests {
                     [0.0, -0.03, 0.0, 0.0, 0.1, 0.0],
                 ],
             }],
+            dynamics: Vec::new(),
         }
     }
 

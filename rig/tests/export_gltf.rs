@@ -340,6 +340,7 @@ fn more_than_256_bones_use_u16_joints() {
         helpers: vec![],
         weights: SparseWeights { influences: 4, bones, weights },
         controllers: vec![],
+        dynamics: Vec::new(),
     };
     r.validate().unwrap();
     let bytes = export(&r, 9);

@@ -39,6 +39,7 @@ fn small_rig() -> Rig {
                 [0.0, 0.0, -2.5e-5, 0.0, 0.0, 3.0],
             ],
         }],
+        dynamics: Vec::new(),
     }
 }
 

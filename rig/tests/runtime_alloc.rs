@@ -56,6 +56,7 @@ fn evaluate_and_deform_allocate_nothing() {
             terms: vec![PolyTerm::Linear { d: 1 }, PolyTerm::Cross { a: 0, b: 1 }],
             coefficients: vec![[0.01, 0.0, 0.0, 0.2, 0.0, 0.0], [0.0, 0.02, 0.0, 0.0, 0.1, 0.0]],
         }],
+        dynamics: Vec::new(),
     };
     rig.validate().unwrap();
     let mut ws = RigWorkspace::new(&rig);

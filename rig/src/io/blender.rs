@@ -764,6 +764,7 @@ mod tests {
                 weights: vec![1.0; n],
             },
             controllers: vec![big_controller(3)],
+            dynamics: Vec::new(),
         };
         rig.validate().unwrap();
         rig

@@ -812,6 +812,7 @@ mod tests {
             }],
             weights: crate::model::SparseWeights { influences: 4, bones, weights },
             controllers: vec![],
+            dynamics: Vec::new(),
         };
         let t0 = std::time::Instant::now();
         let text = mel_script(&rig, &MayaConfig::default()).unwrap();

@@ -111,7 +111,7 @@ pub fn rig_with(rings: usize, segments: usize) -> Rig {
         },
     ];
     let weights = weights(&bind, true);
-    let rig = Rig { skeleton, bind, helpers, weights, controllers };
+    let rig = Rig { skeleton, bind, helpers, weights, controllers, dynamics: Vec::new() };
     rig.validate().expect("the test rig is valid");
     rig
 }

@@ -1,0 +1,380 @@
+//! The dynamic helper controller: a discrete-time linear state-space model added to the static
+//! polynomial's channels (Mukai & Kuriyama, "Efficient Dynamic Skinning with Low-Rank Helper
+//! Bone Controllers", ACM TOG 35(4), SIGGRAPH 2016, the jiggling part), and its runtime
+//! [`Rig::step`].
+//!
+//! A [`DynamicController`] with `n` states, `m` inputs and `p` outputs is
+//! ```text
+//! x[t+1] = A x[t] + B u[t]
+//! y[t]   = C x[t] + D u[t]
+//! ```
+//! with `A (n, n)`, `B (n, m)`, `C (p, n)`, `D (p, m)`, row-major. Output `y_o` is added to
+//! channel `outputs[o].channel` (`0..6`: `[dtx, dty, dtz, wx, wy, wz]`, see [`crate::model`]) of
+//! helper `outputs[o].helper`, after that helper's static controller:
+//! `c_h(t) = poly_h(theta[t]) + sum_{o: outputs[o].helper = h} y_o[t] e_{channel}`.
+//!
+//! The input `u[t]` ([`DynamicInput`]) is made from the pose `theta[t]` (radians, `(D,)`) and the
+//! previous frame's pose: [`DynamicInput::PoseVelocity`] is `u = [theta[t], (theta[t] -
+//! theta[t-1]) / dt]` (`m = 2D`), [`DynamicInput::Velocity`] is `u = (theta[t] - theta[t-1]) / dt`
+//! (`m = D`; the dynamic part then vanishes at any held pose). At the first frame of a clip
+//! (and of a [`DynamicState`]) the velocity is 0 and the state `x` is 0: clips start at rest.
+//!
+//! The model is identified for frames `dt` seconds apart (`fitter::dynamic`); [`Rig::step`]
+//! takes one model step per call whatever its `dt` (used for the velocity only), so call it at
+//! the model's frame rate. Every stored `A` has spectral radius below 1 ([`Rig::validate`]
+//! refuses others), so the outputs stay bounded for bounded inputs.
+use crate::error::ModelError;
+use crate::model::Rig;
+use crate::runtime::{helper_local, RigWorkspace};
+use nalgebra::{DMatrix, Isometry3};
+use serde::{Deserialize, Serialize};
+
+/// What drives a [`DynamicController`]: the input vector `u[t]` made from the pose.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DynamicInput {
+    /// `u = [theta[t], (theta[t] - theta[t-1]) / dt]`, `m = 2D`.
+    #[default]
+    PoseVelocity,
+    /// `u = (theta[t] - theta[t-1]) / dt`, `m = D`.
+    Velocity,
+}
+
+impl DynamicInput {
+    /// `m`, the input width, for `dofs` DOFs.
+    pub fn width(self, dofs: usize) -> usize {
+        match self {
+            DynamicInput::PoseVelocity => 2 * dofs,
+            DynamicInput::Velocity => dofs,
+        }
+    }
+
+    /// `u[t]` into `out` (shape `(m,)`) from `prev = theta[t-1]` and `pose = theta[t]` (both
+    /// `(D,)`) and the frame time `dt` (s); pass `prev = pose` at the first frame. Allocates
+    /// nothing.
+    #[inline]
+    pub fn write(self, prev: &[f64], pose: &[f64], dt: f64, out: &mut [f64]) {
+        let inv = 1.0 / dt;
+        let d = pose.len();
+        match self {
+            DynamicInput::PoseVelocity => {
+                out[..d].copy_from_slice(pose);
+                for ((o, &a), &b) in out[d..2 * d].iter_mut().zip(pose).zip(prev) {
+                    *o = (a - b) * inv;
+                }
+            }
+            DynamicInput::Velocity => {
+                for ((o, &a), &b) in out[..d].iter_mut().zip(pose).zip(prev) {
+                    *o = (a - b) * inv;
+                }
+            }
+        }
+    }
+
+    /// The inputs of a whole clip, shape `(T, m)`, from its poses, shape `(T, D)`, `dt` apart
+    /// (the first frame at rest: velocity 0), exactly as [`Rig::step`] makes them.
+    pub fn clip_inputs(self, poses: &[f64], dofs: usize, dt: f64) -> Vec<f64> {
+        let m = self.width(dofs);
+        let frames = poses.len().checked_div(dofs).unwrap_or(0);
+        let mut u = vec![0.0; frames * m];
+        for t in 0..frames {
+            let pose = &poses[t * dofs..(t + 1) * dofs];
+            let prev = if t == 0 { pose } else { &poses[(t - 1) * dofs..t * dofs] };
+            self.write(prev, pose, dt, &mut u[t * m..(t + 1) * m]);
+        }
+        u
+    }
+}
+
+/// The helper channel an output of a [`DynamicController`] is added to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChannelRef {
+    /// Helper `h`.
+    pub helper: u32,
+    /// Channel `0..6` of `[dtx, dty, dtz, wx, wy, wz]`.
+    pub channel: u8,
+}
+
+/// A stable linear state-space model whose outputs are added to helper channels (see the
+/// module doc for the equations and the input).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DynamicController {
+    /// The frame time the model was identified at (s).
+    pub dt: f64,
+    /// What `u` is.
+    pub input: DynamicInput,
+    /// Where each output goes, shape `(p,)`.
+    pub outputs: Vec<ChannelRef>,
+    /// `n`, the state dimension (the model's rank).
+    pub states: usize,
+    /// `A`, shape `(n, n)`, spectral radius below 1.
+    pub a: Vec<f64>,
+    /// `B`, shape `(n, m)`.
+    pub b: Vec<f64>,
+    /// `C`, shape `(p, n)`.
+    pub c: Vec<f64>,
+    /// `D`, shape `(p, m)`.
+    pub d: Vec<f64>,
+}
+
+impl DynamicController {
+    /// `m` for a skeleton of `dofs` DOFs.
+    pub fn input_width(&self, dofs: usize) -> usize {
+        self.input.width(dofs)
+    }
+
+    /// Checks the shapes, the output channels, finiteness and stability (spectral radius of
+    /// `A` below 1) for a rig of `helpers` helpers and `dofs` DOFs; errors name controller `g`.
+    pub fn validate(&self, g: usize, helpers: usize, dofs: usize) -> Result<(), ModelError> {
+        let (n, m, p) = (self.states, self.input_width(dofs), self.outputs.len());
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return Err(ModelError::Invalid(format!(
+                "dynamic controller {g}: dt {} must be finite and > 0",
+                self.dt
+            )));
+        }
+        for (name, v, len) in [
+            ("A", &self.a, n * n),
+            ("B", &self.b, n * m),
+            ("C", &self.c, p * n),
+            ("D", &self.d, p * m),
+        ] {
+            if v.len() != len {
+                return Err(ModelError::Count {
+                    what: format!("dynamic controller {g}: entries of {name}"),
+                    expected: len,
+                    found: v.len(),
+                });
+            }
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(ModelError::Invalid(format!(
+                    "dynamic controller {g}: {name}[{i}] is not finite"
+                )));
+            }
+        }
+        for (o, r) in self.outputs.iter().enumerate() {
+            if r.helper as usize >= helpers || r.channel >= 6 {
+                return Err(ModelError::Invalid(format!(
+                    "dynamic controller {g}: output {o} goes to helper {} channel {}, out of \
+                     range ({helpers} helpers, 6 channels)",
+                    r.helper, r.channel
+                )));
+            }
+        }
+        let rho = spectral_radius(n, &self.a);
+        if !(rho < 1.0) {
+            return Err(ModelError::Invalid(format!(
+                "dynamic controller {g}: A has spectral radius {rho} (must be below 1: unstable)"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The spectral radius `max |lambda_i(A)|` of `A` (shape `(n, n)`, row-major), from the real
+/// Schur form (Francis QR iteration, nalgebra). If that does not converge, the spectral norm
+/// `|A|_2 >= max |lambda_i|` (an upper bound) is returned.
+pub fn spectral_radius(n: usize, a: &[f64]) -> f64 {
+    if n == 0 {
+        return 0.0;
+    }
+    let m = DMatrix::from_row_slice(n, n, a);
+    match nalgebra::Schur::try_new(m.clone(), f64::EPSILON, 1000 * n.max(10)) {
+        Some(s) => s.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max),
+        None => m.singular_values().max(),
+    }
+}
+
+/// The runtime state of a rig's dynamic controllers: the states `x`, the previous pose and
+/// scratch. Make it once per rig with [`DynamicState::new`] (it allocates); [`Rig::step`] then
+/// allocates nothing.
+#[derive(Clone, Debug)]
+pub struct DynamicState {
+    /// States of every controller, concatenated, shape `(sum n,)`.
+    x: Vec<f64>,
+    /// Scratch for `A x + B u`, shape `(max n,)`.
+    next: Vec<f64>,
+    /// Scratch input, shape `(max m,)`.
+    u: Vec<f64>,
+    /// Outputs of every controller at the last step, concatenated, shape `(sum p,)`.
+    y: Vec<f64>,
+    /// The channel offsets of the last step, shape `(H,)`.
+    offsets: Vec<[f64; 6]>,
+    /// `theta[t-1]`, shape `(D,)`.
+    prev: Vec<f64>,
+    /// False until the first step.
+    started: bool,
+}
+
+impl DynamicState {
+    /// A state at rest (`x = 0`, no previous pose) for `rig`.
+    pub fn new(rig: &Rig) -> Self {
+        let dofs = rig.skeleton.dof_count();
+        let n: usize = rig.dynamics.iter().map(|g| g.states).sum();
+        let p: usize = rig.dynamics.iter().map(|g| g.outputs.len()).sum();
+        let max_n = rig.dynamics.iter().map(|g| g.states).max().unwrap_or(0);
+        let max_m = rig.dynamics.iter().map(|g| g.input_width(dofs)).max().unwrap_or(0);
+        DynamicState {
+            x: vec![0.0; n],
+            next: vec![0.0; max_n],
+            u: vec![0.0; max_m],
+            y: vec![0.0; p],
+            offsets: vec![[0.0; 6]; rig.helpers.len()],
+            prev: vec![0.0; dofs],
+            started: false,
+        }
+    }
+
+    /// Back to rest: `x = 0`, and the next step's velocity is 0.
+    pub fn reset(&mut self) {
+        self.x.fill(0.0);
+        self.y.fill(0.0);
+        self.started = false;
+    }
+
+    /// The states of every controller, concatenated, shape `(sum n,)`.
+    pub fn states(&self) -> &[f64] {
+        &self.x
+    }
+
+    /// The outputs `y[t]` of every controller at the last step, concatenated, shape `(sum p,)`.
+    pub fn outputs(&self) -> &[f64] {
+        &self.y
+    }
+
+    /// The dynamic channel offsets added to each helper's static channels at the last step,
+    /// shape `(H,)`.
+    pub fn channel_offsets(&self) -> &[[f64; 6]] {
+        &self.offsets
+    }
+
+    fn check(&self, rig: &Rig) -> Result<(), ModelError> {
+        let n: usize = rig.dynamics.iter().map(|g| g.states).sum();
+        let p: usize = rig.dynamics.iter().map(|g| g.outputs.len()).sum();
+        let dofs = rig.skeleton.dof_count();
+        let max_n = rig.dynamics.iter().map(|g| g.states).max().unwrap_or(0);
+        let max_m = rig.dynamics.iter().map(|g| g.input_width(dofs)).max().unwrap_or(0);
+        if self.x.len() != n
+            || self.y.len() != p
+            || self.prev.len() != dofs
+            || self.offsets.len() != rig.helpers.len()
+            || self.next.len() < max_n
+            || self.u.len() < max_m
+        {
+            return Err(ModelError::Count {
+                what: "dynamic state entries (made for another rig)".into(),
+                expected: n,
+                found: self.x.len(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// `out = M v + out` for `M` of shape `(rows, v.len())`, row-major.
+#[inline]
+fn mul_add(m: &[f64], v: &[f64], out: &mut [f64]) {
+    let cols = v.len();
+    if cols == 0 {
+        return;
+    }
+    for (o, row) in out.iter_mut().zip(m.chunks_exact(cols)) {
+        let mut s = 0.0;
+        for (a, b) in row.iter().zip(v) {
+            s += a * b;
+        }
+        *o += s;
+    }
+}
+
+impl Rig {
+    /// One frame of the dynamic rig (Mukai & Kuriyama 2016): the helpers' skinning transforms
+    /// `S_h` for `pose` (radians, shape `(D,)`), `dt` seconds after the previous call, into
+    /// `helper_transforms` (shape `(H,)`), with each helper's channels the static polynomial's
+    /// plus the outputs `y = C x + D u` of the dynamic controllers; then `x <- A x + B u`.
+    /// See [`crate::dynamic`] for `u`. Without dynamic controllers this is [`Rig::evaluate`].
+    /// Allocates nothing; leaves `W_j(theta)` in `ws`.
+    pub fn step(
+        &self,
+        pose: &[f64],
+        dt: f64,
+        state: &mut DynamicState,
+        ws: &mut RigWorkspace,
+        helper_transforms: &mut [Isometry3<f64>],
+    ) -> Result<(), ModelError> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(ModelError::Invalid(format!("step: dt {dt} must be finite and > 0")));
+        }
+        let dofs = self.skeleton.dof_count();
+        if pose.len() != dofs {
+            return Err(ModelError::PoseLength { expected: dofs, found: pose.len() });
+        }
+        if helper_transforms.len() != self.helpers.len() {
+            return Err(ModelError::Count {
+                what: "helper transforms".into(),
+                expected: self.helpers.len(),
+                found: helper_transforms.len(),
+            });
+        }
+        if !self.controllers.is_empty() && self.controllers.len() != self.helpers.len() {
+            return Err(ModelError::Count {
+                what: "controllers".into(),
+                expected: self.helpers.len(),
+                found: self.controllers.len(),
+            });
+        }
+        state.check(self)?;
+        let (world, rest_local, bind_inv) = ws.step_parts();
+        if world.len() != self.skeleton.joint_count() || rest_local.len() != self.helpers.len() {
+            return Err(ModelError::Count {
+                what: "workspace bones (made for another rig)".into(),
+                expected: self.bone_count(),
+                found: world.len() + rest_local.len(),
+            });
+        }
+        self.skeleton.world_transforms(pose, world)?;
+        if !state.started {
+            state.prev.copy_from_slice(pose);
+        }
+        for o in state.offsets.iter_mut() {
+            *o = [0.0; 6];
+        }
+        let (mut xs, mut ys) = (0, 0);
+        for g in &self.dynamics {
+            let (n, m, p) = (g.states, g.input_width(dofs), g.outputs.len());
+            let u = &mut state.u[..m];
+            g.input.write(&state.prev, pose, dt, u);
+            let x = &mut state.x[xs..xs + n];
+            let y = &mut state.y[ys..ys + p];
+            y.fill(0.0);
+            mul_add(&g.c, x, y);
+            mul_add(&g.d, u, y);
+            for (r, v) in g.outputs.iter().zip(y.iter()) {
+                state.offsets[r.helper as usize][r.channel as usize] += v;
+            }
+            let next = &mut state.next[..n];
+            next.fill(0.0);
+            mul_add(&g.a, x, next);
+            mul_add(&g.b, u, next);
+            x.copy_from_slice(next);
+            xs += n;
+            ys += p;
+        }
+        state.prev.copy_from_slice(pose);
+        state.started = true;
+        for (h, out) in helper_transforms.iter_mut().enumerate() {
+            let mut c = match self.controllers.get(h) {
+                Some(ctrl) => ctrl.channels(pose),
+                None => [0.0; 6],
+            };
+            for (a, o) in c.iter_mut().zip(&state.offsets[h]) {
+                *a += o;
+            }
+            let parent = self.helpers[h].parent;
+            *out = world[parent] * helper_local(&rest_local[h], &c) * bind_inv[h];
+        }
+        Ok(())
+    }
+}
