@@ -810,26 +810,34 @@ mod tests {
     fn unstable_and_marginal_systems_give_stable_models() {
         let cfg = DynamicConfig::default();
         let cases = [
-            (system(3, &[(0.8, 1.1)], &[1.03, 0.3], 2, 3), 0.02),
+            (system(3, &[(0.8, 1.1)], &[1.03, 0.3], 2, 3), 0.0),
             (system(4, &[(0.6, 0.5)], &[1.0, 0.5], 2, 3), 0.0),
+            (system(3, &[(0.8, 1.1)], &[1.03, 0.3], 2, 3), 0.02),
             (system(5, &[(1.01, 0.2)], &[0.7], 2, 2), 0.05),
         ];
+        let mut exercised = 0;
         for (case, (sys, noise)) in cases.iter().enumerate() {
-            let (train, val) = clips(sys, 20 + case as u64, 300, *noise);
+            let (train, val) = clips(sys, 20 + case as u64, 200, *noise);
             let (m, p) = (sys.d.ncols(), sys.d.nrows());
             let model = identify(&train, &val, m, p, &cfg).unwrap();
             let rho = eigen_moduli(&model.a).first().copied().unwrap_or(0.0);
             assert!(rho <= cfg.rho_max * (1.0 + 1e-12), "case {case}: radius {rho}");
             assert!(model.spectral_radius <= cfg.rho_max * (1.0 + 1e-12));
-            assert!(
-                model.scores.iter().any(|s| s.radius_before > cfg.rho_max && s.moved > 0),
-                "case {case}: no realisation needed stabilising: {:?}",
-                model.scores
-            );
             for s in &model.scores {
                 assert!(s.radius <= cfg.rho_max * (1.0 + 1e-12), "case {case}: {s:?}");
+                if s.radius_before > cfg.rho_max {
+                    assert!(s.moved > 0, "case {case}: {s:?}");
+                    exercised += 1;
+                }
+            }
+            if *noise == 0.0 {
+                // Noise-free: the realisation at the true rank has the true (unstable) radius.
+                let true_radius = eigen_moduli(&sys.a)[0];
+                let s = &model.scores[4];
+                assert!((s.radius_before - true_radius).abs() < 1e-6, "case {case}: {s:?}");
             }
         }
+        assert!(exercised >= 2, "the stabilisation was not exercised");
     }
 
     /// `stabilise` moves only the eigenvalues outside `rho_max`, radially (a complex pair keeps

@@ -302,7 +302,8 @@ fn rig_json_round_trips() {
     assert_eq!(std::fs::read(&p).unwrap(), first, "round trip changed the bytes");
     let doc: serde_json::Value = serde_json::from_slice(&first).unwrap();
     let keys: Vec<&str> = doc["rig"].as_object().unwrap().keys().map(|k| k.as_str()).collect();
-    assert_eq!(keys, ["skeleton", "bind", "helpers", "weights", "controllers"]);
+    // serde_json's map is sorted: these are today's five keys, no `dynamics`.
+    assert_eq!(keys, ["bind", "controllers", "helpers", "skeleton", "weights"]);
 
     write_rig(&p, &rig(true)).unwrap();
     let text = std::fs::read_to_string(&p).unwrap();
