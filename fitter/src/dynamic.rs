@@ -896,7 +896,7 @@ mod tests {
         let model = identify(&train, &val, m, 2, &DynamicConfig::default()).unwrap();
         let frames = 20_000;
         // Row sums of |Y_k| over the clip's length: |y_o[t]| <= sum_k |Y_k[o, :]|_1 max |u|.
-        let mut gain = vec![0.0; 2];
+        let mut gain = [0.0; 2];
         let mut x = model.b.clone();
         for k in 0..frames {
             let y = if k == 0 { model.d.clone() } else { &model.c * &x };
@@ -1000,7 +1000,7 @@ mod tests {
         }
         let mut nan = good.clone();
         nan.y[7] = f64::NAN;
-        let e = identify(&[good.clone()], &[nan], 2, 2, &cfg).unwrap_err();
+        let e = identify(std::slice::from_ref(&good), &[nan], 2, 2, &cfg).unwrap_err();
         assert_eq!(
             e.to_string(),
             "invalid dynamic validation clip: clip 0, frame 3: output 1 is not finite"

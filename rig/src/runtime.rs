@@ -148,6 +148,7 @@ impl RigWorkspace {
     }
 
     /// The FK scratch `W_j`, `L_h` and `B_h^-1`, for [`Rig::step`] (`crate::dynamic`).
+    #[allow(clippy::type_complexity)]
     pub(crate) fn step_parts(
         &mut self,
     ) -> (&mut [Isometry3<f64>], &[Isometry3<f64>], &[Isometry3<f64>]) {
