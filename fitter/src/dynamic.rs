@@ -788,9 +788,11 @@ mod tests {
         assert_eq!(model.rank, 4, "scores {:?}", model.scores);
         assert!((model.spectral_radius - 0.9).abs() < 1e-6, "radius {}", model.spectral_radius);
         let scale = (0..60).map(|k| sys.markov(k).norm()).fold(0.0, f64::max);
+        let mut worst = 0.0f64;
         for k in 0..60 {
             let err = (model.markov(k) - sys.markov(k)).norm() / scale;
             assert!(err < 1e-6, "Markov parameter {k}: relative error {err}");
+            worst = worst.max(err);
         }
         let mut rng = ChaCha8Rng::seed_from_u64(99);
         let u: Vec<f64> = white(&mut rng, 500, 2)
@@ -802,6 +804,9 @@ mod tests {
         let err = want.iter().zip(&got).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt()
             / want.iter().map(|a| a * a).sum::<f64>().sqrt();
         assert!(err < 1e-6, "fresh clip: relative output error {err}");
+        eprintln!(
+            "Markov parameters 0..60: worst relative error {worst:.1e}; fresh clip {err:.1e}"
+        );
     }
 
     /// (b) Unstable and marginal true systems, with and without noise, still give a model whose

@@ -273,7 +273,8 @@ impl DynamicState {
     }
 }
 
-/// `out = M v + out` for `M` of shape `(rows, v.len())`, row-major.
+/// `out = M v + out` for `M` of shape `(rows, v.len())`, row-major. Each dot product runs on
+/// four partial sums (independent chains the CPU overlaps).
 #[inline]
 fn mul_add(m: &[f64], v: &[f64], out: &mut [f64]) {
     let cols = v.len();
@@ -281,11 +282,19 @@ fn mul_add(m: &[f64], v: &[f64], out: &mut [f64]) {
         return;
     }
     for (o, row) in out.iter_mut().zip(m.chunks_exact(cols)) {
-        let mut s = 0.0;
-        for (a, b) in row.iter().zip(v) {
-            s += a * b;
+        let mut s = [0.0; 4];
+        let (head, tail) = row.split_at(cols / 4 * 4);
+        let (vh, vt) = v.split_at(cols / 4 * 4);
+        for (a, b) in head.chunks_exact(4).zip(vh.chunks_exact(4)) {
+            for l in 0..4 {
+                s[l] += a[l] * b[l];
+            }
         }
-        *o += s;
+        let mut t = (s[0] + s[1]) + (s[2] + s[3]);
+        for (a, b) in tail.iter().zip(vt) {
+            t += a * b;
+        }
+        *o += t;
     }
 }
 
