@@ -77,6 +77,13 @@ pub struct FitConfig {
     /// the callers that hold a dataset (the CLI and the pipeline), not by
     /// [`crate::fit_helpers`], which fits the examples it is given. Default: skip both.
     pub examples: crate::select::ExampleFilter,
+    /// Keep the artist's skin (`fit --keep-skin FILE`): the skinned glTF whose primaries'
+    /// weights are kept fixed, helpers correcting only the residual
+    /// ([`crate::fit_helpers_keep_skin`]); a relative path is resolved against the manifest's
+    /// folder. Read by the callers that hold a dataset (the CLI and the pipeline), like
+    /// `examples`. Not serialised when absent. Default: none (every weight is fitted).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub keep_skin: Option<String>,
 }
 
 impl Default for FitConfig {
@@ -92,6 +99,7 @@ impl Default for FitConfig {
             extrapolate: true,
             weights: WeightConfig::default(),
             examples: crate::select::ExampleFilter::default(),
+            keep_skin: None,
         }
     }
 }
@@ -109,6 +117,12 @@ impl FitConfig {
         }
         if self.transform_sweeps == 0 {
             return Err(FitError::config("fitter.transform_sweeps", "must be at least 1"));
+        }
+        if self.keep_skin.as_deref().is_some_and(|p| p.trim().is_empty()) {
+            return Err(FitError::config(
+                "fitter.keep_skin",
+                "is empty: name the artist's skinned glTF, or leave the key out",
+            ));
         }
         Ok(())
     }
@@ -196,6 +210,7 @@ mod tests {
         assert_eq!(fit(&|c| c.tolerance = f64::NAN), "fitter.tolerance");
         assert_eq!(fit(&|c| c.transform_sweeps = 0), "fitter.transform_sweeps");
         assert_eq!(fit(&|c| c.weights.smoothness = -1.0), "fitter.weights.smoothness");
+        assert_eq!(fit(&|c| c.keep_skin = Some(" ".into())), "fitter.keep_skin");
         let ctl = |f: &dyn Fn(&mut ControllerConfig)| {
             let mut c = ControllerConfig::default();
             f(&mut c);

@@ -13,13 +13,15 @@ use crate::affine::{from34, to34, T34};
 use crate::config::{FitConfig, WeightConfig};
 use crate::data::{FitData, Sample};
 use crate::insertion::plan_insertion;
+use crate::keep_skin::KeepSkinReport;
 use crate::report::{measure34, FitReport, IterationReport, PhaseTimes, StageReport, StopReason};
 use crate::transforms::{extrapolate, update_transforms};
-use crate::weights::{WeightSolution, WeightSystem};
+use crate::weights::{FixedSkin, WeightSolution, WeightSystem};
 use crate::FitError;
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use rig::{HelperBone, Rig, SparseWeights};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The result of [`fit_helpers`].
@@ -84,6 +86,62 @@ pub fn fit_helpers<S: Sample>(
     cfg: &FitConfig,
     progress: &mut dyn FnMut(&IterationReport),
 ) -> Result<HelperFit, FitError> {
+    fit_impl(data, cfg, None, progress).map(|(fit, _)| fit)
+}
+
+/// [`fit_helpers`] on top of the artist's skin (`fit --keep-skin`, issue #17 item 4): the
+/// primaries' weights `artist` `(I, K_a)` over the `J` primaries are kept fixed and the helpers
+/// correct only the residual, their weights taken out of the primaries' share in proportion
+/// ([`crate::weights::FixedSkin`]'s rule, solved per vertex by
+/// [`crate::weights::keep_vertex`]): a vertex no helper touches keeps the artist's weights bit
+/// for bit, a touched vertex's primaries weights are exactly `(1 - s_i) a_ij`. A vertex whose
+/// artist weights use all `K = cfg.weights.influences` slots gets no helper (raise `K` to give
+/// room); the worst vertex with room seeds each helper. Errors if `artist` is not a skin of
+/// `data`'s mesh and primaries or uses more than `K` influences at a vertex.
+///
+/// Mukai 2015's objective and procedure as in [`fit_helpers`], with the primaries' weights
+/// removed from the unknowns.
+pub fn fit_helpers_keep_skin<S: Sample>(
+    data: &FitData<'_, S>,
+    cfg: &FitConfig,
+    artist: &SparseWeights,
+    progress: &mut dyn FnMut(&IterationReport),
+) -> Result<(HelperFit, KeepSkinReport), FitError> {
+    let (fit, report) = fit_impl(data, cfg, Some(artist), progress)?;
+    let report = report.ok_or(FitError::Input {
+        what: "artist skin",
+        reason: "the fit made no keep-skin report".into(),
+    })?;
+    Ok((fit, report))
+}
+
+/// Checks the artist's skin against the fit's mesh, primaries and `K`.
+fn check_artist(
+    artist: &SparseWeights,
+    vertices: usize,
+    joints: usize,
+    influences: usize,
+) -> Result<(), FitError> {
+    let bad = |reason: String| FitError::Input { what: "artist skin", reason };
+    artist.validate(vertices, joints, 1e-6).map_err(|e| bad(e.to_string()))?;
+    for i in 0..vertices {
+        let n = artist.vertex(i).filter(|&(_, w)| w > 0.0).count();
+        if n > influences {
+            return Err(bad(format!(
+                "vertex {i} has {n} non-zero weights, more than the {influences} influences per \
+                 vertex (raise --influences / fitter.weights.influences to at least {n})"
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn fit_impl<S: Sample>(
+    data: &FitData<'_, S>,
+    cfg: &FitConfig,
+    artist: Option<&SparseWeights>,
+    progress: &mut dyn FnMut(&IterationReport),
+) -> Result<(HelperFit, Option<KeepSkinReport>), FitError> {
     let start = Instant::now();
     cfg.validate()?;
     check_common(data, cfg.weights.influences)?;
@@ -114,12 +172,18 @@ pub fn fit_helpers<S: Sample>(
     let mut bones = jn;
     let mut t: Vec<T34> = data.primary.iter().map(to34).collect();
     let mut sys = WeightSystem::new(iv, bones);
+    if let Some(a) = artist {
+        check_artist(a, iv, jn, cfg.weights.influences)?;
+        sys.fixed = Some(Arc::new(FixedSkin { weights: a.clone(), primaries: jn }));
+    }
     let cols: Vec<usize> = (0..bones).collect();
     PhaseTimes::time(&mut phases.rhs, || sys.update_rhs(data, &t, &cols, true));
     PhaseTimes::time(&mut phases.moments, || sys.update_moments(&t, kn));
     let mut sol =
         PhaseTimes::time(&mut phases.solve, || sys.solve(data, &cfg.weights, None, smooth_ring));
     check_finite(&sol)?;
+    // Keep-skin: the artist's skin alone, measured exactly.
+    let artist_error = artist.map(|_| measure34(data, &t, bones, &sol.weights));
     let mut history = Vec::new();
     let mut push = |history: &mut Vec<IterationReport>, helpers: usize, stage: &str, rmse: f64| {
         let r = IterationReport {
@@ -136,6 +200,12 @@ pub fn fit_helpers<S: Sample>(
 
     let mut helpers: Vec<HelperBone> = Vec::new();
     let mut taken = vec![false; iv];
+    if let Some(fx) = sys.fixed.as_deref() {
+        // No seed where the artist's weights leave no room for a helper.
+        for (i, t) in taken.iter_mut().enumerate() {
+            *t = fx.nonzeros(i) >= cfg.weights.influences;
+        }
+    }
     let mut stages = Vec::with_capacity(cfg.helpers);
     let graph = neighbour_graph(data, &ring, cfg.seed_neighbours);
     let mut seeds: Vec<Vec<usize>> = Vec::new();
@@ -223,6 +293,10 @@ pub fn fit_helpers<S: Sample>(
             helper_transforms.push(from34(&t[k * bones + jn + h]));
         }
     }
+    let keep = match (sys.fixed.as_deref(), artist_error) {
+        (Some(fx), Some(ae)) => Some(KeepSkinReport::new(fx, &sol.weights, cfg, ae)),
+        _ => None,
+    };
     let rig = Rig {
         skeleton: skeleton.clone(),
         bind: data.bind.clone(),
@@ -245,7 +319,7 @@ pub fn fit_helpers<S: Sample>(
         stages,
         phases,
     };
-    Ok(HelperFit { rig, helper_transforms, examples: data.examples.clone(), report })
+    Ok((HelperFit { rig, helper_transforms, examples: data.examples.clone(), report }, keep))
 }
 
 /// Vertex adjacency for helper reach: the 1-rings, or (no triangles) the symmetric

@@ -115,6 +115,9 @@ pub(crate) struct WeightSystem {
     /// Whether bone `a` is a candidate of vertex `i`, shape `(I, B)`; inactive pairs have no
     /// right-hand side and are left out of the vertex's solve. All true unless restricted.
     pub active: Vec<bool>,
+    /// The artist's skin kept fixed ([`FixedSkin`], `fit --keep-skin`): each vertex then
+    /// solves only its helpers' weights ([`keep_vertex`]). `None`: every weight is free.
+    pub fixed: Option<std::sync::Arc<FixedSkin>>,
 }
 
 impl WeightSystem {
@@ -127,6 +130,7 @@ impl WeightSystem {
             norms: vec![0.0; vertices],
             examples: 0,
             active: vec![true; vertices * bones],
+            fixed: None,
         }
     }
 
@@ -286,6 +290,7 @@ impl WeightSystem {
             .enumerate()
             .for_each(|(c, ((bo, wo), eo))| {
                 let mut ws = Workspace::new(b);
+                let mut keep = self.fixed.as_deref().map(|fx| KeepScratch::new(b, fx.primaries));
                 for (li, e) in eo.iter_mut().enumerate() {
                     let i = c * VERTEX_CHUNK + li;
                     let ut = [u[i].x, u[i].y, u[i].z, 1.0];
@@ -307,53 +312,76 @@ impl WeightSystem {
                             ws.g[bb * b + a] = s;
                         }
                     }
-                    let prev: Option<&[u32]> =
-                        previous.map(|p| &p.bones[i * p.influences..(i + 1) * p.influences]);
-                    let prevw: Option<&[f64]> =
-                        previous.map(|p| &p.weights[i * p.influences..(i + 1) * p.influences]);
-                    // Smoothness prior.
-                    if cfg.smoothness > 0.0 {
-                        if let (Some(p), Some(r)) = (previous, ring) {
-                            if !r[i].is_empty() {
-                                let tr: f64 =
-                                    (0..b).map(|a| ws.g[a * b + a]).sum::<f64>() / b as f64;
-                                let s = cfg.smoothness * tr;
-                                let inv = 1.0 / r[i].len() as f64;
-                                ws.gs.copy_from_slice(&ws.g);
-                                ws.bs.copy_from_slice(&ws.b);
-                                for &nb in &r[i] {
-                                    for (bone, w) in p.vertex(nb as usize) {
-                                        if w > 0.0 {
-                                            ws.bs[bone as usize] += s * w * inv;
-                                        }
-                                    }
-                                }
-                                for a in 0..b {
-                                    ws.gs[a * b + a] += s;
-                                }
-                                ws.smooth = true;
-                            }
-                        }
-                    }
-                    solve_vertex(&mut ws, kk, prev.zip(prevw), &self.active[i * b..(i + 1) * b]);
-                    // Output: sorted by weight, largest first.
-                    ws.order.clear();
-                    ws.order.extend((0..b).filter(|&a| ws.best[a] > 0.0));
-                    let best = &ws.best;
-                    ws.order.sort_by(|&x, &y| {
-                        best[y]
-                            .partial_cmp(&best[x])
-                            .unwrap_or(std::cmp::Ordering::Equal)
-                            .then(x.cmp(&y))
-                    });
-                    let sum: f64 = ws.order.iter().map(|&a| best[a]).sum();
                     let slots = &mut bo[li * kk..(li + 1) * kk];
                     let wslots = &mut wo[li * kk..(li + 1) * kk];
-                    slots.fill(0);
-                    wslots.fill(0.0);
-                    for (s, &a) in ws.order.iter().enumerate().take(kk) {
-                        slots[s] = a as u32;
-                        wslots[s] = best[a] / sum;
+                    if let (Some(fx), Some(ks)) = (self.fixed.as_deref(), keep.as_mut()) {
+                        keep_vertex(
+                            ks,
+                            &ws.g,
+                            &ws.b,
+                            b,
+                            fx,
+                            i,
+                            kk,
+                            &self.active[i * b..(i + 1) * b],
+                            cfg.smoothness,
+                            previous,
+                            ring,
+                            slots,
+                            wslots,
+                        );
+                    } else {
+                        let prev: Option<&[u32]> =
+                            previous.map(|p| &p.bones[i * p.influences..(i + 1) * p.influences]);
+                        let prevw: Option<&[f64]> =
+                            previous.map(|p| &p.weights[i * p.influences..(i + 1) * p.influences]);
+                        // Smoothness prior.
+                        if cfg.smoothness > 0.0 {
+                            if let (Some(p), Some(r)) = (previous, ring) {
+                                if !r[i].is_empty() {
+                                    let tr: f64 =
+                                        (0..b).map(|a| ws.g[a * b + a]).sum::<f64>() / b as f64;
+                                    let s = cfg.smoothness * tr;
+                                    let inv = 1.0 / r[i].len() as f64;
+                                    ws.gs.copy_from_slice(&ws.g);
+                                    ws.bs.copy_from_slice(&ws.b);
+                                    for &nb in &r[i] {
+                                        for (bone, w) in p.vertex(nb as usize) {
+                                            if w > 0.0 {
+                                                ws.bs[bone as usize] += s * w * inv;
+                                            }
+                                        }
+                                    }
+                                    for a in 0..b {
+                                        ws.gs[a * b + a] += s;
+                                    }
+                                    ws.smooth = true;
+                                }
+                            }
+                        }
+                        solve_vertex(
+                            &mut ws,
+                            kk,
+                            prev.zip(prevw),
+                            &self.active[i * b..(i + 1) * b],
+                        );
+                        // Output: sorted by weight, largest first.
+                        ws.order.clear();
+                        ws.order.extend((0..b).filter(|&a| ws.best[a] > 0.0));
+                        let best = &ws.best;
+                        ws.order.sort_by(|&x, &y| {
+                            best[y]
+                                .partial_cmp(&best[x])
+                                .unwrap_or(std::cmp::Ordering::Equal)
+                                .then(x.cmp(&y))
+                        });
+                        let sum: f64 = ws.order.iter().map(|&a| best[a]).sum();
+                        slots.fill(0);
+                        wslots.fill(0.0);
+                        for (s, &a) in ws.order.iter().enumerate().take(kk) {
+                            slots[s] = a as u32;
+                            wslots[s] = best[a] / sum;
+                        }
                     }
                     // Error of the normalised weights (Gram form, unsmoothed).
                     ws.w.fill(0.0);
@@ -371,6 +399,216 @@ impl WeightSystem {
             vertex_errors: err,
             rmse,
         }
+    }
+}
+
+/// The artist's skin kept fixed under the helpers (`fit --keep-skin`, [`crate::fit_helpers_keep_skin`]).
+///
+/// The rule: vertex `i` keeps its total weight 1 and its primaries keep the artist's ratios; a
+/// helper's weight is taken out of the primaries' share in proportion,
+/// `w_ij = (1 - s_i) a_ij` with `s_i = sum_h w_ih` (the helpers' weights, summed in increasing
+/// bone order) and `a_ij` the artist's weights as given. A vertex no helper touches keeps
+/// `a_ij` bit for bit (`s_i = 0`, the weights are copied).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FixedSkin {
+    /// The artist's weights `a_ij` over the `J` primaries, shape `(I, K_a)`, each vertex
+    /// summing to 1.
+    pub weights: SparseWeights,
+    /// `J`: the bones `0..J` are the primaries, `J..B` the helpers.
+    pub primaries: usize,
+}
+
+impl FixedSkin {
+    /// The artist's non-zero weights at vertex `i`.
+    pub fn nonzeros(&self, i: usize) -> usize {
+        self.weights.vertex(i).filter(|&(_, w)| w > 0.0).count()
+    }
+}
+
+/// Per-thread scratch of [`keep_vertex`], sized for `B` bones of which `J` primaries.
+pub(crate) struct KeepScratch {
+    /// The reduced problem over `1 + H` unknowns: the artist's primaries as one bone (`0`),
+    /// then the helpers (`1 + h`).
+    wr: Workspace,
+    active: Vec<bool>,
+    prev_b: Vec<u32>,
+    prev_w: Vec<f64>,
+    /// The artist's non-zero `(bone, weight)` at the vertex, capacity `K_a`.
+    art: Vec<(u32, f64)>,
+    /// The vertex's output `(bone, weight)`, capacity `B`.
+    out: Vec<(u32, f64)>,
+}
+
+impl KeepScratch {
+    pub(crate) fn new(bones: usize, primaries: usize) -> Self {
+        let m = 1 + bones.saturating_sub(primaries);
+        KeepScratch {
+            wr: Workspace::new(m),
+            active: vec![false; m],
+            prev_b: Vec::with_capacity(m),
+            prev_w: Vec::with_capacity(m),
+            art: Vec::with_capacity(bones),
+            out: Vec::with_capacity(bones + 1),
+        }
+    }
+}
+
+/// One vertex's weights with the artist's skin `fx` kept ([`FixedSkin`]'s rule), written into
+/// `slots`/`wslots` (`K` slots, largest weight first). `g` `(B, B)` and `b` `(B,)` are the
+/// vertex's Gram system over every bone (see the module doc), `active` `(B,)` its candidate
+/// bones.
+///
+/// Substituting `w_ij = (1 - s) a_ij` in Mukai 2015's objective (slide "Constrained Least
+/// Square Problem") makes the artist's primaries one bone `A` with the transform blend
+/// `sum_j a_ij S_jk`, weight `1 - s`: the helpers' weights are the simplex QP over `A` and the
+/// candidate helpers, `G_AA = a^T G_pp a`, `G_Ah = a^T G_ph`, `b_A = a^T b_p`, solved exactly by
+/// [`crate::simplex_qp`] (non-negative, `w_A + s = 1`, so `s <= 1`) with at most `1 + room`
+/// non-zeros, `room = K - (the artist's non-zeros)`: a vertex whose artist weights already use
+/// all `K` influences gets no helper. The previous support is re-solved as a fallback, so the
+/// vertex's error never rises; the smoothness prior, if on, pulls `(1 - s, w_h)` towards the
+/// 1-ring's previous values.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn keep_vertex(
+    ks: &mut KeepScratch,
+    g: &[f64],
+    bv: &[f64],
+    b: usize,
+    fx: &FixedSkin,
+    i: usize,
+    kk: usize,
+    active: &[bool],
+    smoothness: f64,
+    previous: Option<&SparseWeights>,
+    ring: Option<&[Vec<u32>]>,
+    slots: &mut [u32],
+    wslots: &mut [f64],
+) {
+    let jn = fx.primaries;
+    let hn = b - jn;
+    let m = 1 + hn;
+    ks.art.clear();
+    ks.art.extend(fx.weights.vertex(i).filter(|&(_, w)| w > 0.0));
+    let room = kk.saturating_sub(ks.art.len());
+    ks.active[0] = true;
+    let mut any = false;
+    for h in 0..hn {
+        let on = room > 0 && active[jn + h];
+        ks.active[1 + h] = on;
+        any |= on;
+    }
+    ks.out.clear();
+    if !any {
+        ks.out.extend_from_slice(&ks.art);
+    } else {
+        let wr = &mut ks.wr;
+        wr.g.fill(0.0);
+        wr.b.fill(0.0);
+        let (mut gaa, mut ba) = (0.0, 0.0);
+        for &(p, ap) in &ks.art {
+            let p = p as usize;
+            ba += ap * bv[p];
+            for &(q, aq) in &ks.art {
+                gaa += ap * aq * g[p * b + q as usize];
+            }
+        }
+        wr.g[0] = gaa;
+        wr.b[0] = ba;
+        for h in (0..hn).filter(|&h| ks.active[1 + h]) {
+            let a = jn + h;
+            let mut s = 0.0;
+            for &(p, ap) in &ks.art {
+                s += ap * g[p as usize * b + a];
+            }
+            wr.g[1 + h] = s;
+            wr.g[(1 + h) * m] = s;
+            wr.b[1 + h] = bv[a];
+            for h2 in (0..hn).filter(|&h2| ks.active[1 + h2]) {
+                wr.g[(1 + h) * m + 1 + h2] = g[a * b + jn + h2];
+            }
+        }
+        // Smoothness prior on the reduced weights (1 - s, w_h).
+        if smoothness > 0.0 {
+            if let (Some(p), Some(r)) = (previous, ring) {
+                if !r[i].is_empty() {
+                    let on = ks.active[..m].iter().filter(|&&x| x).count();
+                    let tr: f64 =
+                        (0..m).filter(|&x| ks.active[x]).map(|x| wr.g[x * m + x]).sum::<f64>();
+                    let s = smoothness * tr / on as f64;
+                    let inv = 1.0 / r[i].len() as f64;
+                    wr.gs.copy_from_slice(&wr.g);
+                    wr.bs.copy_from_slice(&wr.b);
+                    for &nb in &r[i] {
+                        let mut helpers = 0.0;
+                        for (bone, w) in p.vertex(nb as usize) {
+                            let bone = bone as usize;
+                            if w > 0.0 && bone >= jn && bone < b {
+                                helpers += w;
+                                wr.bs[1 + bone - jn] += s * w * inv;
+                            }
+                        }
+                        wr.bs[0] += s * (1.0 - helpers).max(0.0) * inv;
+                    }
+                    for x in 0..m {
+                        wr.gs[x * m + x] += s;
+                    }
+                    wr.smooth = true;
+                }
+            }
+        }
+        // The previous support in reduced indices.
+        ks.prev_b.clear();
+        ks.prev_w.clear();
+        if let Some(p) = previous {
+            // `A` only if the previous primaries' share was non-zero: the support then stays
+            // within `1 + room` non-zeros.
+            if p.vertex(i).any(|(bone, w)| w > 0.0 && (bone as usize) < jn) {
+                ks.prev_b.push(0);
+                ks.prev_w.push(1.0);
+            }
+            for (bone, w) in p.vertex(i) {
+                let bone = bone as usize;
+                if w > 0.0 && bone >= jn && bone < b && ks.active[1 + bone - jn] {
+                    ks.prev_b.push((1 + bone - jn) as u32);
+                    ks.prev_w.push(w);
+                }
+            }
+        }
+        let prev = if previous.is_some() {
+            Some((ks.prev_b.as_slice(), ks.prev_w.as_slice()))
+        } else {
+            None
+        };
+        solve_vertex(wr, 1 + room, prev, &ks.active[..m]);
+        // s in increasing bone order; the primaries scaled by 1 - s.
+        let mut s = 0.0;
+        for h in 0..hn {
+            if wr.best[1 + h] > 0.0 {
+                s += wr.best[1 + h];
+            }
+        }
+        let scale = (1.0 - s).max(0.0);
+        if scale > 0.0 {
+            for &(p, ap) in &ks.art {
+                let w = scale * ap;
+                if w > 0.0 {
+                    ks.out.push((p, w));
+                }
+            }
+        }
+        for h in 0..hn {
+            if wr.best[1 + h] > 0.0 {
+                ks.out.push(((jn + h) as u32, wr.best[1 + h]));
+            }
+        }
+    }
+    ks.out.sort_by(|x, y| {
+        y.1.partial_cmp(&x.1).unwrap_or(std::cmp::Ordering::Equal).then(x.0.cmp(&y.0))
+    });
+    slots.fill(0);
+    wslots.fill(0.0);
+    for (s, &(bone, w)) in ks.out.iter().enumerate().take(slots.len()) {
+        slots[s] = bone;
+        wslots[s] = w;
     }
 }
 

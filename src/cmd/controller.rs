@@ -62,6 +62,7 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     cfg.validate().with_context(|| "controller settings".to_string())?;
     let ds = rig::io::dataset_dir::read_dataset(&args.dataset)?;
     let fit = helperbones::pipeline::stages::read_fit(&args.fit)?;
+    let cfg = helperbones::pipeline::stages::controller_config_for_fit(&cfg, &args.fit)?;
     // A rig without helpers (`fit --helpers 0`: plain LBS, e.g. a user's cache of a skinned
     // mesh) has nothing to control; it goes through as is, so that eval and export take it.
     if fit.rig.bind.vertex_count() != ds.vertex_count() {

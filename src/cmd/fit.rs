@@ -18,7 +18,8 @@
 //! unless `--quiet`, when the last stage stopped at its cap) and,
 //! in helper mode, `selection`: how many training examples were considered and how many were
 //! skipped or kept although the generator marked them not converged or with inverted elements
-//! (skipped by default; `--keep-not-converged`, `--keep-inverted`).
+//! (skipped by default; `--keep-not-converged`, `--keep-inverted`); with `--keep-skin FILE`,
+//! `keep_skin` (see [`helperbones::pipeline::stages::keep_skin_json`]).
 use anyhow::{bail, Context};
 use fitter::{DecomposeConfig, FitConfig, FitData, IterationReport};
 use helperbones::output::{mm, mm_of_height, note};
@@ -69,6 +70,13 @@ pub struct Args {
     /// Also fit training examples with inverted elements (skipped by default).
     #[arg(long)]
     pub keep_inverted: bool,
+    /// Keep the artist's skin (helper mode): the skinned glTF the dataset was made from (a
+    /// dataset's own bind.glb carries no weights). Its primaries' weights stay fixed; each
+    /// helper's weight is taken out of the primaries' share in proportion, only where the
+    /// artist's weights leave room under --influences. Joints matched by name, vertices by
+    /// order or by bit-identical position. report.json gains `keep_skin`.
+    #[arg(long, value_name = "FILE.glb")]
+    pub keep_skin: Option<PathBuf>,
 }
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
@@ -87,6 +95,9 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     if let Some(bones) = args.bones {
         if args.helpers.is_some() {
             bail!("--helpers and --bones exclude each other: --bones is plain decomposition (no skeleton)");
+        }
+        if args.keep_skin.is_some() {
+            bail!("--keep-skin and --bones exclude each other: --keep-skin keeps a skeleton's skin (helper mode)");
         }
         let seq = rig::io::sequence::read_sequence(&args.input)?;
         let data =
@@ -134,6 +145,7 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     }
     let ds = rig::io::dataset_dir::read_dataset(&args.input)?;
     let mut cfg = FitConfig::default();
+    cfg.keep_skin = args.keep_skin.as_ref().map(|p| p.to_string_lossy().into_owned());
     cfg.examples.keep_not_converged = args.keep_not_converged;
     cfg.examples.keep_inverted = args.keep_inverted;
     if let Some(h) = args.helpers {

@@ -264,6 +264,13 @@ fn run_in_pool(
         &format!("run folder {}", out.display()),
     )?;
     let base_dir = std::fs::canonicalize(base_dir).unwrap_or_else(|_| base_dir.to_path_buf());
+    // `[fitter] keep_skin` resolved against the manifest's folder for the stages that fit; the
+    // keys hash the manifest as written and the file's content.
+    let resolved = Manifest {
+        fitter: stages::resolve_fitter(&manifest.fitter, &base_dir),
+        ..manifest.clone()
+    };
+    let fit_inputs: Vec<PathBuf> = resolved.fitter.keep_skin.iter().map(PathBuf::from).collect();
     let order = closure(&opts.stages)?;
     let mut done: BTreeMap<Stage, StageRecord> = BTreeMap::new();
     for (n, &stage) in order.iter().enumerate() {
@@ -275,7 +282,7 @@ fn run_in_pool(
                 serde_json::to_value(&manifest.generator)?,
                 stages::generator_inputs(&manifest.generator, &base_dir),
             ),
-            Stage::Fit => (serde_json::to_value(&manifest.fitter)?, vec![]),
+            Stage::Fit => (serde_json::to_value(&manifest.fitter)?, fit_inputs.clone()),
             Stage::Controller => (serde_json::to_value(&manifest.controller)?, vec![]),
             Stage::Eval => (
                 serde_json::json!({"eval": manifest.eval, "lbs_weights": manifest.fitter.weights}),
@@ -284,7 +291,7 @@ fn run_in_pool(
             Stage::Export => (serde_json::to_value(&manifest.export)?, vec![]),
             Stage::Study => (
                 serde_json::json!({"study": manifest.study, "fitter": manifest.fitter, "controller": manifest.controller}),
-                vec![],
+                fit_inputs.clone(),
             ),
         };
         let spec = StageSpec { name, dir: stage.folder(), config, inputs, external };
@@ -300,7 +307,7 @@ fn run_in_pool(
         }
         let record = run_stage(out, &spec, opts.force, |tmp| match stage {
             Stage::Generate => stages::generate(&manifest.generator, &base_dir, tmp),
-            Stage::Fit => stages::fit(&manifest.fitter, &dir_of(Stage::Generate), tmp),
+            Stage::Fit => stages::fit(&resolved.fitter, &dir_of(Stage::Generate), tmp),
             Stage::Controller => stages::controller(
                 &manifest.controller,
                 &dir_of(Stage::Generate),
@@ -315,7 +322,7 @@ fn run_in_pool(
                 tmp,
             ),
             Stage::Export => stages::export(&manifest.export, &dir_of(Stage::Controller), tmp),
-            Stage::Study => study::study_stage(manifest, &dir_of(Stage::Generate), tmp),
+            Stage::Study => study::study_stage(&resolved, &dir_of(Stage::Generate), tmp),
         })?;
         if opts.verbose {
             let totals = stage_totals(stage, &record.figures);

@@ -77,6 +77,15 @@ impl Default for ExportConfig {
 // ---------------------------------------------------------------------------------------------
 // Stage adapters.
 
+/// `cfg` with `keep_skin`, if relative, resolved against `base` (the manifest's folder).
+pub fn resolve_fitter(cfg: &FitterConfig, base: &Path) -> FitterConfig {
+    let mut cfg = cfg.clone();
+    if let Some(p) = &cfg.keep_skin {
+        cfg.keep_skin = Some(base.join(p).to_string_lossy().into_owned());
+    }
+    cfg
+}
+
 /// Files outside the run folder that the generator reads (relative paths resolved against
 /// `base`, the manifest's folder).
 pub fn generator_inputs(_cfg: &GeneratorConfig, _base: &Path) -> Vec<PathBuf> {
@@ -119,6 +128,67 @@ pub fn fit_dataset(
     cfg: &FitterConfig,
     verbose: bool,
 ) -> anyhow::Result<(fitter::HelperFit, fitter::Selection)> {
+    fit_dataset_keep(ds, examples, cfg, verbose).map(|(fit, selection, _)| (fit, selection))
+}
+
+/// Reads the artist's skin of `path` (a skinned glTF) and maps it onto `ds`'s bind mesh and
+/// skeleton ([`fitter::map_artist_skin`]); errors name the file.
+pub fn read_artist_skin(path: &Path, ds: &rig::Dataset) -> anyhow::Result<fitter::ArtistSkin> {
+    let source = rig::io::gltf::read_skinned(path)
+        .with_context(|| format!("--keep-skin / fitter.keep_skin {}", path.display()))?;
+    fitter::map_artist_skin(&source, &ds.bind, &ds.skeleton)
+        .with_context(|| format!("{}: cannot keep its skin", path.display()))
+}
+
+/// `report.json`'s `keep_skin`: `file` (as given), `vertex_mapping` (`order` or `position`),
+/// `joints` (the artist's weighted joints), the fitter's [`fitter::KeepSkinReport`]
+/// (`vertices`, `vertices_touched`, `vertices_without_room`, `influences`, `max_helper_share`,
+/// `artist_rmse`, `artist_max_error`: the artist's skin alone on the training examples) and
+/// `artist_rmse_test` (the artist's skin alone on the dataset's test examples; absent
+/// without any).
+pub fn keep_skin_json(
+    file: &str,
+    artist: &fitter::ArtistSkin,
+    report: &fitter::KeepSkinReport,
+    ds: &rig::Dataset,
+) -> anyhow::Result<serde_json::Value> {
+    let mut v = serde_json::json!({
+        "file": file,
+        "vertex_mapping": artist.mapping,
+        "joints": artist.joints,
+    });
+    if let (Some(m), serde_json::Value::Object(r)) =
+        (v.as_object_mut(), serde_json::to_value(report)?)
+    {
+        m.extend(r);
+    }
+    if !ds.with_role(rig::Role::Test).is_empty() {
+        let alone = rig::Rig {
+            skeleton: ds.skeleton.clone(),
+            bind: ds.bind.clone(),
+            helpers: Vec::new(),
+            weights: artist.weights.clone(),
+            controllers: Vec::new(),
+        };
+        let ev = fitter::eval::evaluate(&alone, ds, None)?;
+        v["artist_rmse_test"] = serde_json::json!(ev.rig.rmse);
+    }
+    Ok(v)
+}
+
+/// [`fit_dataset`], and with `cfg.keep_skin` the artist's skin kept
+/// ([`fitter::fit_helpers_keep_skin`]; the file is read and checked before the fit):
+/// also returns `report.json`'s `keep_skin` ([`keep_skin_json`]).
+pub fn fit_dataset_keep(
+    ds: &rig::Dataset,
+    examples: Option<Vec<usize>>,
+    cfg: &FitterConfig,
+    verbose: bool,
+) -> anyhow::Result<(fitter::HelperFit, fitter::Selection, Option<serde_json::Value>)> {
+    let artist = match &cfg.keep_skin {
+        Some(p) => Some((p.as_str(), read_artist_skin(Path::new(p), ds)?)),
+        None => None,
+    };
     let selection =
         fitter::select_examples(ds, rig::Role::Train, examples.as_deref(), &cfg.examples);
     if verbose {
@@ -139,9 +209,32 @@ pub fn fit_dataset(
             crate::output::mm(it.rmse)
         ));
     };
-    let fit = fitter::fit_helpers(&data, cfg, &mut progress);
+    let fit = match &artist {
+        None => fitter::fit_helpers(&data, cfg, &mut progress).map(|f| (f, None)),
+        Some((_, a)) => fitter::fit_helpers_keep_skin(&data, cfg, &a.weights, &mut progress)
+            .map(|(f, r)| (f, Some(r))),
+    };
     bar.finish_and_clear();
-    let fit = fit?;
+    let (fit, keep) = fit?;
+    let keep = match (&artist, keep) {
+        (Some((file, a)), Some(r)) => {
+            if verbose {
+                crate::output::note(format!(
+                    "      fit: kept the artist's skin of {file} (vertices by {}): helpers weight \
+                     {} of {} vertices ({} have no room under K = {}); the artist's skin alone: \
+                     training RMSE {}",
+                    if a.mapping == fitter::VertexMapping::Order { "order" } else { "position" },
+                    r.vertices_touched,
+                    r.vertices,
+                    r.vertices_without_room,
+                    r.influences,
+                    crate::output::mm(r.artist_rmse)
+                ));
+            }
+            Some(keep_skin_json(file, a, &r, ds)?)
+        }
+        _ => None,
+    };
     // A progress-level warning: --quiet leaves standard error empty (report.json `stages` and
     // run.json `capped` record it either way); the study's many fits pass verbose = false.
     if verbose {
@@ -149,7 +242,7 @@ pub fn fit_dataset(
             crate::output::note(w);
         }
     }
-    Ok((fit, selection))
+    Ok((fit, selection, keep))
 }
 
 /// The fit report as `report.json` holds it: the fitter's report plus `selection`.
@@ -176,13 +269,16 @@ pub fn fit_to_dir(
     dir: &Path,
     verbose: bool,
 ) -> anyhow::Result<(fitter::HelperFit, fitter::Selection)> {
-    let (fit, selection) = fit_dataset(ds, None, cfg, verbose)?;
+    let (fit, selection, keep) = fit_dataset_keep(ds, None, cfg, verbose)?;
     let record = rig::io::fit_dir::FitRecord::new(
         &fit.rig,
         fit.examples.clone(),
         fit.helper_transforms.clone(),
     );
-    let report = report_json(&fit.report, &selection)?;
+    let mut report = report_json(&fit.report, &selection)?;
+    if let Some(k) = keep {
+        report["keep_skin"] = k;
+    }
     rig::io::fit_dir::write_fit_dir(dir, &fit.rig, &record, &report)?;
     Ok((fit, selection))
 }
@@ -221,6 +317,7 @@ pub fn read_fit(dir: &Path) -> anyhow::Result<fitter::HelperFit> {
     let (rig, record, mut report) = rig::io::fit_dir::read_fit_dir(dir)?;
     if let Some(m) = report.as_object_mut() {
         m.remove("selection");
+        m.remove("keep_skin");
     }
     let report: fitter::FitReport = serde_json::from_value(report).with_context(|| {
         let p = dir.join(rig::io::fit_dir::REPORT_FILE);
@@ -257,6 +354,30 @@ pub fn controller_to_dir(
     Ok(report)
 }
 
+/// The controller settings for the fit folder `fit_dir`: `cfg`, except that a fit that kept
+/// the artist's skin (`report.json` has `keep_skin`) turns the weight refit off (with a note),
+/// so that the primaries' weights stay the artist's.
+pub fn controller_config_for_fit(
+    cfg: &ControllerConfig,
+    fit_dir: &Path,
+) -> anyhow::Result<ControllerConfig> {
+    let p = fit_dir.join(rig::io::fit_dir::REPORT_FILE);
+    let bytes = rig::io::input::read_input(&p)?;
+    let report: serde_json::Value =
+        serde_json::from_slice(&bytes).with_context(|| format!("{}: not JSON", p.display()))?;
+    let mut cfg = cfg.clone();
+    if let Some(k) = report.get("keep_skin") {
+        if cfg.refit_weights {
+            cfg.refit_weights = false;
+            crate::output::note(format!(
+                "controller: the fit kept the artist's skin of {}: no weight refit",
+                k.get("file").and_then(|f| f.as_str()).unwrap_or("?")
+            ));
+        }
+    }
+    Ok(cfg)
+}
+
 /// `controller`: reads the dataset and the fit, writes `rig.json` with controllers and
 /// `controller.json` (its report, timing zeroed).
 pub fn controller(
@@ -267,6 +388,7 @@ pub fn controller(
 ) -> anyhow::Result<StageOutput> {
     let ds = read_dataset(dataset)?;
     let fit = read_fit(fit_dir)?;
+    let cfg = &controller_config_for_fit(cfg, fit_dir)?;
     let report = controller_to_dir(cfg, &ds, &fit, out)?;
     let nonzero: usize = report.helpers.iter().map(|h| h.nonzeros.iter().sum::<usize>()).sum();
     Ok(StageOutput {
