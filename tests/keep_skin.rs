@@ -23,8 +23,12 @@ fn arm_dataset(out: &Path) {
 }
 
 fn fit(ds: &Path, skin: &Path, out: &Path, helpers: &str) -> Output {
+    fit_with(ds, skin, out, helpers, &[])
+}
+
+fn fit_with(ds: &Path, skin: &Path, out: &Path, helpers: &str, extra: &[&str]) -> Output {
     let mut cmd = common::bin();
-    cmd.arg("fit").arg(ds).arg("--keep-skin").arg(skin).args(["--helpers", helpers]);
+    cmd.arg("fit").args(extra).arg(ds).arg("--keep-skin").arg(skin).args(["--helpers", helpers]);
     cmd.args(["--influences", "4", "--out"]).arg(out).output().unwrap()
 }
 
@@ -117,6 +121,10 @@ fn keep_skin_on_blenders_arm_keeps_the_artists_weights_through_fit_and_controlle
     assert_eq!(check_kept(&rig0.weights, &artist, 3), 0);
 }
 
+fn quiet(ds: &Path, skin: &Path, out: &Path, helpers: &str) -> Output {
+    fit_with(ds, skin, out, helpers, &["--quiet"])
+}
+
 #[test]
 fn keep_skin_refuses_a_gltf_without_weights_other_joints_another_mesh_naming_the_file() {
     let t = tempfile::tempdir().unwrap();
@@ -127,13 +135,13 @@ fn keep_skin_refuses_a_gltf_without_weights_other_joints_another_mesh_naming_the
     let out = t.path().join("fit");
     // The dataset's own bind.glb carries no weights.
     let bind = ds_dir.join("bind.glb");
-    fails(fit(&ds_dir, &bind, &out, "1"), &out, "bind.glb", "no skin weights");
+    fails(quiet(&ds_dir, &bind, &out, "1"), &out, "bind.glb", "no skin weights");
     // Joints renamed.
     let mut renamed = ds.skeleton.clone();
     renamed.joints[1].name = "forearm".into();
     let p = t.path().join("renamed.glb");
     rig::io::gltf::write_bind_glb_with(&p, &ds.bind, &renamed, Some(&artist), None).unwrap();
-    fails(fit(&ds_dir, &p, &out, "1"), &out, "renamed.glb", "\"forearm\"");
+    fails(quiet(&ds_dir, &p, &out, "1"), &out, "renamed.glb", "\"forearm\"");
     // Another mesh: the last ring of 16 vertices dropped.
     let mut mesh = ds.bind.clone();
     let n = mesh.vertex_count() - 16;
@@ -146,8 +154,8 @@ fn keep_skin_refuses_a_gltf_without_weights_other_joints_another_mesh_naming_the
     };
     let p = t.path().join("short.glb");
     rig::io::gltf::write_bind_glb_with(&p, &mesh, &ds.skeleton, Some(&short), None).unwrap();
-    fails(fit(&ds_dir, &p, &out, "1"), &out, "short.glb", "not the dataset's bind mesh");
+    fails(quiet(&ds_dir, &p, &out, "1"), &out, "short.glb", "not the dataset's bind mesh");
     // A missing file.
     let p = t.path().join("missing.glb");
-    fails(fit(&ds_dir, &p, &out, "1"), &out, "missing.glb", "keep-skin");
+    fails(quiet(&ds_dir, &p, &out, "1"), &out, "missing.glb", "keep-skin");
 }
