@@ -72,6 +72,9 @@ fn check_kept(w: &rig::SparseWeights, artist: &rig::SparseWeights, jn: usize) ->
             .collect();
         got.sort();
         want.sort();
+        if got.is_empty() && s >= 1.0 - 1e-12 {
+            continue; // the helpers take the whole weight: no primary kept
+        }
         assert_eq!(got, want, "vertex {i}: the primaries' weights are not the artist's x {scale}");
     }
     touched

@@ -408,7 +408,9 @@ impl WeightSystem {
 /// helper's weight is taken out of the primaries' share in proportion,
 /// `w_ij = (1 - s_i) a_ij` with `s_i = sum_h w_ih` (the helpers' weights, summed in increasing
 /// bone order) and `a_ij` the artist's weights as given. A vertex no helper touches keeps
-/// `a_ij` bit for bit (`s_i = 0`, the weights are copied).
+/// `a_ij` bit for bit (`s_i = 0`, the weights are copied); a vertex whose helpers take the
+/// whole weight (the primaries' share `0` in the solve, `s_i = 1` up to rounding) keeps no
+/// primary.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FixedSkin {
     /// The artist's weights `a_ij` over the `J` primaries, shape `(I, K_a)`, each vertex
@@ -561,16 +563,18 @@ pub(crate) fn keep_vertex(
         if let Some(p) = previous {
             // `A` only if the previous primaries' share was non-zero: the support then stays
             // within `1 + room` non-zeros.
-            if p.vertex(i).any(|(bone, w)| w > 0.0 && (bone as usize) < jn) {
-                ks.prev_b.push(0);
-                ks.prev_w.push(1.0);
-            }
             for (bone, w) in p.vertex(i) {
                 let bone = bone as usize;
                 if w > 0.0 && bone >= jn && bone < b && ks.active[1 + bone - jn] {
                     ks.prev_b.push((1 + bone - jn) as u32);
                     ks.prev_w.push(w);
                 }
+            }
+            if ks.prev_b.len() <= room
+                && p.vertex(i).any(|(bone, w)| w > 0.0 && (bone as usize) < jn)
+            {
+                ks.prev_b.push(0);
+                ks.prev_w.push(1.0);
             }
         }
         let prev = if previous.is_some() {
@@ -586,8 +590,10 @@ pub(crate) fn keep_vertex(
                 s += wr.best[1 + h];
             }
         }
+        // `A` out of the support (the helpers take the whole weight): no primary is kept,
+        // even if rounding leaves `1 - s` a few ulps above 0.
         let scale = (1.0 - s).max(0.0);
-        if scale > 0.0 {
+        if wr.best[0] > 0.0 && scale > 0.0 {
             for &(p, ap) in &ks.art {
                 let w = scale * ap;
                 if w > 0.0 {
@@ -601,6 +607,7 @@ pub(crate) fn keep_vertex(
             }
         }
     }
+    debug_assert!(ks.out.len() <= slots.len(), "vertex {i}: {} weights", ks.out.len());
     ks.out.sort_by(|x, y| {
         y.1.partial_cmp(&x.1).unwrap_or(std::cmp::Ordering::Equal).then(x.0.cmp(&y.0))
     });
