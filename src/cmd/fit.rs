@@ -144,8 +144,10 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let ds = rig::io::dataset_dir::read_dataset(&args.input)?;
-    let mut cfg = FitConfig::default();
-    cfg.keep_skin = args.keep_skin.as_ref().map(|p| p.to_string_lossy().into_owned());
+    let mut cfg = FitConfig {
+        keep_skin: args.keep_skin.as_ref().map(|p| p.to_string_lossy().into_owned()),
+        ..FitConfig::default()
+    };
     cfg.examples.keep_not_converged = args.keep_not_converged;
     cfg.examples.keep_inverted = args.keep_inverted;
     if let Some(h) = args.helpers {
