@@ -93,7 +93,7 @@ pub fn fit_helpers<S: Sample>(
 /// primaries' weights `artist` `(I, K_a)` over the `J` primaries are kept fixed and the helpers
 /// correct only the residual, their weights taken out of the primaries' share in proportion
 /// ([`crate::weights::FixedSkin`]'s rule, solved per vertex by
-/// [`crate::weights::keep_vertex`]): a vertex no helper touches keeps the artist's weights bit
+/// `weights::keep_vertex`): a vertex no helper touches keeps the artist's weights bit
 /// for bit, a touched vertex's primaries weights are exactly `(1 - s_i) a_ij`. A vertex whose
 /// artist weights use all `K = cfg.weights.influences` slots gets no helper (raise `K` to give
 /// room); the worst vertex with room seeds each helper. Errors if `artist` is not a skin of
