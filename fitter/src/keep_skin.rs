@@ -289,6 +289,23 @@ mod tests {
         assert!(free.rig.weights != fit.rig.weights);
     }
 
+    /// The same bytes for 1 and 2 threads.
+    #[test]
+    fn keep_skin_is_bit_identical_for_1_and_2_threads() {
+        let (syn, artist) = known();
+        let data = syn.fit_data();
+        let cfg = FitConfig { helpers: 2, iterations: 5, ..FitConfig::default() };
+        let run = |n: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+            pool.install(|| fit_helpers_keep_skin(&data, &cfg, &artist, &mut quiet()).unwrap())
+        };
+        let ((a, ra), (b, rb)) = (run(1), run(2));
+        assert_eq!(a.rig.weights, b.rig.weights);
+        assert_eq!(a.helper_transforms, b.helper_transforms);
+        assert_eq!(a.report.rmse.to_bits(), b.report.rmse.to_bits());
+        assert_eq!(ra, rb);
+    }
+
     /// A vertex whose artist weights fill all `K` slots gets no helper and keeps its weights;
     /// more artist non-zeros than `K` is refused, naming the vertex.
     #[test]
