@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# The error-versus-examples study of pipeline.toml's [study] table (nested training subsets of
-# 50 ... 6,750 examples, helper counts 0 to 8, all scored on the same held-out test poses).
+# The error-versus-examples study of pipeline.toml's [study] table on the full 6,750-pose default
+# dataset: nested training subsets of 25, 50, 100, 200, 400, 800, 1600, 3200 and 6,750 examples,
+# helper counts 0 to 8, random subsets for seeds 1, 2, 3 (the plot's min-max band) and the
+# selected subsets (farthest-point order on the primaries-only LBS residual, seed-independent),
+# all scored on the same held-out test poses.
 # Runs in OUT (default out/dragonleg, reusing the dataset of scripts/reproduce-dragonleg.sh when
 # it is there, cached) and writes its record to study-run.json there, and OUT/study/
-# {study.csv, study.md, study.png, study.svg}: nothing outside out/. README=1 also copies the
-# four files to docs/results/ for the README.
+# {study.csv, study.md, study.png, study.svg}: with the default manifest it copies the four files
+# to docs/results/ for the README (README=0: do not; README=1: copy for another manifest too).
 #   MANIFEST=scripts/demo.toml OUT=out/demo scripts/study.sh   # the quicker study on the demo dataset
 # HB=path/to/helperbones SKIP_BUILD=1 use a built binary and skip set-up and build.
 set -euo pipefail
@@ -12,7 +15,7 @@ cd "$(dirname "$0")/.."
 manifest=${MANIFEST:-pipeline.toml}
 out=${OUT:-out/dragonleg}
 hb=${HB:-target/release/helperbones}
-echo "study: expected duration on an idle 2-core machine: set-up + build about 250 s (once), then the dataset (about 110 s unless cached) and the study's cells"
+echo "study: expected duration on an idle 2-core machine: set-up + build about 250 s (once), then the dataset (about 110 s unless cached) and the study's 297 fits (see docs/results/select.md)"
 if [ "${SKIP_BUILD:-0}" != 1 ]; then
   bash scripts/setup.sh
   cargo build --release --locked -p helperbones
@@ -21,7 +24,9 @@ t0=$(date +%s)
 "$hb" study "$manifest" --out "$out"
 t1=$(date +%s)
 echo "study: $((t1 - t0)) s; results in $out/study/"
-if [ "${README:-0}" = 1 ]; then
+default_copy=0
+if [ "$manifest" = pipeline.toml ]; then default_copy=1; fi
+if [ "${README:-$default_copy}" = 1 ]; then
   mkdir -p docs/results
   cp "$out/study/study.csv" "$out/study/study.md" "$out/study/study.png" "$out/study/study.svg" docs/results/
   echo "study: copied study.csv, study.md, study.png, study.svg to docs/results/"

@@ -54,7 +54,9 @@ fn stable_outputs(r: &Value) -> Vec<(String, String)> {
 fn run_rerun_change_verify_and_threads() {
     let t = tempfile::tempdir().unwrap();
     let manifest = t.path().join("reduced.toml");
-    std::fs::write(&manifest, REDUCED).unwrap();
+    // The reduced manifest's [study] table (its last) with 2 seeds and both methods.
+    let reduced = format!("{REDUCED}seeds = [1, 2]\nmethods = [\"random\", \"selected\"]\n");
+    std::fs::write(&manifest, &reduced).unwrap();
     let (m, a, b) = (manifest.to_str().unwrap(), t.path().join("a"), t.path().join("b"));
     let (a_s, b_s) = (a.to_str().unwrap(), b.to_str().unwrap());
 
@@ -95,12 +97,38 @@ fn run_rerun_change_verify_and_threads() {
         Some(rmse),
         "headline figures come from eval.json"
     );
+    // The study: 2 seeds of random subsets and the seed-independent selected subsets.
     let csv = std::fs::read_to_string(a.join("study/study.csv")).unwrap();
     assert_eq!(
         csv.lines().next(),
-        Some("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped")
+        Some("method,seed,examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped")
     );
-    assert_eq!(csv.lines().count(), 1 + 2 * 2, "2 sizes x 2 helper counts");
+    let cells: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    let keys: Vec<(&str, &str, &str, &str)> =
+        cells.iter().map(|c| (c[0], c[1], c[2], c[3])).collect();
+    // The full set: the 24 training poses less any the status filter skips.
+    let full = cells[2][2];
+    assert!(full.parse::<usize>().unwrap() > 8, "{csv}");
+    let mut want = Vec::new();
+    for (method, seed) in [("random", "1"), ("random", "2"), ("selected", "")] {
+        for n in ["8", full] {
+            for h in ["0", "1"] {
+                want.push((method, seed, n, h));
+            }
+        }
+    }
+    assert_eq!(keys, want, "(method, seed) x 2 sizes x 2 helper counts, in order");
+    let rmse = |i: usize| cells[i][4].parse::<f64>().unwrap();
+    assert!((0..cells.len()).all(|i| rmse(i).is_finite() && rmse(i) > 0.0));
+    // All training examples: the same subset, the same fit, for every curve.
+    for (a_, b_) in [(2, 6), (3, 7), (2, 10), (3, 11)] {
+        assert_eq!(cells[a_][4], cells[b_][4], "the full set scores alike in every curve");
+    }
+    // 8 of 24: the two seeds draw different subsets (their scores differ).
+    assert_ne!(cells[0][4], cells[4][4], "seed 1 and seed 2 differ at 8 examples");
+    let md = std::fs::read_to_string(a.join("study/study.md")).unwrap();
+    assert!(md.contains("Examples needed to come within 5 %"), "{md}");
+    assert!(md.contains("| helpers | full-data RMSE (mm) | random | selected |"), "{md}");
 
     // Same manifest, two threads, another folder: the same bytes.
     ok(&["run", m, "--out", b_s, "--threads", "2"]);
@@ -127,7 +155,7 @@ fn run_rerun_change_verify_and_threads() {
     // Change [fitter]: the fit and what follows rerun, the generator does not.
     std::fs::write(
         &manifest,
-        REDUCED.replace("helpers = 2\niterations = 4", "helpers = 1\niterations = 4"),
+        reduced.replace("helpers = 2\niterations = 4", "helpers = 1\niterations = 4"),
     )
     .unwrap();
     ok(&["run", m, "--out", a_s]);

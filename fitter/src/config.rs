@@ -70,6 +70,13 @@ pub struct FitConfig {
     /// (weights re-solved, kept only if the error falls; `beta` doubles on success up to 64 and
     /// halves on failure down to 1.5). Default true.
     pub extrapolate: bool,
+    /// Candidate regions tried per helper insertion: the worst vertex's seed region, then the
+    /// worst outside it and its 1-ring, and so on; each gets the insertion's fit stage and the
+    /// one of lowest training RMSE is kept ([`crate::insertion::plan_insertions`]). 1 is Mukai
+    /// 2015's insertion at the worst vertex; `c` costs about `c` times the insertion stages.
+    /// Not serialised at its default. Default: 1.
+    #[serde(skip_serializing_if = "is_one")]
+    pub insertion_candidates: usize,
     /// The weight solve (its `influences` is the CLI's `--influences`).
     pub weights: WeightConfig,
     /// Which training examples to fit, by the generator's status: by default those that did
@@ -90,6 +97,7 @@ impl Default for FitConfig {
             seed_neighbours: 6,
             helper_reach: 2,
             extrapolate: true,
+            insertion_candidates: 1,
             weights: WeightConfig::default(),
             examples: crate::select::ExampleFilter::default(),
         }
@@ -110,8 +118,15 @@ impl FitConfig {
         if self.transform_sweeps == 0 {
             return Err(FitError::config("fitter.transform_sweeps", "must be at least 1"));
         }
+        if self.insertion_candidates == 0 {
+            return Err(FitError::config("fitter.insertion_candidates", "must be at least 1"));
+        }
         Ok(())
     }
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 /// Plain skinning decomposition ([`crate::decompose()`]).
@@ -195,6 +210,7 @@ mod tests {
         };
         assert_eq!(fit(&|c| c.tolerance = f64::NAN), "fitter.tolerance");
         assert_eq!(fit(&|c| c.transform_sweeps = 0), "fitter.transform_sweeps");
+        assert_eq!(fit(&|c| c.insertion_candidates = 0), "fitter.insertion_candidates");
         assert_eq!(fit(&|c| c.weights.smoothness = -1.0), "fitter.weights.smoothness");
         let ctl = |f: &dyn Fn(&mut ControllerConfig)| {
             let mut c = ControllerConfig::default();

@@ -116,6 +116,41 @@ pub fn plan_insertion<S: Sample>(
     Insertion { vertex, region, parent, rest, transforms }
 }
 
+/// Plans up to `count` candidate insertions in distinct regions: the worst vertex of
+/// [`plan_insertion`], then the worst vertex outside that candidate's seed region and its
+/// 1-ring, and so on (fewer when the mesh runs out of vertices). The fit driver tries each
+/// with a fit stage and keeps the best (`[fitter] insertion_candidates`): Mukai 2015's
+/// insertion at the single worst vertex is `count = 1`.
+pub fn plan_insertions<S: Sample>(
+    data: &FitData<'_, S>,
+    weights: &SparseWeights,
+    vertex_errors: &[f64],
+    ring: &[Vec<u32>],
+    neighbours: usize,
+    taken: &[bool],
+    count: usize,
+) -> Vec<Insertion> {
+    let mut local = taken.to_vec();
+    let mut out: Vec<Insertion> = Vec::new();
+    for c in 0..count.max(1) {
+        if c > 0 && local.iter().all(|&x| x) {
+            break;
+        }
+        let ins = plan_insertion(data, weights, vertex_errors, ring, neighbours, &local);
+        if out.iter().any(|o| o.vertex == ins.vertex) {
+            break;
+        }
+        for &i in &ins.region {
+            local[i] = true;
+            for &n in &ring[i] {
+                local[n as usize] = true;
+            }
+        }
+        out.push(ins);
+    }
+    out
+}
+
 /// Region vertices whose triples are tried by the robust seed fit.
 const TRIPLE_VERTICES: usize = 8;
 

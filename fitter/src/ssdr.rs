@@ -12,7 +12,7 @@
 use crate::affine::{from34, to34, T34};
 use crate::config::{FitConfig, WeightConfig};
 use crate::data::{FitData, Sample};
-use crate::insertion::plan_insertion;
+use crate::insertion::{plan_insertions, Insertion};
 use crate::report::{measure34, FitReport, IterationReport, PhaseTimes, StageReport, StopReason};
 use crate::transforms::{extrapolate, update_transforms};
 use crate::weights::{WeightSolution, WeightSystem};
@@ -140,16 +140,57 @@ pub fn fit_helpers<S: Sample>(
     let graph = neighbour_graph(data, &ring, cfg.seed_neighbours);
     let mut seeds: Vec<Vec<usize>> = Vec::new();
     for h in 0..cfg.helpers {
-        let ins = PhaseTimes::time(&mut phases.insertion, || {
-            plan_insertion(
+        let candidates = PhaseTimes::time(&mut phases.insertion, || {
+            plan_insertions(
                 data,
                 &sol.weights,
                 &sol.vertex_errors,
                 &ring,
                 cfg.seed_neighbours,
                 &taken,
+                cfg.insertion_candidates,
             )
         });
+        let cap = if h + 1 == cfg.helpers {
+            cfg.iterations
+        } else {
+            cfg.insert_iterations.min(cfg.iterations)
+        };
+        let ctx = StageContext { data, cfg, jn, graph: &graph, smooth_ring, cap };
+        let (ins, trial) = if candidates.len() == 1 {
+            // One candidate: its stage reports as it goes.
+            let ins = candidates.into_iter().next().expect("one candidate");
+            let trial = insertion_stage(
+                &ctx,
+                &ins,
+                (t.clone(), bones, sys.clone(), sol.clone(), seeds.clone()),
+                &mut phases,
+                &mut |stage, rmse| push(&mut history, h + 1, stage, rmse),
+            )?;
+            (ins, trial)
+        } else {
+            // Each candidate region gets the stage; the lowest training RMSE is kept and its
+            // iterations reported (ties: the worse-vertex candidate, the first).
+            let mut best: Option<(Insertion, Trial, Vec<(&'static str, f64)>)> = None;
+            for ins in candidates {
+                let mut events = Vec::new();
+                let trial = insertion_stage(
+                    &ctx,
+                    &ins,
+                    (t.clone(), bones, sys.clone(), sol.clone(), seeds.clone()),
+                    &mut phases,
+                    &mut |stage, rmse| events.push((stage, rmse)),
+                )?;
+                if best.as_ref().is_none_or(|b| trial.sol.rmse < b.1.sol.rmse) {
+                    best = Some((ins, trial, events));
+                }
+            }
+            let (ins, trial, events) = best.expect("at least one candidate");
+            for (stage, rmse) in events {
+                push(&mut history, h + 1, stage, rmse);
+            }
+            (ins, trial)
+        };
         for &i in &ins.region {
             taken[i] = true;
         }
@@ -158,61 +199,8 @@ pub fn fit_helpers<S: Sample>(
             parent: ins.parent,
             rest: ins.rest,
         });
-        // Widen the transform table by one column.
-        let nb = bones + 1;
-        let mut t2 = Vec::with_capacity(kn * nb);
-        for k in 0..kn {
-            t2.extend_from_slice(&t[k * bones..(k + 1) * bones]);
-            t2.push(ins.transforms[k]);
-        }
-        t = t2;
-        bones = nb;
-        seeds.push(ins.region.clone());
-        sys.grow(bones);
-        restrict_helpers(&mut sys, &sol.weights, jn, &graph, cfg.helper_reach, &seeds);
-        let helper_cols: Vec<usize> = (jn..bones).collect();
-        PhaseTimes::time(&mut phases.rhs, || sys.update_rhs(data, &t, &helper_cols, false));
-        PhaseTimes::time(&mut phases.moments, || sys.update_moments(&t, kn));
-        let new = PhaseTimes::time(&mut phases.solve, || {
-            sys.solve(data, &cfg.weights, Some(&sol.weights), smooth_ring)
-        });
-        check_finite(&new)?;
-        let before = sol.rmse;
-        if new.rmse <= before {
-            sol = new;
-        }
-        push(&mut history, h + 1, "insert", sol.rmse);
-
-        let free: Vec<bool> = (0..bones).map(|j| j >= jn).collect();
-        let cap = if h + 1 == cfg.helpers {
-            cfg.iterations
-        } else {
-            cfg.insert_iterations.min(cfg.iterations)
-        };
-        let params = AltParams {
-            iterations: cap,
-            tolerance: cfg.tolerance,
-            sweeps: cfg.transform_sweeps,
-            extrapolate: cfg.extrapolate,
-            weights: &cfg.weights,
-        };
-        let restrict = |sys: &mut WeightSystem, w: &SparseWeights| {
-            restrict_helpers(sys, w, jn, &graph, cfg.helper_reach, &seeds)
-        };
-        let stopped = alternate(
-            data,
-            &mut sys,
-            &mut t,
-            &mut sol,
-            &free,
-            &helper_cols,
-            &params,
-            smooth_ring,
-            Some(&restrict),
-            &mut phases,
-            &mut |rmse| push(&mut history, h + 1, "update", rmse),
-        )?;
-        stages.push(stopped.report(h + 1, cap));
+        (t, bones, sys, sol, seeds) = (trial.t, trial.bones, trial.sys, trial.sol, trial.seeds);
+        stages.push(trial.stopped.report(h + 1, cap));
     }
 
     let exact = PhaseTimes::time(&mut phases.measure, || measure34(data, &t, bones, &sol.weights));
@@ -246,6 +234,97 @@ pub fn fit_helpers<S: Sample>(
         phases,
     };
     Ok(HelperFit { rig, helper_transforms, examples: data.examples.clone(), report })
+}
+
+/// What every insertion stage of one fit shares.
+struct StageContext<'d, 'a, S: Sample> {
+    data: &'d FitData<'a, S>,
+    cfg: &'d FitConfig,
+    jn: usize,
+    graph: &'d [Vec<u32>],
+    smooth_ring: Option<&'d [Vec<u32>]>,
+    /// Iteration cap of this stage.
+    cap: usize,
+}
+
+/// The fit state after one insertion stage.
+struct Trial {
+    t: Vec<T34>,
+    bones: usize,
+    sys: WeightSystem,
+    sol: WeightSolution,
+    seeds: Vec<Vec<usize>>,
+    stopped: Stopped,
+}
+
+/// One insertion stage (Mukai 2015, "Insertion of Helper Bone", then "Optimization Procedure"):
+/// the helper of `ins` bound with its initial transforms, the weights re-solved, then the
+/// alternation of helper transforms and weights up to `ctx.cap` iterations, from the state
+/// `(t, bones, sys, sol, seeds)`. `on_event(stage, rmse)` is called after the insertion
+/// (`"insert"`) and after every iteration (`"update"`).
+fn insertion_stage<S: Sample>(
+    ctx: &StageContext<'_, '_, S>,
+    ins: &Insertion,
+    state: (Vec<T34>, usize, WeightSystem, WeightSolution, Vec<Vec<usize>>),
+    phases: &mut PhaseTimes,
+    on_event: &mut dyn FnMut(&'static str, f64),
+) -> Result<Trial, FitError> {
+    let (data, cfg, jn) = (ctx.data, ctx.cfg, ctx.jn);
+    let (mut t, mut bones, mut sys, mut sol, mut seeds) = state;
+    let kn = data.example_count();
+    // Widen the transform table by one column.
+    let nb = bones + 1;
+    let mut t2 = Vec::with_capacity(kn * nb);
+    for k in 0..kn {
+        t2.extend_from_slice(&t[k * bones..(k + 1) * bones]);
+        t2.push(ins.transforms[k]);
+    }
+    t = t2;
+    bones = nb;
+    seeds.push(ins.region.clone());
+    sys.grow(bones);
+    restrict_helpers(&mut sys, &sol.weights, jn, ctx.graph, cfg.helper_reach, &seeds);
+    let helper_cols: Vec<usize> = (jn..bones).collect();
+    PhaseTimes::time(&mut phases.rhs, || sys.update_rhs(data, &t, &helper_cols, false));
+    PhaseTimes::time(&mut phases.moments, || sys.update_moments(&t, kn));
+    let new = PhaseTimes::time(&mut phases.solve, || {
+        sys.solve(data, &cfg.weights, Some(&sol.weights), ctx.smooth_ring)
+    });
+    check_finite(&new)?;
+    let before = sol.rmse;
+    if new.rmse <= before {
+        sol = new;
+    }
+    on_event("insert", sol.rmse);
+
+    let free: Vec<bool> = (0..bones).map(|j| j >= jn).collect();
+    let params = AltParams {
+        iterations: ctx.cap,
+        tolerance: cfg.tolerance,
+        sweeps: cfg.transform_sweeps,
+        extrapolate: cfg.extrapolate,
+        weights: &cfg.weights,
+    };
+    let stopped = {
+        let seeds = &seeds;
+        let restrict = |sys: &mut WeightSystem, w: &SparseWeights| {
+            restrict_helpers(sys, w, jn, ctx.graph, cfg.helper_reach, seeds)
+        };
+        alternate(
+            data,
+            &mut sys,
+            &mut t,
+            &mut sol,
+            &free,
+            &helper_cols,
+            &params,
+            ctx.smooth_ring,
+            Some(&restrict),
+            phases,
+            &mut |rmse| on_event("update", rmse),
+        )?
+    };
+    Ok(Trial { t, bones, sys, sol, seeds, stopped })
 }
 
 /// Vertex adjacency for helper reach: the 1-rings, or (no triangles) the symmetric

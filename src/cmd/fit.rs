@@ -18,7 +18,8 @@
 //! unless `--quiet`, when the last stage stopped at its cap) and,
 //! in helper mode, `selection`: how many training examples were considered and how many were
 //! skipped or kept although the generator marked them not converged or with inverted elements
-//! (skipped by default; `--keep-not-converged`, `--keep-inverted`).
+//! (skipped by default; `--keep-not-converged`, `--keep-inverted`), and with `--select N` how
+//! many were selected of how many by which method (`selected`, `selected_from`, `selected_by`).
 use anyhow::{bail, Context};
 use fitter::{DecomposeConfig, FitConfig, FitData, IterationReport};
 use helperbones::output::{mm, mm_of_height, note};
@@ -69,6 +70,18 @@ pub struct Args {
     /// Also fit training examples with inverted elements (skipped by default).
     #[arg(long)]
     pub keep_inverted: bool,
+    /// Fit only N of the training examples (after the status filter), chosen by
+    /// --select-method; 0 = all. More than there are is an error.
+    /// `[fitter.examples] select` in pipeline.toml.
+    #[arg(long, default_value_t = 0)]
+    pub select: usize,
+    /// How --select chooses: `farthest` (farthest-point sampling on the primaries-only LBS
+    /// residual) or `random` (seeded by --select-seed).
+    #[arg(long, default_value = "farthest", value_parser = ["farthest", "random"])]
+    pub select_method: String,
+    /// Seed of --select-method random.
+    #[arg(long, default_value_t = 1)]
+    pub select_seed: u64,
 }
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
@@ -136,6 +149,12 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     let mut cfg = FitConfig::default();
     cfg.examples.keep_not_converged = args.keep_not_converged;
     cfg.examples.keep_inverted = args.keep_inverted;
+    cfg.examples.select = args.select;
+    cfg.examples.method = match args.select_method.as_str() {
+        "random" => fitter::select::SelectMethod::Random,
+        _ => fitter::select::SelectMethod::Farthest,
+    };
+    cfg.examples.seed = args.select_seed;
     if let Some(h) = args.helpers {
         cfg.helpers = h;
     }

@@ -152,12 +152,7 @@ impl Manifest {
             }
             other => bad("export.py", other.to_string()),
         })?;
-        if self.study.examples.is_empty() || self.study.examples.contains(&0) {
-            return Err(bad("study.examples", "expected a non-empty list of integers >= 1".into()));
-        }
-        if self.study.helpers.is_empty() {
-            return Err(bad("study.helpers", "expected a non-empty list of integers >= 0".into()));
-        }
+        self.study.validate().map_err(|(key, message)| bad(key, message))?;
         Ok(())
     }
 

@@ -110,8 +110,9 @@ pub fn generate(cfg: &GeneratorConfig, _base: &Path, out: &Path) -> anyhow::Resu
 }
 
 /// Fits the train examples of `ds` (or those of `examples`) that `cfg.examples` lets through
-/// (by default not the ones the generator marked not converged or with inverted elements).
-/// With `verbose`: a line with the selection, and on a terminal a bar over the insertion stages
+/// (by default not the ones the generator marked not converged or with inverted elements),
+/// then, with `[fitter.examples] select = N`, the `N` of them its `method` chooses
+/// ([`fitter::select::choose_examples`]). With `verbose`: a line with the selection, and on a terminal a bar over the insertion stages
 /// (the initial weight solve, then one stage per helper) with the training RMSE in mm.
 pub fn fit_dataset(
     ds: &rig::Dataset,
@@ -119,8 +120,13 @@ pub fn fit_dataset(
     cfg: &FitterConfig,
     verbose: bool,
 ) -> anyhow::Result<(fitter::HelperFit, fitter::Selection)> {
-    let selection =
-        fitter::select_examples(ds, rig::Role::Train, examples.as_deref(), &cfg.examples);
+    let selection = fitter::select::choose_examples(
+        ds,
+        rig::Role::Train,
+        examples.as_deref(),
+        &cfg.examples,
+        &cfg.weights,
+    )?;
     if verbose {
         crate::output::note(format!("      fit: {}", selection.summary()));
     }
@@ -165,6 +171,11 @@ pub fn report_json(
         "kept_not_converged": selection.kept_not_converged,
         "kept_inverted": selection.kept_inverted,
     });
+    if let Some(m) = selection.selected_by {
+        v["selection"]["selected"] = serde_json::json!(selection.examples.len());
+        v["selection"]["selected_from"] = serde_json::json!(selection.selected_from);
+        v["selection"]["selected_by"] = serde_json::json!(m.name());
+    }
     Ok(v)
 }
 

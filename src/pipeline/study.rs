@@ -1,25 +1,57 @@
 //! The study: how the held-out error falls as the number of training examples grows, per helper
-//! count.
+//! count, for random and for selected subsets.
 //!
-//! The training examples are put in one seeded random order (ChaCha8, `[study] seed`) and the
-//! subset of size `n` is the first `n` of that order, so the subsets are nested. Every cell
-//! (`n`, `h`) is fitted with the `[fitter]` and `[controller]` settings (helpers overridden by
-//! `h`) and scored on all of the dataset's test examples, the same fixed set for every cell.
+//! The candidates are the training examples that `[fitter.examples]`'s status filter lets
+//! through. Two ways to take a subset of size `n` (`[study] methods`), both nested (the first
+//! `n` of one order):
+//! - `random`: one seeded random order per seed of `[study] seeds` (ChaCha8,
+//!   [`fitter::select::random_order`]); the plot's band spans the seeds.
+//! - `selected`: the farthest-point order on the primaries-only LBS residual
+//!   ([`fitter::select::farthest_point_order`], what `[fitter.examples] select` uses). It does
+//!   not depend on a seed, so it is fitted once (its rows have an empty `seed`).
 //!
-//! Writes `study.csv` (`examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped`, metres and
-//! seconds), `study.md` (held-out RMSE in mm, sizes x helper counts) and `study.png` / `study.svg`: held-out RMSE against examples on a log axis, one line
-//! per helper count, drawn with the bundled DejaVu Sans (`data/fonts/`), so the plots do not
-//! depend on the machine's fonts.
+//! Every cell (method, seed, `n`, `h`) is fitted with the `[fitter]` and `[controller]` settings
+//! (helpers overridden by `h`, `[fitter.examples] select` ignored: the study chooses) and
+//! scored on all of the dataset's test examples, the same fixed set for every cell. A cell
+//! whose subset is one already fitted (the full set, reached by every seed and method) is not
+//! fitted again: it is the same fit.
+//!
+//! Writes `study.csv` (`method,seed,examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped`,
+//! metres and seconds), `study.md` (held-out RMSE in mm per method, sizes x helper counts, the
+//! median over seeds; then the examples needed to come within 5 % of the full-data held-out
+//! RMSE per helper count and method: [`examples_needed`]) and `study.png` / `study.svg`:
+//! held-out RMSE against examples on a log axis, the median per (method, helper count) with a
+//! min-max band over the seeds, random solid, selected dashed, one colour per helper count,
+//! drawn with the bundled DejaVu Sans (`data/fonts/`), so the plots do not depend on the
+//! machine's fonts.
 use super::cache::StageOutput;
 use super::manifest::Manifest;
 use super::stages::{self, Score};
 use anyhow::Context;
 use plotters::prelude::*;
-use rand::seq::SliceRandom;
-use rand::SeedableRng;
 use rig::io::atomic::write_atomic;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// How a study subset is taken (`[study] methods`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StudyMethod {
+    /// The first `n` of a seeded random order, one per seed.
+    Random,
+    /// The first `n` of the farthest-point order on the primaries-only LBS residual.
+    Selected,
+}
+
+impl StudyMethod {
+    /// The name in `pipeline.toml` and in `study.csv`.
+    pub fn name(self) -> &'static str {
+        match self {
+            StudyMethod::Random => "random",
+            StudyMethod::Selected => "selected",
+        }
+    }
+}
 
 /// `[study]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -28,21 +60,66 @@ pub struct StudyConfig {
     /// Also run the study in `helperbones run` (`helperbones study` always runs it). Default: false.
     pub enabled: bool,
     /// Training-set sizes; sizes above the number of training examples are capped to it.
-    /// Default: [50, 100, 200, 400, 800, 1600, 3200, 6750].
+    /// Default: [25, 50, 100, 200, 400, 800, 1600, 3200, 6750].
     pub examples: Vec<usize>,
     /// Helper counts, one line each in the plot. Default: [0, 1, 2, 3, 4, 5, 6, 7, 8].
     pub helpers: Vec<usize>,
-    /// Seed of the order in which training examples enter the subsets. Default: 1.
-    pub seed: u64,
+    /// Seeds of the random orders, one curve each (the plot's band spans them). Default: [1, 2, 3].
+    pub seeds: Vec<u64>,
+    /// The older single seed: `seed = s` is `seeds = [s]` (kept so that old manifests read);
+    /// giving both is an error. Default: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// How subsets are taken: `"random"` (seeded, per seed) and/or `"selected"` (farthest-point
+    /// on the LBS residual, seed-independent). Default: ["random", "selected"].
+    pub methods: Vec<StudyMethod>,
 }
 
 impl Default for StudyConfig {
     fn default() -> Self {
         StudyConfig {
             enabled: false,
-            examples: vec![50, 100, 200, 400, 800, 1600, 3200, 6750],
+            examples: vec![25, 50, 100, 200, 400, 800, 1600, 3200, 6750],
             helpers: (0..=8).collect(),
-            seed: 1,
+            seeds: vec![1, 2, 3],
+            seed: None,
+            methods: vec![StudyMethod::Random, StudyMethod::Selected],
+        }
+    }
+}
+
+impl StudyConfig {
+    /// Checks the table: `Err((dotted key, message))`.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if self.examples.is_empty() || self.examples.contains(&0) {
+            return Err(("study.examples", "expected a non-empty list of integers >= 1".into()));
+        }
+        if self.helpers.is_empty() {
+            return Err(("study.helpers", "expected a non-empty list of integers >= 0".into()));
+        }
+        if self.methods.is_empty() {
+            return Err((
+                "study.methods",
+                "expected a non-empty list of \"random\" and/or \"selected\"".into(),
+            ));
+        }
+        if self.seed.is_some() && self.seeds != StudyConfig::default().seeds {
+            return Err((
+                "study.seed",
+                "give either `seed` (the older single seed) or `seeds`, not both".into(),
+            ));
+        }
+        if self.seeds.is_empty() && self.methods.contains(&StudyMethod::Random) {
+            return Err(("study.seeds", "the random method needs at least one seed".into()));
+        }
+        Ok(())
+    }
+
+    /// The seeds of the random method: `[seed]` if the older key is given, else `seeds`.
+    pub fn random_seeds(&self) -> Vec<u64> {
+        match self.seed {
+            Some(s) => vec![s],
+            None => self.seeds.clone(),
         }
     }
 }
@@ -50,29 +127,60 @@ impl Default for StudyConfig {
 /// One row of `study.csv`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StudyRow {
+    pub method: StudyMethod,
+    /// The random order's seed; `None` for a seed-independent method.
+    pub seed: Option<u64>,
     pub examples: usize,
     pub helpers: usize,
     pub score: Score,
 }
 
-/// The nested subsets: for each requested size (capped at `train.len()`, duplicates dropped,
-/// ascending), the first `n` training examples of one seeded order, returned sorted.
-pub fn nested_subsets(train: &[usize], sizes: &[usize], seed: u64) -> Vec<Vec<usize>> {
-    let mut order = train.to_vec();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    order.shuffle(&mut rng);
-    let mut sizes: Vec<usize> =
-        sizes.iter().map(|&n| n.min(train.len())).filter(|&n| n > 0).collect();
+/// The requested sizes capped at `count`, zeros and duplicates dropped, ascending.
+fn sizes_capped(sizes: &[usize], count: usize) -> Vec<usize> {
+    let mut sizes: Vec<usize> = sizes.iter().map(|&n| n.min(count)).filter(|&n| n > 0).collect();
     sizes.sort_unstable();
     sizes.dedup();
     sizes
+}
+
+/// The nested subsets of one order of `count` candidates: for each requested size (capped at
+/// `count`, duplicates dropped, ascending), the first `n` of `order`, sorted. `order` must hold
+/// at least the largest capped size below `count`; the size `count` is all of `all`.
+fn subsets_of_order(order: &[usize], all: &[usize], sizes: &[usize]) -> Vec<Vec<usize>> {
+    sizes_capped(sizes, all.len())
         .into_iter()
         .map(|n| {
-            let mut s = order[..n].to_vec();
+            let mut s = if n == all.len() { all.to_vec() } else { order[..n].to_vec() };
             s.sort_unstable();
             s
         })
         .collect()
+}
+
+/// The nested subsets: for each requested size (capped at `train.len()`, duplicates dropped,
+/// ascending), the first `n` training examples of one seeded order, returned sorted.
+pub fn nested_subsets(train: &[usize], sizes: &[usize], seed: u64) -> Vec<Vec<usize>> {
+    subsets_of_order(&fitter::select::random_order(train, seed), train, sizes)
+}
+
+/// The nested subsets of the `selected` method: the first `n` of the farthest-point order on
+/// the primaries-only LBS residual of `train` (with the weight solve `weights`), sorted. The
+/// order is computed only as far as the largest size below `train.len()`.
+pub fn selected_subsets(
+    ds: &rig::Dataset,
+    train: &[usize],
+    sizes: &[usize],
+    weights: &fitter::WeightConfig,
+) -> anyhow::Result<Vec<Vec<usize>>> {
+    let sizes = sizes_capped(sizes, train.len());
+    let longest = sizes.iter().copied().filter(|&n| n < train.len()).max().unwrap_or(0);
+    let order = if longest > 0 {
+        let data = fitter::FitData::with_examples(ds, train.to_vec())?;
+        fitter::select::farthest_point_order(&data, longest, weights)?
+    } else {
+        Vec::new()
+    };
+    Ok(subsets_of_order(&order, train, &sizes))
 }
 
 /// The `study` stage: reads the dataset, fits every cell, writes the CSV and the plots.
@@ -83,58 +191,119 @@ pub fn study_stage(
 ) -> anyhow::Result<StageOutput> {
     let ds = stages::read_dataset(dataset_dir)?;
     let cfg = &manifest.study;
-    if cfg.helpers.is_empty() || cfg.examples.is_empty() {
-        anyhow::bail!(
-            "study: `study.examples` and `study.helpers` must each list at least one value"
-        );
-    }
-    let train = ds.with_role(rig::Role::Train);
+    cfg.validate().map_err(|(key, message)| anyhow::anyhow!("study: `{key}`: {message}"))?;
+    // The study chooses the subsets: `[fitter.examples] select` does not apply to its cells.
+    let mut fitter_cfg = manifest.fitter.clone();
+    fitter_cfg.examples.select = 0;
+    let train = fitter::select_examples(&ds, rig::Role::Train, None, &fitter_cfg.examples).examples;
     let test = ds.with_role(rig::Role::Test);
     if test.is_empty() {
         anyhow::bail!("study: the dataset has no test examples to score on");
     }
-    let subsets = nested_subsets(&train, &cfg.examples, cfg.seed);
+    if train.is_empty() {
+        anyhow::bail!("study: the dataset has no training examples the status filter keeps");
+    }
+    // Every (method, seed) curve: its nested subsets.
+    let mut curves: Vec<(StudyMethod, Option<u64>, Vec<Vec<usize>>)> = Vec::new();
+    for &method in &cfg.methods {
+        match method {
+            StudyMethod::Random => {
+                for seed in cfg.random_seeds() {
+                    curves.push((method, Some(seed), nested_subsets(&train, &cfg.examples, seed)));
+                }
+            }
+            StudyMethod::Selected => {
+                let s = selected_subsets(&ds, &train, &cfg.examples, &fitter_cfg.weights)
+                    .context("study: the farthest-point order of the selected subsets")?;
+                curves.push((method, None, s));
+            }
+        }
+    }
     let mut rows = Vec::new();
-    let total = subsets.len() * cfg.helpers.len();
+    let total: usize = curves.iter().map(|c| c.2.len()).sum::<usize>() * cfg.helpers.len();
     let bar = super::progress::bar(total as u64, "study", "cells");
-    for subset in &subsets {
-        for &h in &cfg.helpers {
-            let score =
-                stages::fit_and_score(&ds, subset, h, &manifest.fitter, &manifest.controller)
-                    .with_context(|| {
-                        format!("study cell: {} examples, {h} helpers", subset.len())
-                    })?;
-            bar.inc(1);
-            bar.set_message(format!(
-                "(last: {} examples, {h} helpers: held-out RMSE {})",
-                subset.len(),
-                crate::output::mm(score.rmse)
-            ));
-            rows.push(StudyRow { examples: subset.len(), helpers: h, score });
+    // A subset fitted once is not fitted again (the full set is reached by every curve).
+    let mut done: std::collections::BTreeMap<(Vec<usize>, usize), Score> = Default::default();
+    for (method, seed, subsets) in &curves {
+        for subset in subsets {
+            for &h in &cfg.helpers {
+                let key = (subset.clone(), h);
+                let score = match done.get(&key) {
+                    Some(s) => s.clone(),
+                    None => {
+                        let s = stages::fit_and_score(
+                            &ds,
+                            subset,
+                            h,
+                            &fitter_cfg,
+                            &manifest.controller,
+                        )
+                        .with_context(|| {
+                            format!(
+                                "study cell: {} subset{}, {} examples, {h} helpers",
+                                method.name(),
+                                seed.map(|s| format!(" (seed {s})")).unwrap_or_default(),
+                                subset.len()
+                            )
+                        })?;
+                        done.insert(key, s.clone());
+                        s
+                    }
+                };
+                bar.inc(1);
+                bar.set_message(format!(
+                    "(last: {} {} examples, {h} helpers: held-out RMSE {})",
+                    method.name(),
+                    subset.len(),
+                    crate::output::mm(score.rmse)
+                ));
+                rows.push(StudyRow {
+                    method: *method,
+                    seed: *seed,
+                    examples: subset.len(),
+                    helpers: h,
+                    score,
+                });
+            }
         }
     }
     bar.finish_and_clear();
+    // Baselines without helpers' fits (e.g. PSD) would be scored here, per subset size, and
+    // drawn beside the rows by `plot`.
     write_atomic(&out.join("study.csv"), csv(&rows).as_bytes())?;
-    write_atomic(&out.join("study.md"), markdown(&rows).as_bytes())?;
+    write_atomic(&out.join("study.md"), markdown(&rows, train.len()).as_bytes())?;
     plot(&rows, &out.join("study.png"), &out.join("study.svg"), ds.bind.height())?;
     let figures = serde_json::json!({
         "cells": rows.len(),
+        "fits": done.len(),
         "train_examples": train.len(),
         "test_examples": test.len(),
         "rows": rows.iter().map(|r| serde_json::json!({
+            "method": r.method.name(), "seed": r.seed,
             "examples": r.examples, "helpers": r.helpers, "rmse": r.score.rmse, "max_error": r.score.max_error,
             "nonzero_terms": r.score.nonzero_terms, "capped": r.score.capped,
+        })).collect::<Vec<_>>(),
+        "examples_needed": examples_needed(&rows, 0.05).iter().map(|e| serde_json::json!({
+            "helpers": e.helpers, "method": e.method.name(), "full_rmse": e.full_rmse,
+            "examples": e.examples,
         })).collect::<Vec<_>>(),
     });
     Ok(StageOutput { figures, volatile: vec!["study.csv".into()] })
 }
 
-/// The CSV text (header + one row per cell; floats in Rust's shortest round-trip form).
+/// The CSV header of `study.csv`.
+pub const CSV_HEADER: &str =
+    "method,seed,examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped";
+
+/// The CSV text (header + one row per cell; floats in Rust's shortest round-trip form; `seed`
+/// empty for a seed-independent method).
 pub fn csv(rows: &[StudyRow]) -> String {
-    let mut s = String::from("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped\n");
+    let mut s = format!("{CSV_HEADER}\n");
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{:.3},{},{}\n",
+            "{},{},{},{},{},{},{:.3},{},{}\n",
+            r.method.name(),
+            r.seed.map(|x| x.to_string()).unwrap_or_default(),
             r.examples,
             r.helpers,
             r.score.rmse,
@@ -147,27 +316,180 @@ pub fn csv(rows: &[StudyRow]) -> String {
     s
 }
 
-/// Held-out RMSE (mm) as a Markdown table: one row per training-set size, one column per
-/// helper count.
-pub fn markdown(rows: &[StudyRow]) -> String {
+/// The median of `v` (the mean of the middle two for an even count); `v` not empty.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// One point of a curve: the held-out RMSE (metres) over the seeds at one size.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Band {
+    pub examples: usize,
+    pub median: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+/// The curve of (`method`, `helpers`): per size (ascending), the median, min and max of the
+/// held-out RMSE over its rows (one per seed).
+pub fn bands(rows: &[StudyRow], method: StudyMethod, helpers: usize) -> Vec<Band> {
+    let mut by: std::collections::BTreeMap<usize, Vec<f64>> = Default::default();
+    for r in rows.iter().filter(|r| r.method == method && r.helpers == helpers) {
+        by.entry(r.examples).or_default().push(r.score.rmse);
+    }
+    by.into_iter()
+        .map(|(examples, mut v)| {
+            let (min, max) = v
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+            Band { examples, median: median(&mut v), min, max }
+        })
+        .collect()
+}
+
+/// A row of the "examples needed" table.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Needed {
+    pub helpers: usize,
+    pub method: StudyMethod,
+    /// The full-data held-out RMSE (metres): the median over every row (any method, any seed)
+    /// at the largest size of this helper count.
+    pub full_rmse: f64,
+    /// The smallest size from which the method's median held-out RMSE stays within
+    /// `(1 + within)` of `full_rmse` at that size and every larger one; `None` if even the
+    /// largest is above.
+    pub examples: Option<usize>,
+}
+
+/// The examples needed to come within `within` (0.05: 5 %) of the full-data held-out RMSE, per
+/// helper count (ascending) and method (in `study.csv`'s order): see [`Needed`]. "Stays within
+/// at every larger size" makes a curve that dips below the bar once and rises again not count
+/// as having reached it.
+pub fn examples_needed(rows: &[StudyRow], within: f64) -> Vec<Needed> {
+    let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
+    helpers.sort_unstable();
+    helpers.dedup();
+    let mut methods: Vec<StudyMethod> = Vec::new();
+    for r in rows {
+        if !methods.contains(&r.method) {
+            methods.push(r.method);
+        }
+    }
+    let mut out = Vec::new();
+    for &h in &helpers {
+        let largest = rows.iter().filter(|r| r.helpers == h).map(|r| r.examples).max();
+        let Some(largest) = largest else { continue };
+        let mut at: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.helpers == h && r.examples == largest)
+            .map(|r| r.score.rmse)
+            .collect();
+        let full = median(&mut at);
+        let bar = full * (1.0 + within);
+        for &m in &methods {
+            let curve = bands(rows, m, h);
+            if curve.is_empty() {
+                continue;
+            }
+            let mut needed = None;
+            for b in curve.iter().rev() {
+                if b.median <= bar {
+                    needed = Some(b.examples);
+                } else {
+                    break;
+                }
+            }
+            out.push(Needed { helpers: h, method: m, full_rmse: full, examples: needed });
+        }
+    }
+    out
+}
+
+/// `study.md`: per method, the held-out RMSE (mm, median over the seeds) as a Markdown table,
+/// one row per training-set size, one column per helper count; then the table of
+/// [`examples_needed`] (within 5 %). `train_count`: the training examples the study drew from.
+pub fn markdown(rows: &[StudyRow], train_count: usize) -> String {
     let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
     helpers.sort_unstable();
     helpers.dedup();
     let mut sizes: Vec<usize> = rows.iter().map(|r| r.examples).collect();
     sizes.sort_unstable();
     sizes.dedup();
-    let mut s = String::from("| training examples |");
-    for h in &helpers {
-        s.push_str(&format!(" H = {h} |"));
+    let mut methods: Vec<StudyMethod> = Vec::new();
+    for r in rows {
+        if !methods.contains(&r.method) {
+            methods.push(r.method);
+        }
     }
-    s.push_str("\n|---|");
-    s.push_str(&"---|".repeat(helpers.len()));
-    s.push('\n');
-    for n in &sizes {
-        s.push_str(&format!("| {n} |"));
+    let mut s = String::new();
+    for &m in &methods {
+        let mut seeds: Vec<u64> =
+            rows.iter().filter(|r| r.method == m).filter_map(|r| r.seed).collect();
+        seeds.sort_unstable();
+        seeds.dedup();
+        let how = match m {
+            StudyMethod::Random => format!(
+                "random subsets, median over seed{} {}",
+                if seeds.len() == 1 { "" } else { "s" },
+                seeds.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(", ")
+            ),
+            StudyMethod::Selected => {
+                "selected subsets (farthest-point order on the primaries-only LBS residual)".into()
+            }
+        };
+        s.push_str(&format!("### Held-out RMSE (mm): {how}\n\n"));
+        s.push_str("| training examples |");
         for h in &helpers {
-            match rows.iter().find(|r| r.examples == *n && r.helpers == *h) {
-                Some(r) => s.push_str(&format!(" {:.2} |", r.score.rmse * 1e3)),
+            s.push_str(&format!(" H = {h} |"));
+        }
+        s.push_str("\n|---|");
+        s.push_str(&"---|".repeat(helpers.len()));
+        s.push('\n');
+        let curves: Vec<Vec<Band>> = helpers.iter().map(|&h| bands(rows, m, h)).collect();
+        for n in &sizes {
+            s.push_str(&format!("| {n} |"));
+            for c in &curves {
+                match c.iter().find(|b| b.examples == *n) {
+                    Some(b) => s.push_str(&format!(" {:.2} |", b.median * 1e3)),
+                    None => s.push_str(" - |"),
+                }
+            }
+            s.push('\n');
+        }
+        s.push('\n');
+    }
+    let largest = sizes.last().copied().unwrap_or(0);
+    let full = if largest == train_count {
+        format!("all {train_count} training examples")
+    } else {
+        format!("the largest subset, {largest} of the {train_count} training examples")
+    };
+    s.push_str(&format!(
+        "### Examples needed to come within 5 % of the full-data held-out RMSE\n\n\
+         Full data: {full}. The entry is the smallest size from which the median held-out RMSE \
+         stays within 5 % of the full-data figure at every larger size (- : not reached).\n\n\
+         | helpers | full-data RMSE (mm) |"
+    ));
+    for m in &methods {
+        s.push_str(&format!(" {} |", m.name()));
+    }
+    s.push_str("\n|---|---|");
+    s.push_str(&"---|".repeat(methods.len()));
+    s.push('\n');
+    let needed = examples_needed(rows, 0.05);
+    for &h in &helpers {
+        let of_h: Vec<&Needed> = needed.iter().filter(|e| e.helpers == h).collect();
+        let Some(first) = of_h.first() else { continue };
+        s.push_str(&format!("| {h} | {:.2} |", first.full_rmse * 1e3));
+        for m in &methods {
+            match of_h.iter().find(|e| e.method == *m).and_then(|e| e.examples) {
+                Some(n) => s.push_str(&format!(" {n} |")),
                 None => s.push_str(" - |"),
             }
         }
@@ -220,9 +542,10 @@ pub fn axes(rows: &[StudyRow]) -> (Vec<f64>, (f64, f64), (f64, f64)) {
     ((ticks), (xmin / 1.15, xmax * 1.15), ((ymin - margin).max(0.0), ymax + margin))
 }
 
-/// Draws held-out RMSE (mm) against examples (log axis, ticks at the data's sizes: [`axes`]),
-/// one line per helper count, with the legend beside the chart, into a PNG and an SVG.
-/// `height` (m) goes into the caption.
+/// Draws held-out RMSE (mm) against examples (log axis, ticks at the data's sizes: [`axes`]):
+/// per (method, helper count) the median over seeds as a line (random solid, selected dashed)
+/// over a min-max band ([`bands`]), one colour per helper count, with the legend beside the
+/// chart, into a PNG and an SVG. `height` (m) goes into the caption.
 pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::Result<()> {
     register_bundled_font()?;
     if rows.is_empty() {
@@ -244,6 +567,9 @@ pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::R
     Ok(())
 }
 
+/// Dash length and gap (pixels) of the `selected` lines.
+const DASH: (i32, i32) = (9, 6);
+
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     rows: &[StudyRow],
@@ -254,7 +580,6 @@ where
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
     root.fill(&WHITE).map_err(err)?;
-    let mm = |r: &StudyRow| r.score.rmse * 1e3;
     let (ticks, (xlo, xhi), (ylo, yhi)) = axes(rows);
     let caption = if height > 0.0 {
         format!("Held-out RMSE vs training examples (mesh height {:.2} m)", height)
@@ -262,7 +587,7 @@ where
         "Held-out RMSE vs training examples".to_string()
     };
     let (width, _) = root.dim_in_pixel();
-    let (area, legend) = root.split_horizontally(width.saturating_sub(150));
+    let (area, legend) = root.split_horizontally(width.saturating_sub(170));
     let mut chart = ChartBuilder::on(&area)
         .caption(caption, ("sans-serif", 24))
         .margin(16)
@@ -283,25 +608,95 @@ where
     let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
     helpers.sort_unstable();
     helpers.dedup();
-    for (n, &h) in helpers.iter().enumerate() {
+    let mut methods: Vec<StudyMethod> = rows.iter().map(|r| r.method).collect();
+    methods.sort_unstable();
+    methods.dedup();
+    let curves: Vec<(usize, StudyMethod, Vec<Band>)> = helpers
+        .iter()
+        .enumerate()
+        .flat_map(|(n, &h)| methods.iter().map(move |&m| (n, m, h)))
+        .map(|(n, m, h)| (n, m, bands(rows, m, h)))
+        .filter(|c| !c.2.is_empty())
+        .collect();
+    // Bands first, so that no band covers a line.
+    for (n, _, b) in &curves {
+        if b.iter().all(|p| p.max <= p.min) {
+            continue;
+        }
         let colour = COLOURS[n % COLOURS.len()];
-        let pts: Vec<(f64, f64)> =
-            rows.iter().filter(|r| r.helpers == h).map(|r| (r.examples as f64, mm(r))).collect();
-        chart.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2))).map_err(err)?;
-        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled()))).map_err(err)?;
+        let mut poly: Vec<(f64, f64)> =
+            b.iter().map(|p| (p.examples as f64, p.max * 1e3)).collect();
+        poly.extend(b.iter().rev().map(|p| (p.examples as f64, p.min * 1e3)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(poly, colour.mix(0.15).filled())))
+            .map_err(err)?;
     }
-    // The legend beside the chart (inside it, it would cover the flat H = 0 line at the top).
+    for (n, m, b) in &curves {
+        let colour = COLOURS[n % COLOURS.len()];
+        let pts: Vec<(f64, f64)> = b.iter().map(|p| (p.examples as f64, p.median * 1e3)).collect();
+        match m {
+            StudyMethod::Random => {
+                chart
+                    .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
+                    .map_err(err)?;
+                chart
+                    .draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                    .map_err(err)?;
+            }
+            StudyMethod::Selected => {
+                chart
+                    .draw_series(DashedLineSeries::new(
+                        pts.clone(),
+                        DASH.0,
+                        DASH.1,
+                        colour.stroke_width(2),
+                    ))
+                    .map_err(err)?;
+                chart
+                    .draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.stroke_width(1))))
+                    .map_err(err)?;
+            }
+        }
+    }
+    // The legend beside the chart (inside it, it would cover the flat H = 0 line at the top):
+    // one colour per helper count, then the line style of each method.
+    let font = ("sans-serif", 15).into_font().color(&BLACK);
     for (n, &h) in helpers.iter().enumerate() {
         let colour = COLOURS[n % COLOURS.len()];
         let y = 80 + 24 * n as i32;
         legend
             .draw(&PathElement::new(vec![(8, y), (32, y)], colour.stroke_width(2)))
             .map_err(err)?;
-        legend.draw(&Circle::new((20, y), 3, colour.filled())).map_err(err)?;
         let label = if h == 1 { "1 helper".to_string() } else { format!("{h} helpers") };
-        legend
-            .draw(&Text::new(label, (40, y - 8), ("sans-serif", 15).into_font().color(&BLACK)))
-            .map_err(err)?;
+        legend.draw(&Text::new(label, (40, y - 8), font.clone())).map_err(err)?;
+    }
+    let mut y = 80 + 24 * helpers.len() as i32 + 16;
+    for &m in &methods {
+        let grey = RGBColor(80, 80, 80);
+        match m {
+            StudyMethod::Random => {
+                legend
+                    .draw(&PathElement::new(vec![(8, y), (32, y)], grey.stroke_width(2)))
+                    .map_err(err)?;
+            }
+            StudyMethod::Selected => {
+                legend
+                    .draw(&DashedPathElement::new(
+                        vec![(8, y), (32, y)],
+                        DASH.0,
+                        DASH.1,
+                        grey.stroke_width(2),
+                    ))
+                    .map_err(err)?;
+            }
+        }
+        legend.draw(&Text::new(m.name(), (40, y - 8), font.clone())).map_err(err)?;
+        y += 24;
+    }
+    if curves.iter().any(|(_, _, b)| b.iter().any(|p| p.max > p.min)) {
+        let small = ("sans-serif", 13).into_font().color(&BLACK);
+        legend.draw(&Text::new("line: median over seeds", (8, y), small.clone())).map_err(err)?;
+        legend.draw(&Text::new("band: min to max", (8, y + 18), small)).map_err(err)?;
     }
     root.present().map_err(err)?;
     Ok(())
@@ -325,7 +720,19 @@ mod tests {
     }
 
     fn row(examples: usize, helpers: usize, rmse: f64) -> StudyRow {
+        cell(StudyMethod::Random, Some(1), examples, helpers, rmse)
+    }
+
+    fn cell(
+        method: StudyMethod,
+        seed: Option<u64>,
+        examples: usize,
+        helpers: usize,
+        rmse: f64,
+    ) -> StudyRow {
         StudyRow {
+            method,
+            seed,
             examples,
             helpers,
             score: Score {
@@ -373,6 +780,8 @@ mod tests {
             .iter()
             .flat_map(|&n| {
                 (0..3).map(move |h| StudyRow {
+                    method: StudyMethod::Random,
+                    seed: Some(1),
                     examples: n,
                     helpers: h,
                     score: Score {
@@ -401,12 +810,88 @@ mod tests {
         assert_eq!(svg, std::fs::read_to_string(&s2).unwrap());
         let csv = csv(&rows);
         assert_eq!(csv.lines().count(), rows.len() + 1);
-        assert!(
-            csv.starts_with("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped\n")
-        );
-        let md = markdown(&rows);
-        assert_eq!(md.lines().count(), 2 + 4, "header, rule, one row per size");
-        assert!(md.starts_with("| training examples | H = 0 | H = 1 | H = 2 |"), "{md}");
+        assert!(csv.starts_with(
+            "method,seed,examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped\n"
+        ));
+        assert!(csv.lines().nth(1).unwrap().starts_with("random,1,50,0,0.01,"), "{csv}");
+        let md = markdown(&rows, 400);
+        assert!(md.contains("| training examples | H = 0 | H = 1 | H = 2 |\n"), "{md}");
         assert!(md.contains("| 50 | 10.00 | 5.00 | 3.33 |"), "{md}");
+        assert!(md.contains("Full data: all 400 training examples"), "{md}");
+    }
+
+    /// The 5 % table on a hand-made set of rows: medians over seeds, the full-data figure at
+    /// the largest size, "stays within" at every larger size, "not reached".
+    #[test]
+    fn examples_needed_on_hand_made_rows() {
+        use StudyMethod::*;
+        let mut rows = Vec::new();
+        // H = 0, random: medians 20, 11, 10.4, 10 (mm) at 25, 50, 100, 200; seeds spread.
+        for (n, v) in [(25, 20.0), (50, 11.0), (100, 10.4), (200, 10.0)] {
+            rows.push(cell(Random, Some(1), n, 0, (v - 1.0) * 1e-3));
+            rows.push(cell(Random, Some(2), n, 0, v * 1e-3));
+            rows.push(cell(Random, Some(3), n, 0, (v + 5.0) * 1e-3));
+        }
+        // H = 0, selected: within 5 % of 10 mm at 50 already, but 10.6 at 100: counts from 200.
+        for (n, v) in [(25, 12.0), (50, 10.2), (100, 10.6), (200, 10.0)] {
+            rows.push(cell(Selected, None, n, 0, v * 1e-3));
+        }
+        // H = 1: the full-data median is of 3 random rows and one selected at 200 (6, 6, 6, 8 ->
+        // 6 mm): random comes within 5 % only at 200; selected dips to 6.2 at 100 but ends at
+        // 8, above the bar: not reached.
+        for (n, v) in [(25, 9.0), (50, 8.0), (100, 7.0), (200, 6.0)] {
+            for seed in 1..=3 {
+                rows.push(cell(Random, Some(seed), n, 1, if n == 200 { 6.0e-3 } else { v * 1e-3 }));
+            }
+        }
+        for (n, v) in [(25, 9.0), (50, 7.0), (100, 6.2), (200, 8.0)] {
+            rows.push(cell(Selected, None, n, 1, v * 1e-3));
+        }
+        let got = examples_needed(&rows, 0.05);
+        let brief: Vec<(usize, StudyMethod, Option<usize>)> =
+            got.iter().map(|e| (e.helpers, e.method, e.examples)).collect();
+        assert_eq!(
+            brief,
+            vec![
+                (0, Random, Some(100)),
+                (0, Selected, Some(200)),
+                (1, Random, Some(200)),
+                (1, Selected, None),
+            ]
+        );
+        assert!((got[0].full_rmse - 10.0e-3).abs() < 1e-12, "median of 9, 10, 15, 10");
+        assert!((got[2].full_rmse - 6.0e-3).abs() < 1e-12);
+        let b = bands(&rows, Random, 0);
+        assert_eq!(b.len(), 4);
+        assert!((b[0].median - 20e-3).abs() < 1e-12 && (b[0].min - 19e-3).abs() < 1e-12);
+        assert!((b[0].max - 25e-3).abs() < 1e-12);
+        let md = markdown(&rows, 6750);
+        assert!(md.contains("the largest subset, 200 of the 6750 training examples"), "{md}");
+        assert!(md.contains("| helpers | full-data RMSE (mm) | random | selected |"), "{md}");
+        assert!(md.contains("| 0 | 10.00 | 100 | 200 |"), "{md}");
+        assert!(md.contains("| 1 | 6.00 | 200 | - |"), "{md}");
+        assert!(md.contains("median over seeds 1, 2, 3"), "{md}");
+        // The plot draws a band (a filled polygon) and a dashed line.
+        let t = tempfile::tempdir().unwrap();
+        plot(&rows, &t.path().join("p.png"), &t.path().join("p.svg"), 2.0).unwrap();
+        let svg = std::fs::read_to_string(t.path().join("p.svg")).unwrap();
+        assert!(svg.contains("<polygon"), "a band");
+        assert!(svg.contains(">selected<") && svg.contains(">random<"), "the methods' legend");
+    }
+
+    #[test]
+    fn the_older_single_seed_still_reads() {
+        let c: StudyConfig = toml::from_str("seed = 4").unwrap();
+        assert_eq!(c.random_seeds(), vec![4]);
+        c.validate().unwrap();
+        let c: StudyConfig = toml::from_str("seed = 4\nseeds = [5, 6]").unwrap();
+        assert_eq!(c.validate().unwrap_err().0, "study.seed");
+        let c: StudyConfig = toml::from_str("methods = []").unwrap();
+        assert_eq!(c.validate().unwrap_err().0, "study.methods");
+        assert!(toml::from_str::<StudyConfig>("methods = [\"psd\"]").is_err());
+        let d = StudyConfig::default();
+        assert_eq!(d.random_seeds(), vec![1, 2, 3]);
+        let json = serde_json::to_value(&d).unwrap();
+        assert!(json.get("seed").is_none(), "the older key is not written at its default");
     }
 }
