@@ -681,7 +681,7 @@ where
             }
             StudyMethod::Selected => {
                 legend
-                    .draw(&DashedPathElement::new(
+                    .draw(&plotters::element::DashedPathElement::new(
                         vec![(8, y), (32, y)],
                         DASH.0,
                         DASH.1,
