@@ -876,7 +876,11 @@ mod tests {
         plot(&rows, &t.path().join("p.png"), &t.path().join("p.svg"), 2.0).unwrap();
         let svg = std::fs::read_to_string(t.path().join("p.svg")).unwrap();
         assert!(svg.contains("<polygon"), "a band");
-        assert!(svg.contains(">selected<") && svg.contains(">random<"), "the methods' legend");
+        let texts: Vec<&str> = svg
+            .split("</text>")
+            .filter_map(|piece| piece.rsplit_once('>').map(|(_, t)| t.trim()))
+            .collect();
+        assert!(texts.contains(&"selected") && texts.contains(&"random"), "the methods' legend");
     }
 
     #[test]
