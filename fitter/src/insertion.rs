@@ -251,3 +251,48 @@ fn fit_region_on<S: Sample>(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{make, SyntheticSpec};
+    use crate::{fit_helpers, FitConfig, IterationReport};
+
+    #[test]
+    fn candidates_are_distinct_regions_and_the_best_is_kept() {
+        let spec =
+            SyntheticSpec { helper: true, bulge: 0.3, examples: 40, ..SyntheticSpec::small() };
+        let syn = make::<f64>(&spec);
+        let data = syn.fit_data();
+        let jn = data.joint_count();
+        let sol =
+            crate::weights::solve_weights(&data, &data.primary, jn, &Default::default(), None)
+                .unwrap();
+        let ring = data.bind.one_ring();
+        let taken = vec![false; data.vertex_count()];
+        let c = plan_insertions(&data, &sol.weights, &sol.vertex_errors, &ring, 6, &taken, 3);
+        assert_eq!(c.len(), 3);
+        let first = plan_insertion(&data, &sol.weights, &sol.vertex_errors, &ring, 6, &taken);
+        assert_eq!(c[0], first, "the first candidate is Mukai's worst vertex");
+        for a in 0..3 {
+            for b in a + 1..3 {
+                assert!(c[b].region.iter().all(|i| !c[a].region.contains(i)), "{a} {b} overlap");
+            }
+        }
+        assert!(sol.vertex_errors[c[0].vertex] >= sol.vertex_errors[c[1].vertex]);
+        // One helper: the kept candidate fits no worse than the worst vertex alone.
+        let quiet = &mut |_: &IterationReport| {};
+        let one = FitConfig { helpers: 1, ..FitConfig::default() };
+        let three = FitConfig { insertion_candidates: 3, ..one.clone() };
+        let (f1, f3) =
+            (fit_helpers(&data, &one, quiet).unwrap(), fit_helpers(&data, &three, quiet).unwrap());
+        assert!(
+            f3.report.rmse <= f1.report.rmse * (1.0 + 1e-12),
+            "{} {}",
+            f3.report.rmse,
+            f1.report.rmse
+        );
+        let again = fit_helpers(&data, &three, quiet).unwrap();
+        assert_eq!(again.rig, f3.rig, "deterministic");
+    }
+}
