@@ -171,7 +171,7 @@ pub fn fit_helpers<S: Sample>(
         } else {
             // Each candidate region gets the stage; the lowest training RMSE is kept and its
             // iterations reported (ties: the worse-vertex candidate, the first).
-            let mut best: Option<(Insertion, Trial, Vec<(&'static str, f64)>)> = None;
+            let mut best: Option<(Insertion, Trial, Vec<Event>)> = None;
             for ins in candidates {
                 let mut events = Vec::new();
                 let trial = insertion_stage(
@@ -247,6 +247,13 @@ struct StageContext<'d, 'a, S: Sample> {
     cap: usize,
 }
 
+/// A reported step of a stage: its name (`"insert"`, `"update"`) and the training RMSE.
+type Event = (&'static str, f64);
+
+/// The fit state before or after one insertion stage: transforms, bone count, weight system,
+/// weights, seed regions.
+type StageState = (Vec<T34>, usize, WeightSystem, WeightSolution, Vec<Vec<usize>>);
+
 /// The fit state after one insertion stage.
 struct Trial {
     t: Vec<T34>,
@@ -265,7 +272,7 @@ struct Trial {
 fn insertion_stage<S: Sample>(
     ctx: &StageContext<'_, '_, S>,
     ins: &Insertion,
-    state: (Vec<T34>, usize, WeightSystem, WeightSolution, Vec<Vec<usize>>),
+    state: StageState,
     phases: &mut PhaseTimes,
     on_event: &mut dyn FnMut(&'static str, f64),
 ) -> Result<Trial, FitError> {
