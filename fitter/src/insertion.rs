@@ -116,6 +116,41 @@ pub fn plan_insertion<S: Sample>(
     Insertion { vertex, region, parent, rest, transforms }
 }
 
+/// Plans up to `count` candidate insertions in distinct regions: the worst vertex of
+/// [`plan_insertion`], then the worst vertex outside that candidate's seed region and its
+/// 1-ring, and so on (fewer when the mesh runs out of vertices). The fit driver tries each
+/// with a fit stage and keeps the best (`[fitter] insertion_candidates`): Mukai 2015's
+/// insertion at the single worst vertex is `count = 1`.
+pub fn plan_insertions<S: Sample>(
+    data: &FitData<'_, S>,
+    weights: &SparseWeights,
+    vertex_errors: &[f64],
+    ring: &[Vec<u32>],
+    neighbours: usize,
+    taken: &[bool],
+    count: usize,
+) -> Vec<Insertion> {
+    let mut local = taken.to_vec();
+    let mut out: Vec<Insertion> = Vec::new();
+    for c in 0..count.max(1) {
+        if c > 0 && local.iter().all(|&x| x) {
+            break;
+        }
+        let ins = plan_insertion(data, weights, vertex_errors, ring, neighbours, &local);
+        if out.iter().any(|o| o.vertex == ins.vertex) {
+            break;
+        }
+        for &i in &ins.region {
+            local[i] = true;
+            for &n in &ring[i] {
+                local[n as usize] = true;
+            }
+        }
+        out.push(ins);
+    }
+    out
+}
+
 /// Region vertices whose triples are tried by the robust seed fit.
 const TRIPLE_VERTICES: usize = 8;
 
@@ -215,4 +250,49 @@ fn fit_region_on<S: Sample>(
                 .unwrap_or([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{make, SyntheticSpec};
+    use crate::{fit_helpers, FitConfig, IterationReport};
+
+    #[test]
+    fn candidates_are_distinct_regions_and_the_best_is_kept() {
+        let spec =
+            SyntheticSpec { helper: true, bulge: 0.3, examples: 40, ..SyntheticSpec::small() };
+        let syn = make::<f64>(&spec);
+        let data = syn.fit_data();
+        let jn = data.joint_count();
+        let sol =
+            crate::weights::solve_weights(&data, &data.primary, jn, &Default::default(), None)
+                .unwrap();
+        let ring = data.bind.one_ring();
+        let taken = vec![false; data.vertex_count()];
+        let c = plan_insertions(&data, &sol.weights, &sol.vertex_errors, &ring, 6, &taken, 3);
+        assert_eq!(c.len(), 3);
+        let first = plan_insertion(&data, &sol.weights, &sol.vertex_errors, &ring, 6, &taken);
+        assert_eq!(c[0], first, "the first candidate is Mukai's worst vertex");
+        for a in 0..3 {
+            for b in a + 1..3 {
+                assert!(c[b].region.iter().all(|i| !c[a].region.contains(i)), "{a} {b} overlap");
+            }
+        }
+        assert!(sol.vertex_errors[c[0].vertex] >= sol.vertex_errors[c[1].vertex]);
+        // One helper: the kept candidate fits no worse than the worst vertex alone.
+        let quiet = &mut |_: &IterationReport| {};
+        let one = FitConfig { helpers: 1, ..FitConfig::default() };
+        let three = FitConfig { insertion_candidates: 3, ..one.clone() };
+        let (f1, f3) =
+            (fit_helpers(&data, &one, quiet).unwrap(), fit_helpers(&data, &three, quiet).unwrap());
+        assert!(
+            f3.report.rmse <= f1.report.rmse * (1.0 + 1e-12),
+            "{} {}",
+            f3.report.rmse,
+            f1.report.rmse
+        );
+        let again = fit_helpers(&data, &three, quiet).unwrap();
+        assert_eq!(again.rig, f3.rig, "deterministic");
+    }
 }
