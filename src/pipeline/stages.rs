@@ -170,6 +170,7 @@ pub fn keep_skin_json(
             helpers: Vec::new(),
             weights: artist.weights.clone(),
             controllers: Vec::new(),
+            dynamics: Vec::new(),
         };
         let ev = fitter::eval::evaluate(&alone, ds, None)?;
         v["artist_rmse_test"] = serde_json::json!(ev.rig.rmse);
