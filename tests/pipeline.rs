@@ -90,6 +90,17 @@ fn run_rerun_change_verify_and_threads() {
         serde_json::from_slice(&std::fs::read(a.join("rig/eval.json")).unwrap()).unwrap();
     let rmse = eval["rmse"].as_f64().unwrap();
     assert!(rmse.is_finite() && rmse > 0.0);
+    // The PSD baseline side by side; timings only in run.json (eval.json is the same bytes on
+    // every run and thread count).
+    for key in ["rmse_psd", "max_error_psd", "p95_error_psd", "sigma_psd", "lambda_psd"] {
+        assert!(eval[key].as_f64().is_some_and(f64::is_finite), "eval.json {key}");
+    }
+    assert!(eval["runtime_bytes_psd"].as_u64().unwrap() > eval["runtime_bytes"].as_u64().unwrap());
+    assert!(eval["centres_psd"].as_u64().unwrap() >= 1 && eval["kernel_psd"] == "gaussian");
+    assert!(eval["us_per_pose_psd"].is_null() && eval["us_per_pose"].is_null());
+    let fig = &r1["figures"]["eval"];
+    assert!(fig["us_per_pose_psd"].as_f64().is_some_and(|u| u > 0.0), "run.json has the timing");
+    assert_eq!(fig["rmse_psd"], eval["rmse_psd"]);
     assert_eq!(
         r1["figures"]["eval"]["rmse"].as_f64(),
         Some(rmse),
@@ -98,8 +109,17 @@ fn run_rerun_change_verify_and_threads() {
     let csv = std::fs::read_to_string(a.join("study/study.csv")).unwrap();
     assert_eq!(
         csv.lines().next(),
-        Some("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped")
+        Some(
+            "examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped,\
+             psd_rmse,psd_max_error,psd_us_per_pose,psd_runtime_bytes"
+        )
     );
+    // Every row carries the PSD baseline of its training-set size (the reduced dataset has
+    // validation examples to choose it on).
+    for line in csv.lines().skip(1) {
+        let psd_rmse: f64 = line.split(',').nth(7).unwrap().parse().unwrap();
+        assert!(psd_rmse.is_finite() && psd_rmse > 0.0, "{line}");
+    }
     assert_eq!(csv.lines().count(), 1 + 2 * 2, "2 sizes x 2 helper counts");
 
     // Same manifest, two threads, another folder: the same bytes.

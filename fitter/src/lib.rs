@@ -29,6 +29,7 @@ pub mod features;
 pub mod insertion;
 pub mod kabsch;
 pub mod lasso;
+pub mod psd;
 pub mod report;
 pub mod select;
 pub mod simplex_qp;

@@ -1,8 +1,14 @@
 //! `helperbones eval RIG DATASET [--out DIR]`: held-out error of a rig on the dataset's test
 //! examples, side by side with plain LBS on the primaries alone (H = 0, weights fitted on the
-//! training examples). Prints the table and writes into `DIR` (default: the rig's folder):
+//! training examples) and with pose space deformation (`fitter::psd`: Gaussian RBF offsets over
+//! the DOFs on top of that LBS, width and regularisation chosen on the validation examples).
+//! Prints the table and writes into `DIR` (default: the rig's folder):
 //! - `eval.json`: `rmse`, `max_error`, `p95_error`, `rmse_lbs`, `max_error_lbs`,
-//!   `p95_error_lbs`, `height`, `examples`, `helpers` (metres);
+//!   `p95_error_lbs`, `height`, `examples`, `helpers` (metres), the runtime cost of each
+//!   (`us_per_pose`, `runtime_bytes`, `..._lbs`, `..._psd`: median microseconds per test pose,
+//!   bytes of runtime data) and the PSD baseline's `rmse_psd`, `max_error_psd`, `p95_error_psd`,
+//!   `kernel_psd`, `sigma_psd`, `lambda_psd`, `centres_psd`, `validation_rmse_psd`
+//!   (`helperbones::evaluate` lists them);
 //! - `errors.exr`: the per-vertex error (metres) of every test example, one `R` channel in the
 //!   VAT layout of the shapes (`rig::io::vat`; frame `k` is the `k`-th test example);
 //! - `errors.png`: the bind mesh from the front and from the side, coloured by each vertex's
@@ -29,6 +35,12 @@ pub struct Args {
     /// Skip the LBS baseline.
     #[arg(long)]
     pub no_lbs: bool,
+    /// Skip the pose-space-deformation (PSD) baseline.
+    #[arg(long)]
+    pub no_psd: bool,
+    /// Cap on the PSD baseline's RBF centres (farthest-point samples of the training poses).
+    #[arg(long, default_value_t = fitter::psd::PsdConfig::default().centres)]
+    pub psd_centres: usize,
     /// Skip the error maps (EXR and PNG).
     #[arg(long)]
     pub no_maps: bool,
@@ -52,15 +64,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let dataset = rig::io::dataset_dir::read_dataset(&args.dataset)?;
     let opts = EvalOptions {
         lbs_baseline: !args.no_lbs,
+        psd: !args.no_psd,
+        psd_fit: fitter::psd::PsdConfig { centres: args.psd_centres, ..Default::default() },
+        timing_in_json: true,
         maps: !args.no_maps,
         weights: WeightConfig { influences: args.influences, ..Default::default() },
     };
-    let (ev, _) = helperbones::threads::in_pool(args.threads, || {
+    opts.psd_fit.validate_at("eval --psd-centres").map_err(anyhow::Error::from)?;
+    let (ev, record) = helperbones::threads::in_pool(args.threads, || {
         eval_to_dir(&rig, &dataset, staged.path(), &opts)
             .with_context(|| format!("{} on {}", args.rig.display(), args.dataset.display()))
     })?;
     staged.commit()?;
-    print!("{}", table(&ev));
+    print!("{}", table(&ev, &record));
     println!("wrote {}", out.join("eval.json").display());
     Ok(())
 }

@@ -138,6 +138,10 @@ impl Manifest {
         };
         self.fitter.validate().map_err(|e| stage_bad("fitter", e))?;
         self.controller.validate().map_err(|e| stage_bad("controller", e))?;
+        self.eval.validate().map_err(|e| match e {
+            fitter::FitError::Config { field, reason } => bad(&field, reason),
+            other => bad("eval", other.to_string()),
+        })?;
         // Cheap (the limb is built, not meshed; the sampling is checked without planning): any
         // bad [generator] value is reported now, by its dotted key.
         self.generator.validate().map_err(|e| match e {

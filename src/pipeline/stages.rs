@@ -32,10 +32,31 @@ pub struct EvalConfig {
     pub lbs_baseline: bool,
     /// Write the per-vertex error maps (EXR in the VAT layout, PNG heatmap). Default: true.
     pub maps: bool,
+    /// Also score the pose-space-deformation baseline (`fitter::psd`: Gaussian RBF offsets over
+    /// the DOFs on top of plain LBS, chosen on the validation examples), in `eval.json` and as
+    /// the study's `psd_*` columns. Default: true.
+    #[serde(skip_serializing_if = "is_true")]
+    pub psd: bool,
+    /// `[eval.psd_fit]`: the PSD baseline's centres cap and candidate grids (`centres`,
+    /// `sigmas`, `lambdas`). Default: see `fitter::psd::PsdConfig`.
+    #[serde(skip_serializing_if = "is_default_psd")]
+    pub psd_fit: fitter::psd::PsdConfig,
 }
 impl Default for EvalConfig {
     fn default() -> Self {
-        EvalConfig { lbs_baseline: true, maps: true }
+        EvalConfig { lbs_baseline: true, maps: true, psd: true, psd_fit: Default::default() }
+    }
+}
+fn is_true(b: &bool) -> bool {
+    *b
+}
+fn is_default_psd(c: &fitter::psd::PsdConfig) -> bool {
+    *c == fitter::psd::PsdConfig::default()
+}
+impl EvalConfig {
+    /// Checks the values, naming a bad one by its dotted key (`eval.psd_fit.lambdas`).
+    pub fn validate(&self) -> Result<(), fitter::FitError> {
+        self.psd_fit.validate_at("eval.psd_fit")
     }
 }
 
@@ -293,17 +314,22 @@ pub fn eval(
 ) -> anyhow::Result<StageOutput> {
     let ds = read_dataset(dataset)?;
     let rig = rig::io::rig_file::read_rig(&rig_dir.join(RIG_FILE))?;
+    cfg.validate()?;
     let opts = crate::evaluate::EvalOptions {
         lbs_baseline: cfg.lbs_baseline,
+        psd: cfg.psd,
+        psd_fit: cfg.psd_fit.clone(),
+        // eval.json stays the same bytes on every run; run.json's figures get the timings.
+        timing_in_json: false,
         maps: cfg.maps,
         weights: weights.clone(),
     };
     let spinner = crate::output::spinner("eval", "scoring the held-out test examples");
     let scored = crate::evaluate::eval_to_dir(&rig, &ds, out, &opts);
     spinner.finish_and_clear();
-    let (_, summary) =
+    let (_, record) =
         scored.with_context(|| format!("{} on {}", rig_dir.display(), dataset.display()))?;
-    Ok(StageOutput { figures: serde_json::to_value(&summary)?, volatile: vec![] })
+    Ok(StageOutput { figures: serde_json::to_value(&record)?, volatile: vec![] })
 }
 
 /// `export`: reads the final rig, writes `rig.glb`, `rig.mel`, `rig.py` and
@@ -359,6 +385,52 @@ pub struct Score {
     /// The fit's last stage stopped at its iteration cap (see `fitter::FitReport::stages`).
     #[serde(default)]
     pub capped: bool,
+}
+
+/// Held-out scores of the PSD baseline on one training subset (for the study).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PsdScore {
+    pub rmse: f64,
+    pub max_error: f64,
+    /// Median microseconds per test pose (single-threaded; depends on the machine's load).
+    pub us_per_pose: f64,
+    /// Bytes of runtime data (`fitter::psd::PsdModel::runtime_bytes`).
+    pub runtime_bytes: usize,
+    pub sigma: f64,
+    pub lambda: f64,
+    pub centres: usize,
+}
+
+/// The study's PSD cell: primaries-only LBS weights fitted (`weights`, exactly as the eval's
+/// LBS baseline) on the training subset `train` of `ds`, the PSD baseline fitted on the same
+/// subset with `cfg` (sigma and lambda chosen on the validation examples), scored on every test
+/// example.
+pub fn psd_score(
+    ds: &rig::Dataset,
+    train: &[usize],
+    cfg: &fitter::psd::PsdConfig,
+    weights: &fitter::WeightConfig,
+) -> anyhow::Result<PsdScore> {
+    let data = fitter::FitData::with_examples(ds, train.to_vec())?;
+    if data.example_count() == 0 {
+        anyhow::bail!("PSD baseline: no training examples");
+    }
+    let jn = ds.skeleton.joint_count();
+    let sol = fitter::weights::solve_weights(&data, &data.primary, jn, weights, None)?;
+    let validation = ds.with_role(rig::Role::Validation);
+    let test = ds.with_role(rig::Role::Test);
+    let model = fitter::psd::fit_psd(ds, &sol.weights, train, &validation, cfg)?;
+    let errs = fitter::psd::vertex_errors(&model, ds, &test)?;
+    let stats = fitter::eval::ErrorStats::from_errors(&errs);
+    Ok(PsdScore {
+        rmse: stats.rmse,
+        max_error: stats.max_error,
+        us_per_pose: crate::evaluate::psd_us_per_pose(&model, ds, &test)?,
+        runtime_bytes: model.runtime_bytes(),
+        sigma: model.sigma,
+        lambda: model.lambda,
+        centres: model.centre_count(),
+    })
 }
 
 /// The study's cell: fit `helpers` helpers on the train examples `train` of `ds`, build the

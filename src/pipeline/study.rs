@@ -6,13 +6,20 @@
 //! (`n`, `h`) is fitted with the `[fitter]` and `[controller]` settings (helpers overridden by
 //! `h`) and scored on all of the dataset's test examples, the same fixed set for every cell.
 //!
-//! Writes `study.csv` (`examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped`, metres and
-//! seconds), `study.md` (held-out RMSE in mm, sizes x helper counts) and `study.png` / `study.svg`: held-out RMSE against examples on a log axis, one line
-//! per helper count, drawn with the bundled DejaVu Sans (`data/fonts/`), so the plots do not
-//! depend on the machine's fonts.
+//! With `[eval] psd` on (the default), every subset also fits the pose-space-deformation
+//! baseline ([`stages::psd_score`]: primaries-only LBS weights and Gaussian RBF offsets fitted on
+//! the subset, chosen on the validation examples, scored on the same test examples).
+//!
+//! Writes `study.csv` (`examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped,`
+//! `psd_rmse,psd_max_error,psd_us_per_pose,psd_runtime_bytes`, metres, seconds, microseconds and
+//! bytes; the `psd_*` columns are the PSD baseline of the row's training-set size, empty when it
+//! is off), `study.md` (held-out RMSE in mm, sizes x helper counts, then PSD) and `study.png` /
+//! `study.svg`: held-out RMSE against examples on a log axis, one line per helper count and one
+//! for PSD, drawn with the bundled DejaVu Sans (`data/fonts/`), so the plots do not depend on the
+//! machine's fonts.
 use super::cache::StageOutput;
 use super::manifest::Manifest;
-use super::stages::{self, Score};
+use super::stages::{self, PsdScore, Score};
 use anyhow::Context;
 use plotters::prelude::*;
 use rand::seq::SliceRandom;
@@ -95,6 +102,7 @@ pub fn study_stage(
     }
     let subsets = nested_subsets(&train, &cfg.examples, cfg.seed);
     let mut rows = Vec::new();
+    let mut psd: Vec<(usize, PsdScore)> = Vec::new();
     let total = subsets.len() * cfg.helpers.len();
     let bar = super::progress::bar(total as u64, "study", "cells");
     for subset in &subsets {
@@ -112,11 +120,17 @@ pub fn study_stage(
             ));
             rows.push(StudyRow { examples: subset.len(), helpers: h, score });
         }
+        if manifest.eval.psd {
+            let score =
+                stages::psd_score(&ds, subset, &manifest.eval.psd_fit, &manifest.fitter.weights)
+                    .with_context(|| format!("study PSD baseline: {} examples", subset.len()))?;
+            psd.push((subset.len(), score));
+        }
     }
     bar.finish_and_clear();
-    write_atomic(&out.join("study.csv"), csv(&rows).as_bytes())?;
-    write_atomic(&out.join("study.md"), markdown(&rows).as_bytes())?;
-    plot(&rows, &out.join("study.png"), &out.join("study.svg"), ds.bind.height())?;
+    write_atomic(&out.join("study.csv"), csv(&rows, &psd).as_bytes())?;
+    write_atomic(&out.join("study.md"), markdown(&rows, &psd).as_bytes())?;
+    plot(&rows, &psd, &out.join("study.png"), &out.join("study.svg"), ds.bind.height())?;
     let figures = serde_json::json!({
         "cells": rows.len(),
         "train_examples": train.len(),
@@ -125,16 +139,26 @@ pub fn study_stage(
             "examples": r.examples, "helpers": r.helpers, "rmse": r.score.rmse, "max_error": r.score.max_error,
             "nonzero_terms": r.score.nonzero_terms, "capped": r.score.capped,
         })).collect::<Vec<_>>(),
+        "psd": psd.iter().map(|(n, p)| serde_json::json!({
+            "examples": n, "rmse": p.rmse, "max_error": p.max_error, "us_per_pose": p.us_per_pose,
+            "runtime_bytes": p.runtime_bytes, "sigma": p.sigma, "lambda": p.lambda, "centres": p.centres,
+        })).collect::<Vec<_>>(),
     });
     Ok(StageOutput { figures, volatile: vec!["study.csv".into()] })
 }
 
-/// The CSV text (header + one row per cell; floats in Rust's shortest round-trip form).
-pub fn csv(rows: &[StudyRow]) -> String {
-    let mut s = String::from("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped\n");
+/// The CSV header.
+pub const CSV_HEADER: &str = "examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped,\
+                              psd_rmse,psd_max_error,psd_us_per_pose,psd_runtime_bytes";
+
+/// The CSV text (header + one row per cell; floats in Rust's shortest round-trip form); the
+/// `psd_*` columns hold the PSD baseline of the row's training-set size (`psd`: `(examples,
+/// score)`), empty without one.
+pub fn csv(rows: &[StudyRow], psd: &[(usize, PsdScore)]) -> String {
+    let mut s = format!("{CSV_HEADER}\n");
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{:.3},{},{}\n",
+            "{},{},{},{},{:.3},{},{},",
             r.examples,
             r.helpers,
             r.score.rmse,
@@ -143,13 +167,20 @@ pub fn csv(rows: &[StudyRow]) -> String {
             r.score.nonzero_terms,
             r.score.capped
         ));
+        match psd.iter().find(|(n, _)| *n == r.examples) {
+            Some((_, p)) => s.push_str(&format!(
+                "{},{},{:.1},{}\n",
+                p.rmse, p.max_error, p.us_per_pose, p.runtime_bytes
+            )),
+            None => s.push_str(",,,\n"),
+        }
     }
     s
 }
 
 /// Held-out RMSE (mm) as a Markdown table: one row per training-set size, one column per
-/// helper count.
-pub fn markdown(rows: &[StudyRow]) -> String {
+/// helper count, then a `PSD` column when `psd` is not empty.
+pub fn markdown(rows: &[StudyRow], psd: &[(usize, PsdScore)]) -> String {
     let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
     helpers.sort_unstable();
     helpers.dedup();
@@ -160,14 +191,23 @@ pub fn markdown(rows: &[StudyRow]) -> String {
     for h in &helpers {
         s.push_str(&format!(" H = {h} |"));
     }
+    if !psd.is_empty() {
+        s.push_str(" PSD |");
+    }
     s.push_str("\n|---|");
-    s.push_str(&"---|".repeat(helpers.len()));
+    s.push_str(&"---|".repeat(helpers.len() + usize::from(!psd.is_empty())));
     s.push('\n');
     for n in &sizes {
         s.push_str(&format!("| {n} |"));
         for h in &helpers {
             match rows.iter().find(|r| r.examples == *n && r.helpers == *h) {
                 Some(r) => s.push_str(&format!(" {:.2} |", r.score.rmse * 1e3)),
+                None => s.push_str(" - |"),
+            }
+        }
+        if !psd.is_empty() {
+            match psd.iter().find(|(m, _)| m == n) {
+                Some((_, p)) => s.push_str(&format!(" {:.2} |", p.rmse * 1e3)),
                 None => s.push_str(" - |"),
             }
         }
@@ -221,9 +261,16 @@ pub fn axes(rows: &[StudyRow]) -> (Vec<f64>, (f64, f64), (f64, f64)) {
 }
 
 /// Draws held-out RMSE (mm) against examples (log axis, ticks at the data's sizes: [`axes`]),
-/// one line per helper count, with the legend beside the chart, into a PNG and an SVG.
-/// `height` (m) goes into the caption.
-pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::Result<()> {
+/// one line per helper count and a grey one with squares for the PSD baseline (`psd`: `(examples,
+/// score)`, the y range widened to hold it), with the legend beside the chart, into a PNG and an
+/// SVG. `height` (m) goes into the caption.
+pub fn plot(
+    rows: &[StudyRow],
+    psd: &[(usize, PsdScore)],
+    png: &Path,
+    svg: &Path,
+    height: f64,
+) -> anyhow::Result<()> {
     register_bundled_font()?;
     if rows.is_empty() {
         anyhow::bail!("study: nothing to plot");
@@ -232,12 +279,12 @@ pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::R
     let mut rgb = vec![255u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        draw(root, rows, height)?;
+        draw(root, rows, psd, height)?;
     }
     let mut text = String::new();
     {
         let root = SVGBackend::with_string(&mut text, (w, h)).into_drawing_area();
-        draw(root, rows, height)?;
+        draw(root, rows, psd, height)?;
     }
     rig::io::png::write_rgb8(png, w, h, &rgb)?;
     write_atomic(svg, text.as_bytes())?;
@@ -247,6 +294,7 @@ pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::R
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     rows: &[StudyRow],
+    psd: &[(usize, PsdScore)],
     height: f64,
 ) -> anyhow::Result<()>
 where
@@ -255,7 +303,15 @@ where
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e:?}");
     root.fill(&WHITE).map_err(err)?;
     let mm = |r: &StudyRow| r.score.rmse * 1e3;
-    let (ticks, (xlo, xhi), (ylo, yhi)) = axes(rows);
+    let (ticks, (xlo, xhi), (mut ylo, mut yhi)) = axes(rows);
+    if !psd.is_empty() {
+        let (a, b) = psd.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (_, p)| {
+            (a.min(p.rmse * 1e3), b.max(p.rmse * 1e3))
+        });
+        let margin = 0.08 * (yhi.max(b) - ylo.min(a));
+        ylo = ylo.min((a - margin).max(0.0));
+        yhi = yhi.max(b + margin);
+    }
     let caption = if height > 0.0 {
         format!("Held-out RMSE vs training examples (mesh height {:.2} m)", height)
     } else {
@@ -290,6 +346,16 @@ where
         chart.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2))).map_err(err)?;
         chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled()))).map_err(err)?;
     }
+    let grey = RGBColor(128, 128, 128);
+    if !psd.is_empty() {
+        let pts: Vec<(f64, f64)> = psd.iter().map(|(n, p)| (*n as f64, p.rmse * 1e3)).collect();
+        chart.draw_series(LineSeries::new(pts.clone(), grey.stroke_width(2))).map_err(err)?;
+        chart
+            .draw_series(pts.iter().map(|&(x, y)| {
+                EmptyElement::at((x, y)) + Rectangle::new([(-3, -3), (3, 3)], grey.filled())
+            }))
+            .map_err(err)?;
+    }
     // The legend beside the chart (inside it, it would cover the flat H = 0 line at the top).
     for (n, &h) in helpers.iter().enumerate() {
         let colour = COLOURS[n % COLOURS.len()];
@@ -301,6 +367,14 @@ where
         let label = if h == 1 { "1 helper".to_string() } else { format!("{h} helpers") };
         legend
             .draw(&Text::new(label, (40, y - 8), ("sans-serif", 15).into_font().color(&BLACK)))
+            .map_err(err)?;
+    }
+    if !psd.is_empty() {
+        let y = 80 + 24 * helpers.len() as i32;
+        legend.draw(&PathElement::new(vec![(8, y), (32, y)], grey.stroke_width(2))).map_err(err)?;
+        legend.draw(&Rectangle::new([(17, y - 3), (23, y + 3)], grey.filled())).map_err(err)?;
+        legend
+            .draw(&Text::new("PSD", (40, y - 8), ("sans-serif", 15).into_font().color(&BLACK)))
             .map_err(err)?;
     }
     root.present().map_err(err)?;
@@ -354,7 +428,7 @@ mod tests {
         assert!(yhi > hi && yhi < hi + 0.1 * (hi - lo), "{yhi}");
         // The x labels the SVG draws are exactly the sizes, once each.
         let t = tempfile::tempdir().unwrap();
-        plot(&rows, &t.path().join("p.png"), &t.path().join("p.svg"), 2.0).unwrap();
+        plot(&rows, &[], &t.path().join("p.png"), &t.path().join("p.svg"), 2.0).unwrap();
         let svg = std::fs::read_to_string(t.path().join("p.svg")).unwrap();
         let texts: Vec<&str> = svg
             .split("</text>")
@@ -388,8 +462,24 @@ mod tests {
         let t = tempfile::tempdir().unwrap();
         let (p1, s1) = (t.path().join("a.png"), t.path().join("a.svg"));
         let (p2, s2) = (t.path().join("b.png"), t.path().join("b.svg"));
-        plot(&rows, &p1, &s1, 2.0).unwrap();
-        plot(&rows, &p2, &s2, 2.0).unwrap();
+        let psd: Vec<(usize, PsdScore)> = [50usize, 100, 200, 400]
+            .iter()
+            .map(|&n| {
+                let rmse = 0.004 * (50.0 / n as f64);
+                (
+                    n,
+                    PsdScore {
+                        rmse,
+                        max_error: 0.02,
+                        us_per_pose: 50.0,
+                        runtime_bytes: 9000,
+                        ..Default::default()
+                    },
+                )
+            })
+            .collect();
+        plot(&rows, &psd, &p1, &s1, 2.0).unwrap();
+        plot(&rows, &psd, &p2, &s2, 2.0).unwrap();
         if let Ok(keep) = std::env::var("HELPERBONES_KEEP_PLOT") {
             std::fs::copy(&p1, keep).unwrap();
         }
@@ -398,15 +488,21 @@ mod tests {
         assert_eq!(png, std::fs::read(&p2).unwrap());
         let svg = std::fs::read_to_string(&s1).unwrap();
         assert!(svg.contains("<svg") && svg.contains("2 helpers"), "legend text in the SVG");
+        assert!(svg.contains(">PSD<") || svg.contains("PSD</text>"), "the PSD line's legend");
         assert_eq!(svg, std::fs::read_to_string(&s2).unwrap());
-        let csv = csv(&rows);
-        assert_eq!(csv.lines().count(), rows.len() + 1);
-        assert!(
-            csv.starts_with("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped\n")
-        );
-        let md = markdown(&rows);
+        let text = csv(&rows, &psd);
+        assert_eq!(text.lines().count(), rows.len() + 1);
+        assert!(text.starts_with(
+            "examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped,\
+             psd_rmse,psd_max_error,psd_us_per_pose,psd_runtime_bytes\n"
+        ));
+        // Each row carries the PSD of its size; without PSD the columns are empty.
+        assert!(text.lines().nth(1).unwrap().ends_with(",0.004,0.02,50.0,9000"), "{text}");
+        assert!(csv(&rows, &[]).lines().nth(1).unwrap().ends_with(",false,,,,"));
+        let md = markdown(&rows, &psd);
         assert_eq!(md.lines().count(), 2 + 4, "header, rule, one row per size");
-        assert!(md.starts_with("| training examples | H = 0 | H = 1 | H = 2 |"), "{md}");
-        assert!(md.contains("| 50 | 10.00 | 5.00 | 3.33 |"), "{md}");
+        assert!(md.starts_with("| training examples | H = 0 | H = 1 | H = 2 | PSD |"), "{md}");
+        assert!(md.contains("| 50 | 10.00 | 5.00 | 3.33 | 4.00 |"), "{md}");
+        assert!(markdown(&rows, &[]).starts_with("| training examples | H = 0 | H = 1 | H = 2 |\n"));
     }
 }
