@@ -488,7 +488,11 @@ mod tests {
         assert_eq!(png, std::fs::read(&p2).unwrap());
         let svg = std::fs::read_to_string(&s1).unwrap();
         assert!(svg.contains("<svg") && svg.contains("2 helpers"), "legend text in the SVG");
-        assert!(svg.contains(">PSD<") || svg.contains("PSD</text>"), "the PSD line's legend");
+        let psd_label = svg
+            .split("</text>")
+            .filter_map(|piece| piece.rsplit_once('>').map(|(_, t)| t.trim()))
+            .any(|t| t == "PSD");
+        assert!(psd_label, "the PSD line's legend");
         assert_eq!(svg, std::fs::read_to_string(&s2).unwrap());
         let text = csv(&rows, &psd);
         assert_eq!(text.lines().count(), rows.len() + 1);
