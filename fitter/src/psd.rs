@@ -59,7 +59,7 @@ pub struct PsdConfig {
     /// of them when there are fewer). Runtime cost and memory grow with it. Default: 256.
     pub centres: usize,
     /// Candidate Gaussian widths `sigma` in normalised DOF units (each DOF's range is 1).
-    /// Default: [0.1, 0.2, 0.4, 0.8].
+    /// Default: [0.1, 0.2, 0.4, 0.8, 1.6].
     pub sigmas: Vec<f64>,
     /// Candidate regularisations `lambda`, relative to the mean eigenvalue of `Phi^T Phi`
     /// (0: none). Default: [0, 1e-9, 1e-7, 1e-5, 1e-3, 1e-1].
@@ -70,7 +70,7 @@ impl Default for PsdConfig {
     fn default() -> Self {
         PsdConfig {
             centres: 256,
-            sigmas: vec![0.1, 0.2, 0.4, 0.8],
+            sigmas: vec![0.1, 0.2, 0.4, 0.8, 1.6],
             lambdas: vec![0.0, 1e-9, 1e-7, 1e-5, 1e-3, 1e-1],
         }
     }
