@@ -59,6 +59,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     // Checked before any work: eval adds its files to the folder (its own earlier ones are
     // replaced, another command's files beside them are kept).
+    if args.psd_centres == 0 {
+        anyhow::bail!("eval --psd-centres: must be at least 1, found 0");
+    }
     let staged = StagedDir::new_into(&out, "eval", args.force)?;
     let rig = rig::io::rig_file::read_rig(&args.rig)?;
     let dataset = rig::io::dataset_dir::read_dataset(&args.dataset)?;
@@ -70,7 +73,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         maps: !args.no_maps,
         weights: WeightConfig { influences: args.influences, ..Default::default() },
     };
-    opts.psd_fit.validate_at("eval --psd-centres").map_err(anyhow::Error::from)?;
     let (ev, record) = helperbones::threads::in_pool(args.threads, || {
         eval_to_dir(&rig, &dataset, staged.path(), &opts)
             .with_context(|| format!("{} on {}", args.rig.display(), args.dataset.display()))
