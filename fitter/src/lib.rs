@@ -31,6 +31,7 @@ pub mod insertion;
 pub mod kabsch;
 pub mod keep_skin;
 pub mod lasso;
+pub mod psd;
 pub mod report;
 pub mod select;
 pub mod simplex_qp;
