@@ -251,7 +251,7 @@ fn hand_built_rig() -> Rig {
         })
         .collect();
     let controllers = vec![
-        Controller { terms, coefficients },
+        Controller { terms, coefficients, log_scale: Vec::new() },
         Controller {
             terms: vec![
                 PolyTerm::Constant,
@@ -267,6 +267,7 @@ fn hand_built_rig() -> Rig {
                 [0.0, 0.015, 0.0, 0.5, 0.0, -0.3],
                 [0.0, 0.0, 0.01, 0.0, 0.6, 0.0],
             ],
+            log_scale: Vec::new(),
         },
     ];
     let rig = Rig { skeleton, bind, helpers, weights, controllers };
@@ -329,5 +330,50 @@ fn blender_drivers_match_rig_deform_on_the_default_dragonleg_rig() {
     if let Some(m) = check_in_blender(&rig, &out, "default DragonLeg rig (helperbones run)", 12) {
         // The fitted helpers matter: without their drivers the deviation would be far larger.
         assert!(m.helper_effect > 10.0 * TOLERANCE, "helpers move too little: {}", m.helper_effect);
+    }
+}
+
+/// A scaling helper (a log-scale channel, `helper_transform = "similarity"`): the script drives
+/// the bone's `scale` by `exp(ls)` (a simple expression) and Blender's deformation is the rig's
+/// (scale up to about x1.4 and down to x0.8 at the poses).
+#[test]
+fn blender_drivers_match_rig_deform_on_a_scaling_rig() {
+    let mut rig = hand_built_rig();
+    for (h, c) in rig.controllers.iter_mut().enumerate() {
+        c.log_scale = c
+            .terms
+            .iter()
+            .map(|t| match t {
+                PolyTerm::Linear { d: 3 } => 0.15,
+                PolyTerm::Linear { d: 0 } => -0.2 * (h as f64 + 1.0),
+                _ => 0.0,
+            })
+            .collect();
+    }
+    rig.validate().unwrap();
+    let py = rig::io::blender::blender_script(&rig, &Default::default()).unwrap();
+    assert!(py.contains("\"log_scale\": [") && py.contains("\"exp(x)\""));
+    let dir = tempfile::tempdir().unwrap();
+    if let Some(m) = check_in_blender(&rig, dir.path(), "hand-built scaling rig", 13) {
+        assert!(m.helper_effect > 1000.0 * TOLERANCE, "helpers move too little");
+        // The scale matters: the same rig without it is off by far more than the tolerance.
+        let mut rigid = rig.clone();
+        for c in &mut rigid.controllers {
+            c.log_scale.clear();
+        }
+        let (mut a, mut b) = (
+            vec![Vector3::zeros(); rig.bind.vertex_count()],
+            vec![Vector3::zeros(); rig.bind.vertex_count()],
+        );
+        let (mut wa, mut wb) = (RigWorkspace::new(&rig), RigWorkspace::new(&rigid));
+        let mut effect = 0.0f64;
+        for pose in random_poses(&rig, POSES, 13) {
+            rig.deform(&pose, &mut wa, &mut a).unwrap();
+            rigid.deform(&pose, &mut wb, &mut b).unwrap();
+            for (p, q) in a.iter().zip(&b) {
+                effect = effect.max((p - q).norm() / rig.bind.height());
+            }
+        }
+        assert!(effect > 100.0 * TOLERANCE, "the scale moves vertices by {effect:.2e} only");
     }
 }

@@ -159,6 +159,38 @@ fn export_hand_built_rig_end_to_end() {
     }
 }
 
+/// A scaling helper (log-scale channel): the baked clip animates the helper joint's `scale`
+/// (`[s, s, s]`), the validator reports 0 errors and 0 warnings, three.js deforms as
+/// `Rig::deform`; the sidecar is version 2 and the MEL sets `scaleX/Y/Z`.
+#[test]
+fn export_scaling_rig_end_to_end() {
+    let mut r = export_support::rig();
+    r.controllers[0].log_scale = r.controllers[0]
+        .terms
+        .iter()
+        .map(|t| if *t == PolyTerm::Linear { d: 2 } { 0.2 } else { 0.0 })
+        .collect();
+    r.validate().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("rig.json");
+    rig::io::rig_file::write_rig(&p, &r).unwrap();
+    let (glb, mel, json) = export(&p, dir.path(), 49);
+    round_trip(&r, &glb, &mel, &json);
+    let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(doc["version"], 2);
+    let text = std::fs::read_to_string(&mel).unwrap();
+    assert!(text.contains("helper1.scaleX = $sc;") && !text.contains("helper2.scaleX"));
+    let bytes = std::fs::read(&glb).unwrap();
+    let gltf = rig::io::gltf::container::parse_glb(&glb, &bytes).unwrap();
+    let channels = gltf.json.pointer("/animations/0/channels").unwrap().as_array().unwrap();
+    let helper1 = r.skeleton.joint_count();
+    let scale_tracks: Vec<&Value> =
+        channels.iter().filter(|c| c["target"]["path"] == "scale").collect();
+    assert_eq!(scale_tracks.len(), 1, "one scale track, for the scaling helper");
+    assert_eq!(scale_tracks[0]["target"]["node"], helper1);
+    node_checks(&r, &glb, 49, "hand-built scaling rig");
+}
+
 #[test]
 fn export_errors_name_the_problem() {
     let dir = tempfile::tempdir().unwrap();
@@ -264,6 +296,7 @@ fn sample_rig(path: &Path) -> Rig {
             [0.0, 0.01 * scale, 0.0, 0.0, -0.2, 0.0],
             [0.0, 0.0, 0.005 * scale, 0.1, 0.0, 0.0],
         ],
+        log_scale: Vec::new(),
     }];
     let rig = Rig {
         skeleton,

@@ -877,6 +877,7 @@ fn large_rotation_rig() -> Rig {
                 [0.0, 0.0, 0.0, 0.0, 0.0, 0.4],
                 [0.0, -0.005, 0.0, -0.05, 0.0, 0.0],
             ],
+            log_scale: Vec::new(),
         },
         Controller {
             terms: vec![PolyTerm::Constant, PolyTerm::Linear { d: 0 }, PolyTerm::Linear { d: 1 }],
@@ -885,6 +886,7 @@ fn large_rotation_rig() -> Rig {
                 [0.0, 0.02, 0.0, 0.2, 0.0, 0.0],
                 [0.015, 0.0, 0.0, 0.0, 0.0, 0.5],
             ],
+            log_scale: Vec::new(),
         },
     ];
     r.validate().unwrap();

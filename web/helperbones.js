@@ -18,6 +18,9 @@
 //     L_h(theta) = T(t_h + dt) * R_h * exp([w]_x)
 //   with exp the exact rotation-vector map: angle |w|, axis w / |w|,
 //   q = (sin(|w|/2) w/|w|, cos(|w|/2)) (the series sin(x/2)/x = 1/2 - x^2/48 below 1e-4 rad).
+// - A scaling helper (schema version 2: terms carry `log_scale`, the channel ls) also has
+//     L_h(theta) = T(t_h + dt) * R_h * exp([w]_x) * S(exp(ls)),
+//   one uniform scale: the bone's scale is set to (s, s, s) (three.js' T R S), else (1, 1, 1).
 // - three.js then skins with S_b = W_b(theta) * B_b^-1 (the GLB's inverse bind matrices), as
 //   the rig's runtime does.
 //
@@ -42,12 +45,13 @@
 //                         exact for |rotateY| < 90 degrees), then sets the helpers: call it each
 //                         frame after an AnimationMixer or any code that rotates the primaries
 //   hb.updateHelpers()    sets the helpers from hb.pose
-//   hb.channels(h, out)   the six channels of helper h at hb.pose into out (length 6)
+//   hb.channels(h, out)   the channels of helper h at hb.pose into out (length 6, or 7: the
+//                         seventh is the log-scale ls, 0 for a rigid helper)
 // Errors (a missing skin, another schema, a DOF naming no joint, a helper bone out of range)
 // are thrown as Error with a message naming the element.
 
 const SCHEMA = 'helperbones.controllers';
-const VERSION = 1;
+const VERSION = 2;
 const KIND = { constant: 0, linear: 1, square: 2, cross: 3 };
 const AXIS = { rotateX: 0, rotateY: 1, rotateZ: 2 };
 
@@ -103,6 +107,8 @@ export class HelperBoneRig {
       const a = new Uint16Array(n);
       const bb = new Uint16Array(n);
       const coef = new Float64Array(6 * n);
+      const ls = new Float64Array(n);
+      let scales = false;
       h.terms.forEach((term, ti) => {
         const kd = KIND[term.kind];
         if (kd === undefined) throw new Error(`helperbones: helpers[${k}].terms[${ti}]: kind ${term.kind}`);
@@ -112,16 +118,21 @@ export class HelperBoneRig {
         a[ti] = need > 0 ? term.dofs[0] : 0;
         bb[ti] = need > 1 ? term.dofs[1] : 0;
         for (let c = 0; c < 6; c++) coef[6 * ti + c] = term.coefficients[c];
+        if (term.log_scale !== undefined) {
+          if (!Number.isFinite(term.log_scale)) throw new Error(`helperbones: helpers[${k}].terms[${ti}].log_scale: not finite`);
+          ls[ti] = term.log_scale;
+          scales = true;
+        }
       });
       return {
         bone: bones[b],
         t: new THREE.Vector3(t[0], t[1], t[2]),
         r: new THREE.Quaternion(q[0], q[1], q[2], q[3]),
-        kind, a, b: bb, coef,
+        kind, a, b: bb, coef, ls, scales,
       };
     });
     // Scratch, allocated once.
-    this._c = new Float64Array(6);
+    this._c = new Float64Array(7);
     this._q = new THREE.Quaternion();
     this._qx = new THREE.Quaternion();
     this._qy = new THREE.Quaternion();
@@ -174,6 +185,7 @@ export class HelperBoneRig {
         default: m = p[hp.a[t]] * p[hp.b[t]];
       }
       for (let c = 0; c < 6; c++) out[c] += hp.coef[6 * t + c] * m;
+      if (out.length > 6) out[6] += hp.ls[t] * m;
     }
     return out;
   }
@@ -186,6 +198,10 @@ export class HelperBoneRig {
       hp.bone.position.set(hp.t.x + c[0], hp.t.y + c[1], hp.t.z + c[2]);
       expRotationVector(c[3], c[4], c[5], this._q);
       hp.bone.quaternion.copy(hp.r).multiply(this._q); // R_h * exp([w]_x)
+      if (hp.scales) {
+        const s = Math.exp(c[6]); // S(exp(ls)), uniform
+        hp.bone.scale.set(s, s, s);
+      }
     }
   }
 }

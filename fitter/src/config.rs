@@ -77,7 +77,37 @@ pub struct FitConfig {
     /// the callers that hold a dataset (the CLI and the pipeline), not by
     /// [`crate::fit_helpers`], which fits the examples it is given. Default: skip both.
     pub examples: crate::select::ExampleFilter,
+    /// The helpers' transform per example: `"rigid"` (rotation and translation, Mukai 2015) or
+    /// `"similarity"` (also one uniform scale `s` per helper and example, Umeyama 1991,
+    /// clamped to [`SCALE_RANGE`]; the controller then regresses `ln s` as a seventh channel).
+    /// Not written to a manifest at its default, so rigid runs keep their bytes and cache keys.
+    /// Default "rigid".
+    #[serde(skip_serializing_if = "HelperTransform::is_rigid")]
+    pub helper_transform: HelperTransform,
 }
+
+/// The family of a helper's per-example transform ([`FitConfig::helper_transform`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HelperTransform {
+    /// Rotation and translation.
+    #[default]
+    Rigid,
+    /// Rotation, translation and one uniform scale `s` in [`SCALE_RANGE`].
+    Similarity,
+}
+
+impl HelperTransform {
+    /// `true` for [`HelperTransform::Rigid`].
+    pub fn is_rigid(&self) -> bool {
+        *self == HelperTransform::Rigid
+    }
+}
+
+/// The bounds `[s_min, s_max]` a similarity helper's scale is clamped to in every fit step
+/// (the exact constrained minimiser: the objective is a convex quadratic in `s` for fixed
+/// rotation). A helper that would need more than a factor 4 is not a helper bone.
+pub const SCALE_RANGE: [f64; 2] = [0.25, 4.0];
 
 impl Default for FitConfig {
     fn default() -> Self {
@@ -92,6 +122,7 @@ impl Default for FitConfig {
             extrapolate: true,
             weights: WeightConfig::default(),
             examples: crate::select::ExampleFilter::default(),
+            helper_transform: HelperTransform::Rigid,
         }
     }
 }

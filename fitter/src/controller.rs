@@ -49,7 +49,9 @@ use crate::weights::solve_weights;
 use crate::FitError;
 use nalgebra::{Isometry3, Vector3};
 use rayon::prelude::*;
-use rig::runtime::{helper_channels, helper_local, BoneMatrix};
+use crate::affine::T34;
+use crate::ssdr::scaled34;
+use rig::runtime::{helper_channels, helper_local, helper_skinning, helper_world, BoneMatrix};
 use rig::{Controller, Dataset, PolyTerm, Rig, Role, SparseWeights};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -151,6 +153,21 @@ pub struct HelperControllerReport {
     pub lambda_ratio: [f64; 6],
     /// RMSE of each channel's polynomial against its training targets (metres / radians).
     pub channel_rmse: [f64; 6],
+    /// The log-scale channel `ls = ln s` of a scaling helper (a similarity fit); absent for a
+    /// rigid one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log_scale: Option<ChannelReport>,
+}
+
+/// What the controller stage chose for one extra channel (the log-scale).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ChannelReport {
+    /// Non-zero non-constant terms.
+    pub nonzeros: usize,
+    /// `lambda / lambda_max` of the chosen path point (0: least squares).
+    pub lambda_ratio: f64,
+    /// RMSE of the polynomial against its training targets (`ln s`, dimensionless).
+    pub channel_rmse: f64,
 }
 
 /// The controller stage's summary.
@@ -227,6 +244,27 @@ pub fn build_controllers_with<S: Sample>(
             found: fit.helper_transforms.len(),
         });
     }
+    // A similarity fit: a seventh channel, the log-scale.
+    let scaled = !fit.helper_scales.is_empty();
+    let nch = if scaled { 7 } else { 6 };
+    if scaled && fit.helper_scales.len() != kt * hn {
+        return Err(FitError::Shape {
+            what: "helper scales (examples x helpers)".into(),
+            expected: kt * hn,
+            found: fit.helper_scales.len(),
+        });
+    }
+    if let Some(p) = fit.helper_scales.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(FitError::Input {
+            what: "helper scales",
+            reason: format!(
+                "example {}, helper {}: scale {} is not positive and finite",
+                fit.examples[p / hn.max(1)],
+                p % hn.max(1),
+                fit.helper_scales[p]
+            ),
+        });
+    }
     if kt < 2 {
         return Err(FitError::TooFewExamples { what: "controller fit", needed: 2, found: kt });
     }
@@ -246,15 +284,23 @@ pub fn build_controllers_with<S: Sample>(
     let rest_local: Vec<Isometry3<f64>> =
         rig0.helpers.iter().map(|h| rest[h.parent].inverse() * h.rest).collect();
 
-    // 1. Targets, shape (H, 6, K).
-    let mut targets = vec![vec![vec![0.0; kt]; 6]; hn];
+    // 1. Targets, shape (H, nch, K).
+    let mut targets = vec![vec![vec![0.0; kt]; nch]; hn];
     for k in 0..kt {
         let prim = train.primary_of(k);
         for (h, helper) in rig0.helpers.iter().enumerate() {
             let wp = prim[helper.parent] * rest[helper.parent];
-            let local = wp.inverse() * fit.helper_transforms[k * hn + h] * helper.rest;
-            let c = helper_channels(&rest_local[h], &local);
-            for a in 0..6 {
+            let mut c = [0.0; 7];
+            if scaled {
+                let s = fit.helper_scales[k * hn + h];
+                let world = helper_world(&fit.helper_transforms[k * hn + h], s, &helper.rest);
+                c[..6].copy_from_slice(&helper_channels(&rest_local[h], &(wp.inverse() * world)));
+                c[6] = s.ln();
+            } else {
+                let local = wp.inverse() * fit.helper_transforms[k * hn + h] * helper.rest;
+                c[..6].copy_from_slice(&helper_channels(&rest_local[h], &local));
+            }
+            for a in 0..nch {
                 if !c[a].is_finite() {
                     return Err(FitError::Diverged(format!(
                         "helper {h} target, example {}",
@@ -274,7 +320,7 @@ pub fn build_controllers_with<S: Sample>(
     } else {
         Design::new(terms.clone(), &train_poses, dn)
     };
-    let jobs: Vec<(usize, usize)> = (0..hn).flat_map(|h| (0..6).map(move |a| (h, a))).collect();
+    let jobs: Vec<(usize, usize)> = (0..hn).flat_map(|h| (0..nch).map(move |a| (h, a))).collect();
     let t_paths = Instant::now();
     let candidates: Vec<Vec<Candidate>> =
         jobs.par_iter().map(|&(h, a)| channel_candidates(&design, &targets[h][a], cfg)).collect();
@@ -288,7 +334,7 @@ pub fn build_controllers_with<S: Sample>(
     };
     let sel_poses = pose_rows(sel_data);
     let selector =
-        Selector::new(rig0, sel_data, &sel_poses, &terms, &rest, &rest_local, &candidates);
+        Selector::new(rig0, sel_data, &sel_poses, &terms, &rest, &rest_local, &candidates, nch);
     let mut weights = rig0.weights.clone();
     let t_sel = Instant::now();
     let mut choice = selector.select(&weights, None, cfg);
@@ -303,8 +349,8 @@ pub fn build_controllers_with<S: Sample>(
             .map(|h| {
                 controller_of(
                     &terms,
-                    &(0..6)
-                        .map(|a| &candidates[h * 6 + a][choice[h * 6 + a]].coef)
+                    &(0..nch)
+                        .map(|a| &candidates[h * nch + a][choice[h * nch + a]].coef)
                         .collect::<Vec<_>>(),
                 )
             })
@@ -318,9 +364,15 @@ pub fn build_controllers_with<S: Sample>(
             |choice: &[usize], previous: &SparseWeights| -> Result<SparseWeights, FitError> {
                 let t = Instant::now();
                 let rig = make_rig(choice, previous);
-                let transforms =
+                let (transforms, scales) =
                     predicted_bone_transforms(&rig, train, &train_poses, &rest, &rest_local);
-                let sol = solve_weights(train, &transforms, jn + hn, &cfg.weights, Some(previous))?;
+                let sol = if scaled {
+                    let t: Vec<T34> =
+                        transforms.iter().zip(&scales).map(|(t, &s)| scaled34(t, s)).collect();
+                    solve_weights_affine(train, &t, jn + hn, &cfg.weights, previous)?
+                } else {
+                    solve_weights(train, &transforms, jn + hn, &cfg.weights, Some(previous))?
+                };
                 seconds_refit += t.elapsed().as_secs_f64();
                 Ok(sol.weights)
             };
@@ -346,18 +398,31 @@ pub fn build_controllers_with<S: Sample>(
     rig.validate().map_err(|e| FitError::Diverged(format!("controller rig: {e}")))?;
 
     // Report.
-    let train_transforms = predicted_bone_transforms(&rig, train, &train_poses, &rest, &rest_local);
-    let train_rmse = crate::report::measure(train, &train_transforms, jn + hn, &rig.weights).rmse;
-    let free = fit.bone_transforms(train);
-    let train_rmse_free = crate::report::measure(train, &free, jn + hn, &rig0.weights).rmse;
+    let (train_transforms, train_scales) =
+        predicted_bone_transforms(&rig, train, &train_poses, &rest, &rest_local);
+    let (train_rmse, train_rmse_free) = if scaled {
+        let t: Vec<T34> =
+            train_transforms.iter().zip(&train_scales).map(|(t, &s)| scaled34(t, s)).collect();
+        let free = fit.bone_matrices(train);
+        (
+            crate::report::measure34(train, &t, jn + hn, &rig.weights).rmse,
+            crate::report::measure34(train, &free, jn + hn, &rig0.weights).rmse,
+        )
+    } else {
+        let free = fit.bone_transforms(train);
+        (
+            crate::report::measure(train, &train_transforms, jn + hn, &rig.weights).rmse,
+            crate::report::measure(train, &free, jn + hn, &rig0.weights).rmse,
+        )
+    };
     let raw = raw_features(&terms, &train_poses, dn);
     let helpers = (0..hn)
         .map(|h| {
-            let mut nonzeros = [0; 6];
-            let mut lambda_ratio = [0.0; 6];
-            let mut channel_rmse = [0.0; 6];
-            for a in 0..6 {
-                let cand = &candidates[h * 6 + a][choice[h * 6 + a]];
+            let mut nonzeros = [0; 7];
+            let mut lambda_ratio = [0.0; 7];
+            let mut channel_rmse = [0.0; 7];
+            for a in 0..nch {
+                let cand = &candidates[h * nch + a][choice[h * nch + a]];
                 nonzeros[a] = cand.nonzeros;
                 lambda_ratio[a] = cand.lambda_ratio;
                 let sse: f64 = (0..kt)
@@ -371,10 +436,15 @@ pub fn build_controllers_with<S: Sample>(
             }
             HelperControllerReport {
                 name: rig.helpers[h].name.clone(),
-                nonzeros,
+                nonzeros: std::array::from_fn(|a| nonzeros[a]),
                 terms: rig.controllers[h].terms.len(),
-                lambda_ratio,
-                channel_rmse,
+                lambda_ratio: std::array::from_fn(|a| lambda_ratio[a]),
+                channel_rmse: std::array::from_fn(|a| channel_rmse[a]),
+                log_scale: scaled.then(|| ChannelReport {
+                    nonzeros: nonzeros[6],
+                    lambda_ratio: lambda_ratio[6],
+                    channel_rmse: channel_rmse[6],
+                }),
             }
         })
         .collect();
@@ -445,41 +515,91 @@ fn channel_candidates(design: &Design, y: &[f64], cfg: &ControllerConfig) -> Vec
     out
 }
 
-/// The controller from six channels' coefficient vectors (each shape `(T,)`): the terms with a
-/// non-zero coefficient in some channel.
+/// The controller from six (or, with the log-scale, seven) channels' coefficient vectors (each
+/// shape `(T,)`): the terms with a non-zero coefficient in some channel.
 fn controller_of(terms: &[PolyTerm], channels: &[&Vec<f64>]) -> Controller {
     let mut c = Controller::default();
     for (t, term) in terms.iter().enumerate() {
         let row: [f64; 6] = std::array::from_fn(|a| channels[a][t]);
-        if row.iter().any(|&x| x != 0.0) {
+        let ls = channels.get(6).map(|ch| ch[t]);
+        if row.iter().any(|&x| x != 0.0) || ls.is_some_and(|x| x != 0.0) {
             c.terms.push(*term);
             c.coefficients.push(row);
+            if let Some(x) = ls {
+                c.log_scale.push(x);
+            }
         }
     }
     c
 }
 
-/// All bone transforms `(K, J + H)` of `data`'s examples with the helpers from `rig`'s controllers.
+/// [`solve_weights`] on 3x4 transforms `[s R | t]` `(K, B)` (a similarity fit's scaled helpers):
+/// the same normal equations and simplex solve, never worse than `previous`.
+fn solve_weights_affine<S: Sample>(
+    data: &FitData<'_, S>,
+    t: &[T34],
+    bones: usize,
+    cfg: &WeightConfig,
+    previous: &SparseWeights,
+) -> Result<SparseWeights, FitError> {
+    cfg.validate()?;
+    let k = data.example_count();
+    if t.len() != k * bones {
+        return Err(FitError::Shape {
+            what: "transforms (examples x bones)".into(),
+            expected: k * bones,
+            found: t.len(),
+        });
+    }
+    let mut sys = crate::weights::WeightSystem::new(data.vertex_count(), bones);
+    let cols: Vec<usize> = (0..bones).collect();
+    sys.update_rhs(data, t, &cols, true);
+    sys.update_moments(t, k);
+    let ring = if cfg.smoothness > 0.0 { Some(data.bind.one_ring()) } else { None };
+    Ok(sys.solve(data, cfg, Some(previous), ring.as_deref()))
+}
+
+/// All bone transforms `(K, J + H)` of `data`'s examples with the helpers from `rig`'s
+/// controllers, and their scales `(K, J + H)` (empty when no helper scales; a scaling helper's
+/// transform is `u -> iso (s u)`).
 fn predicted_bone_transforms<S: Sample>(
     rig: &Rig,
     data: &FitData<'_, S>,
     poses: &[f64],
     rest: &[Isometry3<f64>],
     rest_local: &[Isometry3<f64>],
-) -> Vec<Isometry3<f64>> {
+) -> (Vec<Isometry3<f64>>, Vec<f64>) {
     let (jn, hn, dn) = (rig.skeleton.joint_count(), rig.helpers.len(), rig.skeleton.dof_count());
+    let scaled = rig.has_scaling_helpers();
     let mut out = Vec::with_capacity(data.example_count() * (jn + hn));
+    let mut scales = Vec::new();
     for k in 0..data.example_count() {
         let prim = data.primary_of(k);
         out.extend_from_slice(prim);
+        if scaled {
+            scales.extend(std::iter::repeat_n(1.0, jn));
+        }
         let pose = &poses[k * dn..(k + 1) * dn];
         for (h, helper) in rig.helpers.iter().enumerate() {
-            let c = rig.controllers[h].channels(pose);
+            let ctrl = &rig.controllers[h];
+            let c = ctrl.channels(pose);
             let wp = prim[helper.parent] * rest[helper.parent];
-            out.push(wp * helper_local(&rest_local[h], &c) * helper.rest.inverse());
+            if scaled {
+                let (t, s) = helper_skinning(
+                    &wp,
+                    &rest_local[h],
+                    &helper.rest.inverse(),
+                    &c,
+                    ctrl.log_scale_at(pose),
+                );
+                out.push(t);
+                scales.push(s);
+            } else {
+                out.push(wp * helper_local(&rest_local[h], &c) * helper.rest.inverse());
+            }
         }
     }
-    out
+    (out, scales)
 }
 
 /// Moments of one helper's vertices in one example (see [`Selector::select`]).
@@ -509,10 +629,12 @@ struct Selector<'a> {
     rest_local: &'a [Isometry3<f64>],
     bind_inv: Vec<Isometry3<f64>>,
     joints: usize,
-    /// Channel values of every candidate on the selection examples: `[h * 6 + a][candidate]`,
+    /// Channels per helper: 6, or 7 with the log-scale (a similarity fit).
+    nch: usize,
+    /// Channel values of every candidate on the selection examples: `[h * nch + a][candidate]`,
     /// each shape `(K,)`.
     values: Vec<Vec<Vec<f64>>>,
-    /// Candidate sparsity, `[h * 6 + a][candidate]`.
+    /// Candidate sparsity, `[h * nch + a][candidate]`.
     nonzeros: Vec<Vec<usize>>,
 }
 
@@ -525,6 +647,7 @@ impl<'a> Selector<'a> {
         rest: &[Isometry3<f64>],
         rest_local: &'a [Isometry3<f64>],
         candidates: &[Vec<Candidate>],
+        nch: usize,
     ) -> Self {
         let (iv, kn, hn) = (data.vertex_count(), data.example_count(), rig.helpers.len());
         let jn = rig.skeleton.joint_count();
@@ -565,22 +688,29 @@ impl<'a> Selector<'a> {
             rest_local,
             bind_inv: rig.helpers.iter().map(|h| h.rest.inverse()).collect(),
             joints: jn,
+            nch,
             values,
             nonzeros,
         }
     }
 
-    /// Channels of helper `h` in example `k` under `choice`.
-    fn channels(&self, choice: &[usize], h: usize, k: usize) -> [f64; 6] {
-        std::array::from_fn(|a| self.values[h * 6 + a][choice[h * 6 + a]][k])
+    /// Channels of helper `h` in example `k` under `choice` (the log-scale last, 0 if none).
+    fn channels(&self, choice: &[usize], h: usize, k: usize) -> [f64; 7] {
+        let n = self.nch;
+        std::array::from_fn(|a| if a < n { self.values[h * n + a][choice[h * n + a]][k] } else { 0.0 })
     }
 
-    fn helper_matrix(&self, h: usize, k: usize, c: &[f64; 6]) -> BoneMatrix {
-        BoneMatrix::from_isometry(
-            &(self.parent_world[k * self.helpers + h]
-                * helper_local(&self.rest_local[h], c)
-                * self.bind_inv[h]),
-        )
+    fn helper_matrix(&self, h: usize, k: usize, c: &[f64; 7]) -> BoneMatrix {
+        let c6: [f64; 6] = std::array::from_fn(|a| c[a]);
+        let wp = &self.parent_world[k * self.helpers + h];
+        if self.nch == 7 {
+            let (t, s) = helper_skinning(wp, &self.rest_local[h], &self.bind_inv[h], &c6, c[6]);
+            BoneMatrix::from_similarity(&t, s)
+        } else {
+            BoneMatrix::from_isometry(
+                &(wp * helper_local(&self.rest_local[h], &c6) * self.bind_inv[h]),
+            )
+        }
     }
 
     /// All helper matrices, shape `(K, H)`.
@@ -666,8 +796,8 @@ impl<'a> Selector<'a> {
                 if verts[h].is_empty() {
                     continue;
                 }
-                for a in 0..6 {
-                    let slot = h * 6 + a;
+                for a in 0..self.nch {
+                    let slot = h * self.nch + a;
                     // Moments of the helper's vertices per example: with the residual
                     // r_i = p_i - v_i and a candidate matrix m = old + (dR, dt), the squared
                     // error over the helper's vertices is
@@ -698,12 +828,13 @@ impl<'a> Selector<'a> {
                             if idx > 0 && self.values[slot][idx] == self.values[slot][idx - 1] {
                                 return f64::NAN;
                             }
-                            let mut trial_ch = [0.0; 6];
+                            let mut trial_ch = [0.0; 7];
                             let mut e = 0.0;
+                            let n = self.nch;
                             for (k, mo) in moments.iter().enumerate() {
-                                for (b, t) in trial_ch.iter_mut().enumerate() {
-                                    let c = if b == a { idx } else { choice[h * 6 + b] };
-                                    *t = self.values[h * 6 + b][c][k];
+                                for (b, t) in trial_ch.iter_mut().enumerate().take(n) {
+                                    let c = if b == a { idx } else { choice[h * n + b] };
+                                    *t = self.values[h * n + b][c][k];
                                 }
                                 let m = self.helper_matrix(h, k, &trial_ch);
                                 let old = &helper_ref[k * hn + h];

@@ -206,6 +206,7 @@ pub fn decompose<S: Sample>(
         sweeps: cfg.transform_sweeps,
         extrapolate: cfg.extrapolate,
         weights: &cfg.weights,
+        family: crate::config::HelperTransform::Rigid,
     };
     let stopped = alternate(
         data,
@@ -253,6 +254,7 @@ pub fn decompose<S: Sample>(
         height: data.height(),
         history,
         stages,
+        similarity: None,
         phases,
     };
     Ok(Decomposition {

@@ -56,6 +56,8 @@ pub struct Evaluation {
     pub examples: Vec<usize>,
     /// `H`.
     pub helpers: usize,
+    /// Helpers that scale (a log-scale channel: a similarity fit), at most `H`.
+    pub scaling_helpers: usize,
     /// Per-vertex errors of the rig, shape `(K, I)` (metres).
     pub vertex_errors: Vec<f64>,
     /// Per-vertex errors of the baseline, shape `(K, I)`; empty without a baseline.
@@ -74,6 +76,9 @@ pub struct EvalSummary {
     pub height: f64,
     pub examples: usize,
     pub helpers: usize,
+    /// `"similarity"` when some helper scales (a similarity fit); absent for a rigid rig.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub helper_transform: Option<String>,
 }
 
 impl Evaluation {
@@ -88,6 +93,7 @@ impl Evaluation {
             height: self.height,
             examples: self.examples.len(),
             helpers: self.helpers,
+            helper_transform: (self.scaling_helpers > 0).then(|| "similarity".to_string()),
         }
     }
     /// The larger of each vertex's errors over the examples, shape `(I,)`.
@@ -214,6 +220,7 @@ pub fn evaluate_on(
         height: dataset.bind.height(),
         examples,
         helpers: rig.helpers.len(),
+        scaling_helpers: rig.controllers.iter().filter(|c| c.scales()).count(),
         vertex_errors: errs,
         lbs_vertex_errors: lbs_errs,
     })

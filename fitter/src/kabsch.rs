@@ -211,6 +211,77 @@ pub fn rigid_from_moments(a: &[f64; 12], m: &[f64; 16]) -> Option<T34> {
     }
 }
 
+/// Weighted similarity fit (Umeyama 1991, "Least-squares estimation of transformation
+/// parameters between two point patterns", eqs. 40-42, with the weights of the module doc) from
+/// the same moment sums as [`rigid_from_moments`]: the rotation is Kabsch's, the uniform scale
+/// `s = tr(R^T Sigma) / sigma_p^2` (Umeyama's `tr(D S) / sigma_x^2`) with
+/// `sigma_p^2 = sum a^2 |u - p|^2 = tr(M_3) - sum a^2 |p|^2`, clamped to `range` (the exact
+/// minimiser over `s` in `range`: the objective is a convex quadratic in `s` for fixed `R`),
+/// and `t = q - s R p`. Returns `[s R | t]` and `s`. A region with no spread (`sigma_p^2` at
+/// rounding level) keeps `s = 1`. `None` when `sum a^2` is (near) zero.
+pub fn similarity_from_moments(
+    a: &[f64; 12],
+    m: &[f64; 16],
+    range: [f64; 2],
+) -> Option<(T34, f64)> {
+    let mass = m[15];
+    if !(mass > 1e-300) {
+        return None;
+    }
+    let p = Vector3::new(m[3], m[7], m[11]) / mass;
+    let a1 = Vector3::new(a[3], a[7], a[11]);
+    let q = a1 / mass;
+    let mut sigma = Matrix3::zeros();
+    for r in 0..3 {
+        for c in 0..3 {
+            sigma[(r, c)] = a[r * 4 + c] - a1[r] * p[c];
+        }
+    }
+    let rot = proper_rotation(&sigma);
+    let spread_total = m[0] + m[5] + m[10];
+    let spread = spread_total - mass * p.norm_squared();
+    let scale = if spread > 1e-12 * spread_total && spread > 0.0 {
+        let s = rot.component_mul(&sigma).sum() / spread;
+        if s.is_finite() {
+            s.clamp(range[0], range[1])
+        } else {
+            1.0
+        }
+    } else {
+        1.0
+    };
+    let lin = rot * scale;
+    let t = q - lin * p;
+    let mut out = [0.0; 12];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[r * 4 + c] = lin[(r, c)];
+        }
+        out[r * 4 + 3] = t[r];
+    }
+    if out.iter().all(|x| x.is_finite()) {
+        Some((out, scale))
+    } else {
+        None
+    }
+}
+
+/// The uniform scale and the rotation of a `[s R | t]` (`s = |s R|_F / sqrt 3`; exact to rounding
+/// for a similarity), as `(s, [R | t])`.
+pub fn split_similarity(t: &T34) -> (f64, T34) {
+    let lin = [t[0], t[1], t[2], t[4], t[5], t[6], t[8], t[9], t[10]];
+    let s = (lin.iter().map(|x| x * x).sum::<f64>() / 3.0).sqrt();
+    let mut out = *t;
+    if s > 0.0 && s.is_finite() {
+        for r in 0..3 {
+            for c in 0..3 {
+                out[r * 4 + c] /= s;
+            }
+        }
+    }
+    (s, out)
+}
+
 /// Weighted Kabsch fit of `targets ~ T * points` (weights `a_i` as in the module doc, `None`
 /// for all 1). Returns the identity for an empty set.
 pub fn fit_rigid(
@@ -263,6 +334,104 @@ mod tests {
         let wt: Vec<_> = tg.iter().zip(&w).map(|(q, w)| q * *w).collect();
         let fit = fit_rigid(&pts, &wt, Some(&w));
         assert!((fit.to_homogeneous() - truth.to_homogeneous()).norm() < 1e-12);
+    }
+
+    fn moments(pts: &[Vector3<f64>], tg: &[Vector3<f64>], w: &[f64]) -> ([f64; 12], [f64; 16]) {
+        let mut a = [0.0; 12];
+        let mut m = [0.0; 16];
+        for ((u, q), &w) in pts.iter().zip(tg).zip(w) {
+            let ut = [u.x, u.y, u.z, 1.0];
+            for r in 0..3 {
+                for c in 0..4 {
+                    a[r * 4 + c] += w * q[r] * ut[c];
+                }
+            }
+            for r in 0..4 {
+                for c in 0..4 {
+                    m[r * 4 + c] += w * w * ut[r] * ut[c];
+                }
+            }
+        }
+        (a, m)
+    }
+
+    #[test]
+    fn umeyama_recovers_a_known_similarity_and_clamps() {
+        let truth = Isometry3::new(Vector3::new(0.3, -1.0, 2.0), Vector3::new(0.4, -0.9, 1.3));
+        let s_true = 1.37;
+        let pts: Vec<_> = (0..7)
+            .map(|i| Vector3::new((i as f64).sin(), (i as f64 * 1.7).cos(), 3.0 + i as f64 * 0.1))
+            .collect();
+        let tg: Vec<_> = pts
+            .iter()
+            .map(|p| truth.transform_vector(&(p * s_true)) + truth.translation.vector)
+            .collect();
+        let w: Vec<f64> = (0..7).map(|i| 0.2 + i as f64 * 0.1).collect();
+        // weighted targets, as the transform update builds them (a_i q_i)
+        let wt: Vec<_> = tg.iter().zip(&w).map(|(q, w)| q * *w).collect();
+        let (a, m) = moments(&pts, &wt, &w);
+        let (t, s) = similarity_from_moments(&a, &m, [0.25, 4.0]).unwrap();
+        assert!((s - s_true).abs() < 1e-12, "{s}");
+        let (s2, rigid) = split_similarity(&t);
+        assert!((s2 - s_true).abs() < 1e-12, "{s2}");
+        let want = crate::affine::to34(&truth);
+        let d: f64 = rigid.iter().zip(&want).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(d < 1e-12, "{d}");
+        for (p, q) in pts.iter().zip(&tg) {
+            assert!((crate::affine::apply(&t, p) - q).norm() < 1e-12);
+        }
+        // same rotation as Kabsch; the clamp gives the constrained minimiser (s at the bound,
+        // t optimal for it), and a smaller error than any other scale in range
+        let (tc, sc) = similarity_from_moments(&a, &m, [0.5, 1.2]).unwrap();
+        assert_eq!(sc, 1.2);
+        let err = |t: &T34| -> f64 {
+            pts.iter()
+                .zip(&wt)
+                .zip(&w)
+                .map(|((p, q), w)| (crate::affine::apply(t, p) * *w - q).norm_squared())
+                .sum()
+        };
+        let rigid_fit = rigid_from_moments(&a, &m).unwrap();
+        assert!(err(&tc) < err(&rigid_fit));
+        for ds in [-1e-4, 1e-4] {
+            let mut t2 = tc;
+            let f = (sc + ds) / sc;
+            for r in 0..3 {
+                for c in 0..3 {
+                    t2[r * 4 + c] *= f;
+                }
+            }
+            // re-centre t for the perturbed scale
+            let p = Vector3::new(m[3], m[7], m[11]) / m[15];
+            let shift = crate::affine::apply(&tc, &p) - crate::affine::apply(&t2, &p);
+            for r in 0..3 {
+                t2[r * 4 + 3] += shift[r];
+            }
+            if sc + ds <= 1.2 {
+                assert!(err(&t2) > err(&tc), "{ds}");
+            }
+        }
+        // a single point has no spread: scale 1, and the transform maps it exactly
+        let (a1, m1) = moments(&pts[..1], &tg[..1], &[1.0]);
+        let (t1, s1) = similarity_from_moments(&a1, &m1, [0.25, 4.0]).unwrap();
+        assert_eq!(s1, 1.0);
+        assert!((crate::affine::apply(&t1, &pts[0]) - tg[0]).norm() < 1e-12);
+    }
+
+    #[test]
+    fn umeyama_of_rigid_data_is_kabsch() {
+        let truth = Isometry3::new(Vector3::new(0.3, -1.0, 2.0), Vector3::new(1.4, -0.9, 1.3));
+        let pts: Vec<_> = (0..9)
+            .map(|i| Vector3::new((i as f64).sin(), (i as f64 * 1.7).cos(), i as f64 * 0.1))
+            .collect();
+        let tg: Vec<_> =
+            pts.iter().map(|p| truth.transform_vector(p) + truth.translation.vector).collect();
+        let (a, m) = moments(&pts, &tg, &[1.0; 9]);
+        let (t, s) = similarity_from_moments(&a, &m, [0.25, 4.0]).unwrap();
+        assert!((s - 1.0).abs() < 1e-12, "{s}");
+        let k = rigid_from_moments(&a, &m).unwrap();
+        let d: f64 = t.iter().zip(&k).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(d < 1e-12, "{d}");
     }
 
     #[test]

@@ -53,9 +53,42 @@ pub struct FitReport {
     /// existed (read as empty).
     #[serde(default)]
     pub stages: Vec<StageReport>,
+    /// The helpers' scales of a similarity fit (`helper_transform = "similarity"`); absent for
+    /// a rigid fit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub similarity: Option<ScaleSummary>,
     /// Wall seconds per phase (diagnostics for benchmarks; not written to `report.json`).
     #[serde(skip)]
     pub phases: PhaseTimes,
+}
+
+/// The fitted helper scales `s_hk` of a similarity fit (`report.json`'s `similarity`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ScaleSummary {
+    /// Smallest and largest `s_hk` over helpers and fit examples.
+    pub min: f64,
+    pub max: f64,
+    /// Root mean square of `ln s_hk` (0: the helpers did not scale).
+    pub rms_log: f64,
+    /// Entries at a bound of `fitter::config::SCALE_RANGE` (clamped).
+    pub at_bound: usize,
+}
+
+impl ScaleSummary {
+    /// The summary of `scales` (any shape); `None` when empty.
+    pub fn of(scales: &[f64]) -> Option<ScaleSummary> {
+        if scales.is_empty() {
+            return None;
+        }
+        let [lo, hi] = crate::config::SCALE_RANGE;
+        Some(ScaleSummary {
+            min: scales.iter().copied().fold(f64::INFINITY, f64::min),
+            max: scales.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            rms_log: (scales.iter().map(|s| s.ln().powi(2)).sum::<f64>() / scales.len() as f64)
+                .sqrt(),
+            at_bound: scales.iter().filter(|&&s| s <= lo || s >= hi).count(),
+        })
+    }
 }
 
 /// Why an alternation stage stopped.

@@ -10,11 +10,12 @@
 //! worse than the previous ones), so the training RMSE does not rise; an iteration that would
 //! raise it through rounding is undone and ends the stage.
 use crate::affine::{from34, to34, T34};
-use crate::config::{FitConfig, WeightConfig};
+use crate::config::{FitConfig, HelperTransform, WeightConfig};
 use crate::data::{FitData, Sample};
 use crate::insertion::plan_insertion;
 use crate::report::{measure34, FitReport, IterationReport, PhaseTimes, StageReport, StopReason};
-use crate::transforms::{extrapolate, update_transforms};
+use crate::kabsch::split_similarity;
+use crate::transforms::{extrapolate, extrapolate_similarity, update_transforms_as};
 use crate::weights::{WeightSolution, WeightSystem};
 use crate::FitError;
 use nalgebra::Isometry3;
@@ -31,6 +32,11 @@ pub struct HelperFit {
     /// Fitted rest-to-pose transforms `S'_hk` of the helpers, shape `(K, H)`, row `k` for fit
     /// example `examples[k]`.
     pub helper_transforms: Vec<Isometry3<f64>>,
+    /// The helpers' uniform scales `s_hk` of a similarity fit
+    /// (`helper_transform = "similarity"`), shape `(K, H)` like `helper_transforms`: the
+    /// rest-to-pose transform is then `u -> S'_hk (s_hk u)` (nalgebra's `Similarity3`
+    /// convention: scale first, then the isometry). Empty for a rigid fit (every `s = 1`).
+    pub helper_scales: Vec<f64>,
     /// The fit examples (indices into the dataset), shape `(K,)`.
     pub examples: Vec<usize>,
     /// Summary and history.
@@ -38,7 +44,28 @@ pub struct HelperFit {
 }
 
 impl HelperFit {
-    /// All bone transforms `(K, J + H)`: primaries from `data`, then the helpers.
+    /// `s_hk` of fit example row `k` and helper `h` (1 for a rigid fit).
+    pub fn helper_scale(&self, k: usize, h: usize) -> f64 {
+        let hn = self.rig.helpers.len();
+        self.helper_scales.get(k * hn + h).copied().unwrap_or(1.0)
+    }
+
+    /// All bone transforms as 3x4 `[s R | t]`, shape `(K, J + H)`: primaries from `data`, then
+    /// the helpers with their scales.
+    pub fn bone_matrices<S: Sample>(&self, data: &FitData<'_, S>) -> Vec<T34> {
+        let (jn, hn) = (data.joint_count(), self.rig.helpers.len());
+        let mut out = Vec::with_capacity(data.example_count() * (jn + hn));
+        for k in 0..data.example_count() {
+            out.extend(data.primary_of(k).iter().map(to34));
+            for h in 0..hn {
+                out.push(scaled34(&self.helper_transforms[k * hn + h], self.helper_scale(k, h)));
+            }
+        }
+        out
+    }
+
+    /// All bone transforms `(K, J + H)`: primaries from `data`, then the helpers (their
+    /// isometries only: with scales use [`HelperFit::bone_matrices`]).
     pub fn bone_transforms<S: Sample>(&self, data: &FitData<'_, S>) -> Vec<Isometry3<f64>> {
         let (jn, hn) = (data.joint_count(), self.rig.helpers.len());
         let mut out = Vec::with_capacity(data.example_count() * (jn + hn));
@@ -195,6 +222,7 @@ pub fn fit_helpers<S: Sample>(
             sweeps: cfg.transform_sweeps,
             extrapolate: cfg.extrapolate,
             weights: &cfg.weights,
+            family: cfg.helper_transform,
         };
         let restrict = |sys: &mut WeightSystem, w: &SparseWeights| {
             restrict_helpers(sys, w, jn, &graph, cfg.helper_reach, &seeds)
@@ -218,9 +246,18 @@ pub fn fit_helpers<S: Sample>(
     let exact = PhaseTimes::time(&mut phases.measure, || measure34(data, &t, bones, &sol.weights));
     let hn = helpers.len();
     let mut helper_transforms = Vec::with_capacity(kn * hn);
+    let mut helper_scales = Vec::new();
     for k in 0..kn {
         for h in 0..hn {
-            helper_transforms.push(from34(&t[k * bones + jn + h]));
+            let m = &t[k * bones + jn + h];
+            match cfg.helper_transform {
+                HelperTransform::Rigid => helper_transforms.push(from34(m)),
+                HelperTransform::Similarity => {
+                    let (s, r) = split_similarity(m);
+                    helper_transforms.push(from34(&r));
+                    helper_scales.push(s);
+                }
+            }
         }
     }
     let rig = Rig {
@@ -243,9 +280,10 @@ pub fn fit_helpers<S: Sample>(
         height: data.height(),
         history,
         stages,
+        similarity: crate::report::ScaleSummary::of(&helper_scales),
         phases,
     };
-    Ok(HelperFit { rig, helper_transforms, examples: data.examples.clone(), report })
+    Ok(HelperFit { rig, helper_transforms, helper_scales, examples: data.examples.clone(), report })
 }
 
 /// Vertex adjacency for helper reach: the 1-rings, or (no triangles) the symmetric
@@ -343,6 +381,8 @@ pub(crate) struct AltParams<'c> {
     pub sweeps: usize,
     pub extrapolate: bool,
     pub weights: &'c WeightConfig,
+    /// The free bones' transform family.
+    pub family: HelperTransform,
 }
 
 /// Narrows each vertex's candidate helpers before a weight solve (the helper reach).
@@ -376,13 +416,15 @@ pub(crate) fn alternate<S: Sample>(
         }
         let t_old = t.clone();
         PhaseTimes::time(&mut times.transforms, || {
-            update_transforms(data, &sol.weights, t, bones, free, p.sweeps)
+            update_transforms_as(data, &sol.weights, t, bones, free, p.sweeps, p.family)
         });
         // The extrapolated trial transforms depend only on `t_old` and `t`: their right-hand
         // sides share the pass over the examples with those of `t`.
         let mut trial = if p.extrapolate {
-            let t_ext =
-                PhaseTimes::time(&mut times.extrapolate, || extrapolate(&t_old, t, beta, free));
+            let t_ext = PhaseTimes::time(&mut times.extrapolate, || match p.family {
+                HelperTransform::Rigid => extrapolate(&t_old, t, beta, free),
+                HelperTransform::Similarity => extrapolate_similarity(&t_old, t, beta, free),
+            });
             let mut ext_sys = sys.clone();
             PhaseTimes::time(&mut times.rhs, || {
                 sys.update_rhs_pair(&mut ext_sys, data, t, &t_ext, cols)
@@ -466,6 +508,19 @@ pub(crate) fn check_finite(sol: &WeightSolution) -> Result<(), FitError> {
         return Err(FitError::Diverged("rmse".into()));
     }
     Ok(())
+}
+
+/// `[s R | t]` of the similarity `u -> iso (s u)`; the isometry's own `[R | t]` when `s == 1`.
+pub fn scaled34(iso: &Isometry3<f64>, s: f64) -> T34 {
+    let mut m = to34(iso);
+    if s != 1.0 {
+        for r in 0..3 {
+            for c in 0..3 {
+                m[r * 4 + c] *= s;
+            }
+        }
+    }
+    m
 }
 
 /// Converts weights over `B` bones to a dense `(I, B)` table (tests, diagnostics).

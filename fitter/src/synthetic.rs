@@ -1,10 +1,11 @@
 //! Synthetic datasets for tests and benchmarks: a tube skinned by LBS to a 3-joint, 5-DOF
 //! chain (hip X/Y/Z, knee X, ankle X), optionally with one known rigid helper and a
-//! pose-dependent bulge that no rigid bone reproduces. Sizes: [`SyntheticSpec::small`],
+//! pose-dependent bulge that no rigid bone reproduces; the helper can scale with the knee
+//! ([`SyntheticSpec::helper_scale`]), which no rigid helper reproduces. Sizes: [`SyntheticSpec::small`],
 //! [`SyntheticSpec::dragon_leg`] (663 vertices, 6,750 examples) and
 //! [`SyntheticSpec::miranda`] (14,470 vertices, 20,000 examples).
 use crate::data::{FitData, Sample};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Similarity3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -26,6 +27,9 @@ pub struct SyntheticSpec {
     /// Add one known rigid helper in front of the knee: weight 1 within half its radius (a
     /// rigid patch, like a knee cap), falling linearly to 0 at its radius.
     pub helper: bool,
+    /// The known helper's uniform scale per radian of knee flexion: `s = exp(helper_scale *
+    /// theta_knee)` about the helper's joint (a similarity helper; 0 keeps it rigid).
+    pub helper_scale: f64,
     /// Pose-dependent radial bulge at the knee, as a fraction of the radius per radian.
     pub bulge: f64,
     /// Seed of the pose sampling (uniform within the DOF limits, one stream per example).
@@ -42,6 +46,7 @@ impl SyntheticSpec {
             height: 2.0,
             radius: 0.15,
             helper: false,
+            helper_scale: 0.0,
             bulge: 0.0,
             seed: 7,
         }
@@ -55,6 +60,7 @@ impl SyntheticSpec {
             height: 2.0,
             radius: 0.15,
             helper: false,
+            helper_scale: 0.0,
             bulge: 0.25,
             seed: 1,
         }
@@ -68,6 +74,7 @@ impl SyntheticSpec {
             height: 1.7,
             radius: 0.06,
             helper: false,
+            helper_scale: 0.0,
             bulge: 0.25,
             seed: 2,
         }
@@ -86,7 +93,12 @@ pub struct Synthetic<S: Sample> {
     /// True weights over `J` primaries (+ the helper as bone `J`).
     pub weights: SparseWeights,
     /// The known helper's rest transform and its rest-to-pose transform per example `(K,)`.
+    /// With `helper_scale`, the isometry parts: the rest-to-pose transform is
+    /// `u -> S_k (s_k u)` with `s_k = helper_scales[k]`.
     pub helper: Option<(Isometry3<f64>, Vec<Isometry3<f64>>)>,
+    /// The known helper's scale per example `(K,)` (nalgebra's `Similarity3` convention with
+    /// `helper`); empty unless `helper` and `helper_scale != 0`.
+    pub helper_scales: Vec<f64>,
 }
 
 impl<S: Sample> Synthetic<S> {
@@ -217,14 +229,20 @@ pub fn make<S: Sample>(spec: &SyntheticSpec) -> Synthetic<S> {
     let rest_inv: Vec<_> = skeleton.rest_world_transforms().iter().map(|t| t.inverse()).collect();
     let helper_rest =
         Isometry3::from_parts(Translation3::from(helper_centre), UnitQuaternion::identity());
-    let helper_of = |pose: &[f64], s_hip: &Isometry3<f64>| -> Isometry3<f64> {
+    let scaled = spec.helper && spec.helper_scale != 0.0;
+    let helper_of = |pose: &[f64], s_hip: &Isometry3<f64>| -> Similarity3<f64> {
         let knee = pose[3];
         let local = Isometry3::from_parts(
             Translation3::new(0.0, -0.02 * h * knee, 0.04 * h * knee),
             UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.4 * knee)
                 * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.1 * pose[1]),
         );
-        s_hip * helper_rest * local * helper_rest.inverse()
+        if scaled {
+            let s = (spec.helper_scale * knee).exp();
+            Similarity3::from_isometry(s_hip * helper_rest * local, s) * helper_rest.inverse()
+        } else {
+            Similarity3::from_isometry(s_hip * helper_rest * local * helper_rest.inverse(), 1.0)
+        }
     };
     let mut offsets = vec![S::from_f64(0.0); spec.examples * iv * 3];
     let bulge = spec.bulge;
@@ -258,17 +276,22 @@ pub fn make<S: Sample>(spec: &SyntheticSpec) -> Synthetic<S> {
             out[i * 3 + 2] = S::from_f64(o.z);
         }
     });
+    let mut helper_scales = Vec::new();
     let helper = if spec.helper {
         let list = (0..spec.examples)
             .map(|k| {
                 let pose = &poses[k * d..(k + 1) * d];
                 let s = skeleton.skinning_transforms_vec(pose).expect("pose length");
-                helper_of(pose, &s[0])
+                let sim = helper_of(pose, &s[0]);
+                if scaled {
+                    helper_scales.push(sim.scaling());
+                }
+                sim.isometry
             })
             .collect();
         Some((helper_rest, list))
     } else {
         None
     };
-    Synthetic { bind, skeleton, poses, offsets, weights, helper }
+    Synthetic { bind, skeleton, poses, offsets, weights, helper, helper_scales }
 }

@@ -10,7 +10,8 @@
 //! and run in parallel.
 use crate::affine::{from34, to34, T34};
 use crate::data::{FitData, Sample};
-use crate::kabsch::rigid_from_moments;
+use crate::config::{HelperTransform, SCALE_RANGE};
+use crate::kabsch::{rigid_from_moments, similarity_from_moments, split_similarity};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rayon::prelude::*;
 use rig::SparseWeights;
@@ -91,6 +92,21 @@ pub fn update_transforms<S: Sample>(
     bones: usize,
     free: &[bool],
     sweeps: usize,
+) {
+    update_transforms_as(data, weights, t, bones, free, sweeps, HelperTransform::Rigid)
+}
+
+/// [`update_transforms`] with the free bones' transform family: [`HelperTransform::Rigid`]
+/// (Kabsch, exactly [`update_transforms`]) or [`HelperTransform::Similarity`] (Umeyama 1991,
+/// [`similarity_from_moments`]: `t` then holds `[s R | t]` with `s` in [`SCALE_RANGE`]).
+pub fn update_transforms_as<S: Sample>(
+    data: &FitData<'_, S>,
+    weights: &SparseWeights,
+    t: &mut [T34],
+    bones: usize,
+    free: &[bool],
+    sweeps: usize,
+    family: HelperTransform,
 ) {
     let u = &data.bind.positions;
     let wm = weight_moments(u, weights, bones);
@@ -192,7 +208,14 @@ pub fn update_transforms<S: Sample>(
                             sub_mul(&mut a, &tk[l], &wm[l * bones + h]);
                         }
                     }
-                    if let Some(s) = rigid_from_moments(&a, &wm[h * bones + h]) {
+                    let m = &wm[h * bones + h];
+                    let fitted = match family {
+                        HelperTransform::Rigid => rigid_from_moments(&a, m),
+                        HelperTransform::Similarity => {
+                            similarity_from_moments(&a, m, SCALE_RANGE).map(|x| x.0)
+                        }
+                    };
+                    if let Some(s) = fitted {
                         tk[h] = s;
                     }
                 }
@@ -232,6 +255,37 @@ pub fn extrapolate(t_old: &[T34], t_new: &[T34], beta: f64, free: &[bool]) -> Ve
             let r = a.rotation * delta.powf(beta);
             let t = a.translation.vector + (b.translation.vector - a.translation.vector) * beta;
             row[j] = to34(&Isometry3::from_parts(Translation3::from(t), r));
+        }
+    });
+    out
+}
+
+/// [`extrapolate`] for similarity transforms `[s R | t]`: the rotation and translation as
+/// there, the scale geometrically, `s = s_old (s_new / s_old)^beta`, clamped to
+/// [`SCALE_RANGE`].
+pub fn extrapolate_similarity(t_old: &[T34], t_new: &[T34], beta: f64, free: &[bool]) -> Vec<T34> {
+    let bones = free.len();
+    let mut out = t_new.to_vec();
+    out.par_chunks_mut(bones).enumerate().for_each(|(k, row)| {
+        for j in 0..bones {
+            if !free[j] {
+                continue;
+            }
+            let (sa, ra) = split_similarity(&t_old[k * bones + j]);
+            let (sb, rb) = split_similarity(&t_new[k * bones + j]);
+            let a = from34(&ra);
+            let b = from34(&rb);
+            let delta = a.rotation.inverse() * b.rotation;
+            let r = a.rotation * delta.powf(beta);
+            let t = a.translation.vector + (b.translation.vector - a.translation.vector) * beta;
+            let s = (sa * (sb / sa).powf(beta)).clamp(SCALE_RANGE[0], SCALE_RANGE[1]);
+            let mut m = to34(&Isometry3::from_parts(Translation3::from(t), r));
+            for rr in 0..3 {
+                for c in 0..3 {
+                    m[rr * 4 + c] *= s;
+                }
+            }
+            row[j] = m;
         }
     });
     out

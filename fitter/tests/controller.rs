@@ -59,6 +59,7 @@ fn known_rig() -> Rig {
     let ctrl = |rows: Vec<(PolyTerm, [f64; 6])>| Controller {
         terms: rows.iter().map(|r| r.0).collect(),
         coefficients: rows.iter().map(|r| r.1).collect(),
+        log_scale: Vec::new(),
     };
     let controllers = vec![
         // helper1: dtx = 0.02 th0, dtz = -0.015 th0^2, wx = 0.3 th2 + 0.05, wy = 0.1 th1^2
@@ -140,6 +141,7 @@ fn exact_fit(rig: &Rig, ds: &Dataset, helper_t: &[Isometry3<f64>]) -> HelperFit 
     HelperFit {
         rig: r,
         helper_transforms,
+        helper_scales: Vec::new(),
         report: FitReport {
             rmse: 0.0,
             max_error: 0.0,
@@ -153,6 +155,7 @@ fn exact_fit(rig: &Rig, ds: &Dataset, helper_t: &[Isometry3<f64>]) -> HelperFit 
             height: rig.bind.height(),
             history: vec![],
             stages: vec![],
+            similarity: None,
             phases: Default::default(),
         },
         examples,

@@ -176,3 +176,74 @@ fn a_fit_stopped_by_its_cap_says_so() {
     let updates = fit.report.history.iter().filter(|r| r.stage == "update").count();
     assert_eq!(updates, fit.report.stages.iter().map(|s| s.iterations).sum::<usize>());
 }
+
+/// A helper that scales with the knee (`s = exp(0.15 theta_knee)`, up to 1.35): the similarity
+/// fit recovers it exactly (error, scales, transforms) and its controller's log-scale channel
+/// is the known linear polynomial; the rigid fit of the same data cannot reproduce it.
+#[test]
+fn known_scaling_helper_is_recovered_by_the_similarity_fit_only() {
+    use fitter::config::HelperTransform;
+    use nalgebra::Point3;
+    let spec =
+        SyntheticSpec { helper: true, helper_scale: 0.15, examples: 60, ..SyntheticSpec::small() };
+    let syn = make::<f64>(&spec);
+    assert_eq!(syn.helper_scales.len(), 60);
+    assert!(syn.helper_scales.iter().any(|&s| s > 1.2), "the data scales");
+    let data = syn.fit_data();
+    let h = data.height();
+    let sim = FitConfig {
+        helpers: 1,
+        helper_transform: HelperTransform::Similarity,
+        ..FitConfig::default()
+    };
+    let fit = fit_helpers(&data, &sim, &mut quiet()).unwrap();
+    assert!(fit.report.rmse < 1e-6 * h, "similarity rmse {} vs height {h}", fit.report.rmse);
+    assert_eq!(fit.helper_scales.len(), data.example_count());
+    let (_, truth) = syn.helper.as_ref().unwrap();
+    // the helper's own vertices (true weight of bone 3, the helper)
+    let support: Vec<usize> = (0..data.vertex_count())
+        .filter(|&i| syn.weights.vertex(i).any(|(b, w)| b == 3 && w > 0.0))
+        .collect();
+    assert!(support.len() >= 4);
+    let mut worst_s = 0.0f64;
+    let mut worst_p = 0.0f64;
+    for k in 0..data.example_count() {
+        worst_s = worst_s.max((fit.helper_scales[k] - syn.helper_scales[k]).abs());
+        // the whole similarity, on the helper's vertices
+        for u in support.iter().map(|&i| data.bind.positions[i]) {
+            let got = fit.helper_transforms[k] * Point3::from(u * fit.helper_scales[k]);
+            let want = truth[k] * Point3::from(u * syn.helper_scales[k]);
+            worst_p = worst_p.max((got - want).norm());
+        }
+    }
+    assert!(worst_s < 1e-6, "scales off by {worst_s}");
+    assert!(worst_p < 1e-6 * h, "transforms off by {worst_p}");
+    let summary = fit.report.similarity.as_ref().expect("report.json's similarity summary");
+    assert!(summary.max > 1.2 && summary.min >= 1.0 - 1e-9, "{summary:?}");
+    assert_eq!(summary.at_bound, 0);
+
+    let rigid = fit_helpers(&data, &FitConfig { helpers: 1, ..FitConfig::default() }, &mut quiet())
+        .unwrap();
+    assert!(rigid.helper_scales.is_empty() && rigid.report.similarity.is_none());
+    assert!(
+        rigid.report.rmse > 100.0 * fit.report.rmse && rigid.report.rmse > 1e-5 * h,
+        "rigid rmse {} vs similarity {}",
+        rigid.report.rmse,
+        fit.report.rmse
+    );
+
+    // The controller's seventh channel: ls = 0.15 theta_knee (DOF 3), nothing else.
+    let cfg = fitter::controller::ControllerConfig::default();
+    let (rig, report) =
+        fitter::controller::build_controllers_with(&data, None, &syn.poses, &fit, &cfg).unwrap();
+    let c = &rig.controllers[0];
+    assert!(c.scales());
+    for (t, &x) in c.terms.iter().zip(&c.log_scale) {
+        let want = if *t == rig::PolyTerm::Linear { d: 3 } { 0.15 } else { 0.0 };
+        assert!((x - want).abs() < 1e-6, "log-scale coefficient of {t:?}: {x}");
+    }
+    assert!(c.terms.contains(&rig::PolyTerm::Linear { d: 3 }));
+    let ls = report.helpers[0].log_scale.as_ref().expect("the log-scale channel's report");
+    assert!(ls.channel_rmse < 1e-6, "{ls:?}");
+    assert!(report.train_rmse < rigid.report.rmse, "{} vs {}", report.train_rmse, rigid.report.rmse);
+}

@@ -43,6 +43,7 @@ fn leg() -> Rig {
                     [v, -v, 0.5 * v, 0.1 * v, 0.2 * v, -0.1 * v]
                 })
                 .collect(),
+            log_scale: Vec::new(),
         })
         .collect();
     let helpers = (0..4)

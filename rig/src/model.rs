@@ -16,6 +16,13 @@
 //! log map: `w = log(R_h^-1 R)`, angle in `[0, pi]`). [`crate::runtime`] evaluates it without
 //! allocating ([`crate::runtime::helper_local`] / [`crate::runtime::helper_channels`] are the
 //! map and its inverse).
+//!
+//! A *scaling* helper (a rig fitted with `helper_transform = "similarity"`) has a seventh
+//! channel, the log-scale `ls` ([`Controller::log_scale`], a polynomial over the same terms):
+//! `L_h(theta) = T(t_h + dt) R_h exp([w]_x) S(e^ls)`, one uniform scale about the helper's
+//! joint, so its skinning transform `W_p L_h S(s) B_h^-1` is a similarity
+//! ([`crate::runtime::helper_skinning`]). A controller without `log_scale` has `s = 1`: rigid
+//! rigs are exactly as before, in memory and in every file.
 use crate::error::ModelError;
 use crate::mesh::Mesh;
 use crate::skeleton::Skeleton;
@@ -128,13 +135,18 @@ impl PolyTerm {
 }
 
 /// The controller of one helper: sparse polynomial coefficients for the six channels
-/// `[dtx, dty, dtz, wx, wy, wz]` (see the module doc for the convention).
+/// `[dtx, dty, dtz, wx, wy, wz]` and, for a scaling helper, the log-scale `ls = ln s` (see the
+/// module doc for the convention).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Controller {
     /// The terms with a non-zero coefficient in at least one channel, shape `(T,)`.
     pub terms: Vec<PolyTerm>,
     /// Coefficients in original units (metres / radians per radian^n), shape `(T, 6)`.
     pub coefficients: Vec<[f64; 6]>,
+    /// The log-scale channel's coefficients (per radian^n), shape `(T,)`, or empty: a rigid
+    /// helper (`s = 1`). Not serialised when empty, so rigid rigs keep their files' bytes.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub log_scale: Vec<f64>,
 }
 
 impl Controller {
@@ -160,6 +172,20 @@ impl Controller {
         }
         out
     }
+    /// Whether the helper scales (it has a log-scale channel).
+    #[inline]
+    pub fn scales(&self) -> bool {
+        !self.log_scale.is_empty()
+    }
+    /// The log-scale channel `ls` at `pose` (0 for a rigid helper). Allocates nothing.
+    #[inline]
+    pub fn log_scale_at(&self, pose: &[f64]) -> f64 {
+        let mut out = 0.0;
+        for (t, c) in self.terms.iter().zip(&self.log_scale) {
+            out += c * t.value(pose);
+        }
+        out
+    }
 }
 
 /// A helper bone rig: the result of the fitter, the input of export and evaluation.
@@ -181,6 +207,10 @@ impl Rig {
     /// `J + H`.
     pub fn bone_count(&self) -> usize {
         self.skeleton.joint_count() + self.helpers.len()
+    }
+    /// Whether any helper scales (a controller with a log-scale channel).
+    pub fn has_scaling_helpers(&self) -> bool {
+        self.controllers.iter().any(Controller::scales)
     }
     /// Checks every part and that they agree.
     pub fn validate(&self) -> Result<(), ModelError> {
@@ -223,7 +253,14 @@ impl Rig {
                     )));
                 }
             }
-            if c.coefficients.iter().flatten().any(|x| !x.is_finite()) {
+            if c.scales() && c.log_scale.len() != c.terms.len() {
+                return Err(ModelError::Count {
+                    what: format!("controller {h}: log-scale coefficients"),
+                    expected: c.terms.len(),
+                    found: c.log_scale.len(),
+                });
+            }
+            if c.coefficients.iter().flatten().chain(&c.log_scale).any(|x| !x.is_finite()) {
                 return Err(ModelError::Invalid(format!(
                     "controller {h}: a coefficient is not finite"
                 )));

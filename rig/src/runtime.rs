@@ -12,15 +12,23 @@
 //! `S_h(theta) = W_p(theta) L_h(theta) B_h^-1`. A rig without controllers (before the
 //! controller stage) moves each helper rigidly with its parent (`c = 0`).
 //!
+//! A scaling helper (a controller with a log-scale channel `ls`, [`crate::model`]) has
+//! `L_h(theta) S(s)`, `s = exp(ls)`, and the skinning transform `u -> S_h (s u)`, a similarity
+//! stored as its isometry part `S_h` and its scale `s` (nalgebra's `Similarity3` convention:
+//! scale first); [`RigWorkspace::bone_scales`] holds the scales (1 for every rigid bone) and
+//! [`BoneMatrix::from_similarity`] the matrix `[s R | t]` that skinning applies.
+//!
 //! A pose outside the DOF limits is evaluated as given (no clamping); a pose of the wrong length
 //! is [`ModelError::PoseLength`].
 use crate::error::ModelError;
 use crate::model::{Rig, SparseWeights};
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 
-/// A rigid transform as a rotation matrix and a translation, the fast form for skinning.
+/// A bone's skinning transform as a 3x3 linear part and a translation, the fast form for
+/// skinning: a rotation for a rigid bone, `s R` for a scaling helper.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BoneMatrix {
+    /// The linear part: `R`, or `s R` for a scaling helper.
     pub rotation: Matrix3<f64>,
     pub translation: Vector3<f64>,
 }
@@ -39,6 +47,16 @@ impl BoneMatrix {
             rotation: *t.rotation.to_rotation_matrix().matrix(),
             translation: t.translation.vector,
         }
+    }
+    /// The matrix form `[s R | t]` of the similarity `u -> t (s u)`; exactly
+    /// [`BoneMatrix::from_isometry`] when `s == 1`.
+    #[inline]
+    pub fn from_similarity(t: &Isometry3<f64>, s: f64) -> Self {
+        let mut m = BoneMatrix::from_isometry(t);
+        if s != 1.0 {
+            m.rotation *= s;
+        }
+        m
     }
     /// `R p + t`.
     #[inline]
@@ -67,6 +85,33 @@ pub fn helper_channels(rest_local: &Isometry3<f64>, local: &Isometry3<f64>) -> [
     let dt = local.translation.vector - rest_local.translation.vector;
     let w = (rest_local.rotation.inverse() * local.rotation).scaled_axis();
     [dt.x, dt.y, dt.z, w.x, w.y, w.z]
+}
+
+/// The skinning similarity `u -> iso (s u)` of a scaling helper:
+/// `W_p(theta) L_h(theta) S(s) B_h^-1` with `L_h(theta) = helper_local(rest_local, c)` and
+/// `s = exp(log_scale)`, returned as `(iso, s)` with
+/// `iso = W_p L_h (R_B^T, -s R_B^T t_B)` (`bind_inv = B_h^-1 = (R_B^T, -R_B^T t_B)`).
+#[inline]
+pub fn helper_skinning(
+    parent_world: &Isometry3<f64>,
+    rest_local: &Isometry3<f64>,
+    bind_inv: &Isometry3<f64>,
+    c: &[f64; 6],
+    log_scale: f64,
+) -> (Isometry3<f64>, f64) {
+    let s = log_scale.exp();
+    let shifted =
+        Isometry3::from_parts(Translation3::from(bind_inv.translation.vector * s), bind_inv.rotation);
+    (parent_world * helper_local(rest_local, c) * shifted, s)
+}
+
+/// The inverse of [`helper_skinning`]'s last step: the helper's world transform
+/// `W_p L_h = iso (s t_B, R_B)` from its skinning similarity `u -> iso (s u)` and its bind
+/// transform `B_h = rest`; with [`helper_channels`] of `W_p^-1` times it and `ln s`, the eight
+/// numbers of [`helper_skinning`] are recovered.
+#[inline]
+pub fn helper_world(iso: &Isometry3<f64>, s: f64, rest: &Isometry3<f64>) -> Isometry3<f64> {
+    iso * Isometry3::from_parts(Translation3::from(rest.translation.vector * s), rest.rotation)
 }
 
 /// Linear blend skinning (Mukai 2015, slide "Linear Blend Skinning (LBS)"; the model of the
@@ -109,6 +154,8 @@ pub struct RigWorkspace {
     bones: Vec<Isometry3<f64>>,
     /// Scratch: the same as matrices, shape `(J + H,)`.
     matrices: Vec<BoneMatrix>,
+    /// Scratch: the bones' uniform scales (1 but for scaling helpers), shape `(J + H,)`.
+    scales: Vec<f64>,
 }
 
 impl RigWorkspace {
@@ -127,6 +174,7 @@ impl RigWorkspace {
             world: vec![Isometry3::identity(); rig.skeleton.joint_count()],
             bones: vec![Isometry3::identity(); rig.bone_count()],
             matrices: vec![BoneMatrix::default(); rig.bone_count()],
+            scales: vec![1.0; rig.bone_count()],
         }
     }
     /// `L_h`, the rest transform of each helper in its parent's space, shape `(H,)`.
@@ -141,6 +189,11 @@ impl RigWorkspace {
     /// [`Rig::skinning_transforms_into`] or [`Rig::deform`], shape `(J + H,)`.
     pub fn bone_transforms(&self) -> &[Isometry3<f64>] {
         &self.bones
+    }
+    /// The bones' uniform scales of the last evaluation (1 for every rigid bone), shape
+    /// `(J + H,)`: bone `b`'s skinning transform is `u -> bone_transforms()[b] (s_b u)`.
+    pub fn bone_scales(&self) -> &[f64] {
+        &self.scales
     }
     /// World transforms `W_j(theta)` of the primary joints of the last evaluation, shape `(J,)`.
     pub fn world_transforms(&self) -> &[Isometry3<f64>] {
@@ -169,7 +222,9 @@ impl RigWorkspace {
 
 impl Rig {
     /// The helpers' skinning transforms `S_h(theta)` for `pose` (radians, shape `(D,)`) into
-    /// `helper_transforms`, shape `(H,)`. Allocates nothing; also leaves `W_j(theta)` in `ws`.
+    /// `helper_transforms`, shape `(H,)`. Allocates nothing; also leaves `W_j(theta)` in `ws`,
+    /// and the helpers' scales in [`RigWorkspace::bone_scales`] (a scaling helper's transform
+    /// is `u -> helper_transforms[h] (s u)`).
     pub fn evaluate(
         &self,
         pose: &[f64],
@@ -185,8 +240,11 @@ impl Rig {
             });
         }
         self.skeleton.world_transforms(pose, &mut ws.world)?;
+        let j = self.skeleton.joint_count();
         for (h, out) in helper_transforms.iter_mut().enumerate() {
-            *out = helper_transform(self, ws, pose, h);
+            let (t, s) = helper_transform(self, ws, pose, h);
+            *out = t;
+            ws.scales[j + h] = s;
         }
         Ok(())
     }
@@ -205,10 +263,12 @@ impl Rig {
             ws.bones[b] = ws.world[b] * ws.primary_rest_inv[b];
         }
         for h in 0..self.helpers.len() {
-            ws.bones[j + h] = helper_transform(self, ws, pose, h);
+            let (t, s) = helper_transform(self, ws, pose, h);
+            ws.bones[j + h] = t;
+            ws.scales[j + h] = s;
         }
-        for (m, t) in ws.matrices.iter_mut().zip(&ws.bones) {
-            *m = BoneMatrix::from_isometry(t);
+        for ((m, t), &s) in ws.matrices.iter_mut().zip(&ws.bones).zip(&ws.scales) {
+            *m = BoneMatrix::from_similarity(t, s);
         }
         Ok(())
     }
@@ -241,15 +301,33 @@ impl Rig {
     }
 }
 
-/// `S_h(theta)`; `ws.world` must hold `W_j(theta)`.
+/// `S_h(theta)` and its scale (1 for a rigid helper); `ws.world` must hold `W_j(theta)`.
 #[inline]
-fn helper_transform(rig: &Rig, ws: &RigWorkspace, pose: &[f64], h: usize) -> Isometry3<f64> {
-    let c = match rig.controllers.get(h) {
+fn helper_transform(
+    rig: &Rig,
+    ws: &RigWorkspace,
+    pose: &[f64],
+    h: usize,
+) -> (Isometry3<f64>, f64) {
+    let ctrl = rig.controllers.get(h);
+    let c = match ctrl {
         Some(ctrl) => ctrl.channels(pose),
         None => [0.0; 6],
     };
     let parent = rig.helpers[h].parent;
-    ws.world[parent] * helper_local(&ws.helper_rest_local[h], &c) * ws.helper_bind_inv[h]
+    match ctrl {
+        Some(ctrl) if ctrl.scales() => helper_skinning(
+            &ws.world[parent],
+            &ws.helper_rest_local[h],
+            &ws.helper_bind_inv[h],
+            &c,
+            ctrl.log_scale_at(pose),
+        ),
+        _ => (
+            ws.world[parent] * helper_local(&ws.helper_rest_local[h], &c) * ws.helper_bind_inv[h],
+            1.0,
+        ),
+    }
 }
 
 #[cfg(test)]
@@ -303,6 +381,7 @@ mod tests {
                     [0.01, 0.0, 0.02, 0.3, 0.0, 0.0],
                     [0.0, -0.03, 0.0, 0.0, 0.1, 0.0],
                 ],
+                log_scale: Vec::new(),
             }],
         }
     }
@@ -360,5 +439,58 @@ mod tests {
         let want =
             ws.helper_rest_local()[0].translation.vector + Vector3::new(0.012, -0.0048, 0.024);
         assert!((l.translation.vector - want).norm() < 1e-12);
+    }
+
+    #[test]
+    fn scaling_helper_round_trips_and_skins_as_a_similarity() {
+        let mut r = rig();
+        r.controllers[0].log_scale = vec![0.0, 0.15, -0.05];
+        r.validate().unwrap();
+        let mut ws = RigWorkspace::new(&r);
+        let pose = [0.4, 1.2];
+        let ls = r.controllers[0].log_scale_at(&pose);
+        assert!((ls - (0.15 * 1.2 - 0.05 * 0.16)).abs() < 1e-15);
+        r.skinning_transforms_into(&pose, &mut ws).unwrap();
+        let (iso, s) = (ws.bone_transforms()[2], ws.bone_scales()[2]);
+        assert!((s - ls.exp()).abs() < 1e-15, "{s}");
+        assert_eq!(ws.bone_scales()[..2], [1.0, 1.0]);
+        // The skinning transform is W_p L_h S(s) B_h^-1, applied to a point.
+        let world_p = r.skeleton.skinning_transforms_vec(&pose).unwrap()[1]
+            * r.skeleton.rest_world_transforms()[1];
+        let c = r.controllers[0].channels(&pose);
+        let l = helper_local(&ws.helper_rest_local()[0], &c);
+        let x = Vector3::new(0.3, -0.2, 0.7);
+        let b_inv = r.helpers[0].rest.inverse();
+        let local_x = (b_inv * nalgebra::Point3::from(x)).coords * s;
+        let want = world_p * l * nalgebra::Point3::from(local_x);
+        let got = iso * nalgebra::Point3::from(x * s);
+        assert!((got - want).norm() < 1e-13, "{got} vs {want}");
+        let m = BoneMatrix::from_similarity(&iso, s);
+        assert!((m.apply(&x) - got.coords).norm() < 1e-13);
+        // And back: world transform, channels and log-scale.
+        let world = helper_world(&iso, s, &r.helpers[0].rest);
+        let back = helper_channels(&ws.helper_rest_local()[0], &(world_p.inverse() * world));
+        for a in 0..6 {
+            assert!((back[a] - c[a]).abs() < 1e-12, "channel {a}: {} vs {}", back[a], c[a]);
+        }
+        assert!((s.ln() - ls).abs() < 1e-15);
+        // The bind pose is still the bind mesh (every channel is 0 there).
+        let mut out = vec![Vector3::zeros(); r.bind.vertex_count()];
+        r.deform(&[0.0, 0.0], &mut ws, &mut out).unwrap();
+        for (a, b) in out.iter().zip(&r.bind.positions) {
+            assert!((a - b).norm() < 1e-14, "{a} vs {b}");
+        }
+        // A scaled helper moves its vertices off the rigid rig's positions.
+        let mut rigid = r.clone();
+        rigid.controllers[0].log_scale.clear();
+        let mut ws2 = RigWorkspace::new(&rigid);
+        let mut a = vec![Vector3::zeros(); r.bind.vertex_count()];
+        let mut b = a.clone();
+        r.deform(&pose, &mut ws, &mut a).unwrap();
+        rigid.deform(&pose, &mut ws2, &mut b).unwrap();
+        assert!(a.iter().zip(&b).any(|(p, q)| (p - q).norm() > 1e-3));
+        // A log-scale row count that does not match the terms is refused.
+        r.controllers[0].log_scale.pop();
+        assert!(r.validate().is_err());
     }
 }

@@ -38,6 +38,7 @@ fn small_rig() -> Rig {
                 [0.0, 1.0 / 7.0, 0.0, 0.0, 0.0, 0.0],
                 [0.0, 0.0, -2.5e-5, 0.0, 0.0, 3.0],
             ],
+            log_scale: Vec::new(),
         }],
     }
 }
@@ -58,6 +59,27 @@ fn rig_round_trips_exactly() {
     assert!(text.contains("\"schema\": \"helperbones.rig\""));
 }
 
+/// A rigid rig is version 1 without a trace of the scale channel (today's bytes); a rig with a
+/// scaling helper is version 2, round-trips exactly, and is refused if it claims version 1.
+#[test]
+fn scaling_rigs_are_version_2_and_rigid_rigs_unchanged() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("rig.json");
+    write_rig(&p, &small_rig()).unwrap();
+    let rigid = std::fs::read_to_string(&p).unwrap();
+    assert!(rigid.contains("\"version\": 1,") && !rigid.contains("log_scale"), "{rigid}");
+    let mut r = small_rig();
+    r.controllers[0].log_scale = vec![0.0, 0.2, -1.0 / 3.0];
+    write_rig(&p, &r).unwrap();
+    let text = std::fs::read_to_string(&p).unwrap();
+    assert!(text.contains("\"version\": 2,") && text.contains("\"log_scale\""));
+    let back = read_rig(&p).unwrap();
+    assert_eq!(back, r);
+    std::fs::write(&p, text.replace("\"version\": 2", "\"version\": 1")).unwrap();
+    let e = read_rig(&p).unwrap_err().to_string();
+    assert!(e.contains("version") && e.contains("log_scale"), "{e}");
+}
+
 #[test]
 fn invalid_rigs_are_errors() {
     let dir = tempfile::tempdir().unwrap();
@@ -74,7 +96,7 @@ fn invalid_rigs_are_errors() {
     assert!(e.contains("rig.json") && e.contains("helper 0"), "{e}");
     std::fs::write(&p, text.replace("helperbones.rig", "helperbones.other")).unwrap();
     assert!(read_rig(&p).unwrap_err().to_string().contains("schema"));
-    std::fs::write(&p, text.replace("\"version\": 1", "\"version\": 2")).unwrap();
+    std::fs::write(&p, text.replace("\"version\": 1", "\"version\": 3")).unwrap();
     assert!(read_rig(&p).unwrap_err().to_string().contains("version"));
     std::fs::write(&p, &text[..text.len() / 2]).unwrap();
     assert!(read_rig(&p).unwrap_err().to_string().contains("rig.json"));

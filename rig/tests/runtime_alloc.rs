@@ -55,6 +55,7 @@ fn evaluate_and_deform_allocate_nothing() {
         controllers: vec![Controller {
             terms: vec![PolyTerm::Linear { d: 1 }, PolyTerm::Cross { a: 0, b: 1 }],
             coefficients: vec![[0.01, 0.0, 0.0, 0.2, 0.0, 0.0], [0.0, 0.02, 0.0, 0.0, 0.1, 0.0]],
+            log_scale: Vec::new(),
         }],
     };
     rig.validate().unwrap();

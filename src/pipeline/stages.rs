@@ -181,7 +181,8 @@ pub fn fit_to_dir(
         &fit.rig,
         fit.examples.clone(),
         fit.helper_transforms.clone(),
-    );
+    )
+    .with_scales(fit.helper_scales.clone());
     let report = report_json(&fit.report, &selection)?;
     rig::io::fit_dir::write_fit_dir(dir, &fit.rig, &record, &report)?;
     Ok((fit, selection))
@@ -229,6 +230,7 @@ pub fn read_fit(dir: &Path) -> anyhow::Result<fitter::HelperFit> {
     Ok(fitter::HelperFit {
         rig,
         helper_transforms: record.helper_transforms,
+        helper_scales: record.helper_scales,
         examples: record.examples,
         report,
     })
@@ -379,7 +381,10 @@ pub fn fit_and_score(
         (fit.rig, 0)
     } else {
         let (rig, report) = fitter::controller::build_controllers(ds, &fit, controller_cfg)?;
-        (rig, report.helpers.iter().map(|h| h.nonzeros.iter().sum::<usize>()).sum())
+        let log_scale = |h: &fitter::controller::HelperControllerReport| {
+            h.log_scale.as_ref().map_or(0, |l| l.nonzeros)
+        };
+        (rig, report.helpers.iter().map(|h| h.nonzeros.iter().sum::<usize>() + log_scale(h)).sum())
     };
     let fit_seconds = start.elapsed().as_secs_f64();
     let ev = fitter::eval::evaluate(&rig, ds, None)?;

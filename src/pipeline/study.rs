@@ -6,8 +6,12 @@
 //! (`n`, `h`) is fitted with the `[fitter]` and `[controller]` settings (helpers overridden by
 //! `h`) and scored on all of the dataset's test examples, the same fixed set for every cell.
 //!
+//! With `[study] helper_transforms = ["rigid", "similarity"]` every cell is fitted once per
+//! helper transform family (rigid against scaling helpers, `[fitter] helper_transform`), and
+//! the outputs gain the family.
+//!
 //! Writes `study.csv` (`examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped`, metres and
-//! seconds), `study.md` (held-out RMSE in mm, sizes x helper counts) and `study.png` / `study.svg`: held-out RMSE against examples on a log axis, one line
+//! seconds, and a last column `helper_transform` when a cell is not rigid), `study.md` (held-out RMSE in mm, sizes x helper counts) and `study.png` / `study.svg`: held-out RMSE against examples on a log axis, one line
 //! per helper count, drawn with the bundled DejaVu Sans (`data/fonts/`), so the plots do not
 //! depend on the machine's fonts.
 use super::cache::StageOutput;
@@ -19,6 +23,7 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rig::io::atomic::write_atomic;
 use serde::{Deserialize, Serialize};
+use fitter::config::HelperTransform;
 use std::path::Path;
 
 /// `[study]`.
@@ -34,6 +39,11 @@ pub struct StudyConfig {
     pub helpers: Vec<usize>,
     /// Seed of the order in which training examples enter the subsets. Default: 1.
     pub seed: u64,
+    /// Helper transform families to fit every cell with (`"rigid"`, `"similarity"`), each a
+    /// line per helper count; empty: `[fitter] helper_transform` alone. Not written to a
+    /// manifest when empty. Default: [].
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub helper_transforms: Vec<HelperTransform>,
 }
 
 impl Default for StudyConfig {
@@ -43,6 +53,7 @@ impl Default for StudyConfig {
             examples: vec![50, 100, 200, 400, 800, 1600, 3200, 6750],
             helpers: (0..=8).collect(),
             seed: 1,
+            helper_transforms: Vec::new(),
         }
     }
 }
@@ -53,6 +64,17 @@ pub struct StudyRow {
     pub examples: usize,
     pub helpers: usize,
     pub score: Score,
+    /// The helpers' transform family of the cell.
+    #[serde(default)]
+    pub helper_transform: HelperTransform,
+}
+
+/// `"rigid"` or `"similarity"`.
+fn family_name(f: HelperTransform) -> &'static str {
+    match f {
+        HelperTransform::Rigid => "rigid",
+        HelperTransform::Similarity => "similarity",
+    }
 }
 
 /// The nested subsets: for each requested size (capped at `train.len()`, duplicates dropped,
@@ -94,23 +116,42 @@ pub fn study_stage(
         anyhow::bail!("study: the dataset has no test examples to score on");
     }
     let subsets = nested_subsets(&train, &cfg.examples, cfg.seed);
+    let families = if cfg.helper_transforms.is_empty() {
+        vec![manifest.fitter.helper_transform]
+    } else {
+        cfg.helper_transforms.clone()
+    };
     let mut rows = Vec::new();
-    let total = subsets.len() * cfg.helpers.len();
+    let total = subsets.len() * cfg.helpers.len() * families.len();
     let bar = super::progress::bar(total as u64, "study", "cells");
     for subset in &subsets {
         for &h in &cfg.helpers {
-            let score =
-                stages::fit_and_score(&ds, subset, h, &manifest.fitter, &manifest.controller)
-                    .with_context(|| {
-                        format!("study cell: {} examples, {h} helpers", subset.len())
-                    })?;
-            bar.inc(1);
-            bar.set_message(format!(
-                "(last: {} examples, {h} helpers: held-out RMSE {})",
-                subset.len(),
-                crate::output::mm(score.rmse)
-            ));
-            rows.push(StudyRow { examples: subset.len(), helpers: h, score });
+            for &family in &families {
+                let fitter_cfg =
+                    stages::FitterConfig { helper_transform: family, ..manifest.fitter.clone() };
+                let score =
+                    stages::fit_and_score(&ds, subset, h, &fitter_cfg, &manifest.controller)
+                        .with_context(|| {
+                            format!(
+                                "study cell: {} examples, {h} helpers, {}",
+                                subset.len(),
+                                family_name(family)
+                            )
+                        })?;
+                bar.inc(1);
+                bar.set_message(format!(
+                    "(last: {} examples, {h} helpers ({}): held-out RMSE {})",
+                    subset.len(),
+                    family_name(family),
+                    crate::output::mm(score.rmse)
+                ));
+                rows.push(StudyRow {
+                    examples: subset.len(),
+                    helpers: h,
+                    score,
+                    helper_transform: family,
+                });
+            }
         }
     }
     bar.finish_and_clear();
@@ -124,6 +165,7 @@ pub fn study_stage(
         "rows": rows.iter().map(|r| serde_json::json!({
             "examples": r.examples, "helpers": r.helpers, "rmse": r.score.rmse, "max_error": r.score.max_error,
             "nonzero_terms": r.score.nonzero_terms, "capped": r.score.capped,
+            "helper_transform": family_name(r.helper_transform),
         })).collect::<Vec<_>>(),
     });
     Ok(StageOutput { figures, volatile: vec!["study.csv".into()] })
@@ -131,10 +173,12 @@ pub fn study_stage(
 
 /// The CSV text (header + one row per cell; floats in Rust's shortest round-trip form).
 pub fn csv(rows: &[StudyRow]) -> String {
-    let mut s = String::from("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped\n");
+    let with_family = rows.iter().any(|r| !r.helper_transform.is_rigid());
+    let mut s = String::from("examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped");
+    s.push_str(if with_family { ",helper_transform\n" } else { "\n" });
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{:.3},{},{}\n",
+            "{},{},{},{},{:.3},{},{}",
             r.examples,
             r.helpers,
             r.score.rmse,
@@ -143,30 +187,49 @@ pub fn csv(rows: &[StudyRow]) -> String {
             r.score.nonzero_terms,
             r.score.capped
         ));
+        if with_family {
+            s.push(',');
+            s.push_str(family_name(r.helper_transform));
+        }
+        s.push('\n');
     }
     s
+}
+
+/// The `(helper count, family)` lines of the rows, sorted (rigid first).
+fn lines(rows: &[StudyRow]) -> Vec<(usize, HelperTransform)> {
+    let mut l: Vec<(usize, HelperTransform)> =
+        rows.iter().map(|r| (r.helpers, r.helper_transform)).collect();
+    l.sort_unstable_by_key(|&(h, f)| (h, !f.is_rigid()));
+    l.dedup();
+    l
 }
 
 /// Held-out RMSE (mm) as a Markdown table: one row per training-set size, one column per
 /// helper count.
 pub fn markdown(rows: &[StudyRow]) -> String {
-    let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
-    helpers.sort_unstable();
-    helpers.dedup();
+    let helpers = lines(rows);
     let mut sizes: Vec<usize> = rows.iter().map(|r| r.examples).collect();
     sizes.sort_unstable();
     sizes.dedup();
     let mut s = String::from("| training examples |");
-    for h in &helpers {
-        s.push_str(&format!(" H = {h} |"));
+    for (h, f) in &helpers {
+        if f.is_rigid() {
+            s.push_str(&format!(" H = {h} |"));
+        } else {
+            s.push_str(&format!(" H = {h} ({}) |", family_name(*f)));
+        }
     }
     s.push_str("\n|---|");
     s.push_str(&"---|".repeat(helpers.len()));
     s.push('\n');
     for n in &sizes {
         s.push_str(&format!("| {n} |"));
-        for h in &helpers {
-            match rows.iter().find(|r| r.examples == *n && r.helpers == *h) {
+        for (h, f) in &helpers {
+            match rows
+                .iter()
+                .find(|r| r.examples == *n && r.helpers == *h && r.helper_transform == *f)
+            {
                 Some(r) => s.push_str(&format!(" {:.2} |", r.score.rmse * 1e3)),
                 None => s.push_str(" - |"),
             }
@@ -280,25 +343,37 @@ where
         .y_label_formatter(&|y| format!("{y:.1}"))
         .draw()
         .map_err(err)?;
-    let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
-    helpers.sort_unstable();
-    helpers.dedup();
-    for (n, &h) in helpers.iter().enumerate() {
-        let colour = COLOURS[n % COLOURS.len()];
-        let pts: Vec<(f64, f64)> =
-            rows.iter().filter(|r| r.helpers == h).map(|r| (r.examples as f64, mm(r))).collect();
-        chart.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2))).map_err(err)?;
-        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled()))).map_err(err)?;
+    let helpers = lines(rows);
+    // One colour per helper count; a scaling (similarity) line is thin with hollow markers.
+    let mut counts: Vec<usize> = helpers.iter().map(|l| l.0).collect();
+    counts.dedup();
+    let colour_of = |h: usize| COLOURS[counts.iter().position(|&c| c == h).unwrap_or(0) % 9];
+    for &(h, f) in &helpers {
+        let colour = colour_of(h);
+        let pts: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|r| r.helpers == h && r.helper_transform == f)
+            .map(|r| (r.examples as f64, mm(r)))
+            .collect();
+        let (width, fill) = if f.is_rigid() { (2, true) } else { (1, false) };
+        chart.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(width))).map_err(err)?;
+        let style = if fill { colour.filled() } else { colour.stroke_width(1) };
+        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, style))).map_err(err)?;
     }
     // The legend beside the chart (inside it, it would cover the flat H = 0 line at the top).
-    for (n, &h) in helpers.iter().enumerate() {
-        let colour = COLOURS[n % COLOURS.len()];
+    for (n, &(h, f)) in helpers.iter().enumerate() {
+        let colour = colour_of(h);
         let y = 80 + 24 * n as i32;
+        let (width, style) =
+            if f.is_rigid() { (2, colour.filled()) } else { (1, colour.stroke_width(1)) };
         legend
-            .draw(&PathElement::new(vec![(8, y), (32, y)], colour.stroke_width(2)))
+            .draw(&PathElement::new(vec![(8, y), (32, y)], colour.stroke_width(width)))
             .map_err(err)?;
-        legend.draw(&Circle::new((20, y), 3, colour.filled())).map_err(err)?;
-        let label = if h == 1 { "1 helper".to_string() } else { format!("{h} helpers") };
+        legend.draw(&Circle::new((20, y), 3, style)).map_err(err)?;
+        let mut label = if h == 1 { "1 helper".to_string() } else { format!("{h} helpers") };
+        if !f.is_rigid() {
+            label.push_str(" (sim.)");
+        }
         legend
             .draw(&Text::new(label, (40, y - 8), ("sans-serif", 15).into_font().color(&BLACK)))
             .map_err(err)?;
@@ -335,6 +410,7 @@ mod tests {
                 nonzero_terms: 3,
                 capped: false,
             },
+            helper_transform: HelperTransform::Rigid,
         }
     }
 
@@ -382,6 +458,7 @@ mod tests {
                         nonzero_terms: 3,
                         capped: false,
                     },
+                    helper_transform: HelperTransform::Rigid,
                 })
             })
             .collect();
@@ -408,5 +485,37 @@ mod tests {
         assert_eq!(md.lines().count(), 2 + 4, "header, rule, one row per size");
         assert!(md.starts_with("| training examples | H = 0 | H = 1 | H = 2 |"), "{md}");
         assert!(md.contains("| 50 | 10.00 | 5.00 | 3.33 |"), "{md}");
+    }
+
+    #[test]
+    fn a_similarity_study_names_its_family_in_every_output() {
+        let mut rows = Vec::new();
+        for n in [50usize, 100] {
+            for h in 0..2 {
+                for (f, scale) in [(HelperTransform::Rigid, 1.0), (HelperTransform::Similarity, 0.8)]
+                {
+                    rows.push(StudyRow {
+                        helper_transform: f,
+                        ..row(n, h, scale * 0.01 / (1.0 + h as f64))
+                    });
+                }
+            }
+        }
+        let csv = csv(&rows);
+        assert!(csv.starts_with(
+            "examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped,helper_transform\n"
+        ));
+        assert_eq!(csv.lines().filter(|l| l.ends_with(",similarity")).count(), 4);
+        assert_eq!(csv.lines().filter(|l| l.ends_with(",rigid")).count(), 4);
+        let md = markdown(&rows);
+        assert!(
+            md.starts_with("| training examples | H = 0 | H = 0 (similarity) | H = 1 | H = 1 (similarity) |"),
+            "{md}"
+        );
+        assert!(md.contains("| 50 | 10.00 | 8.00 | 5.00 | 4.00 |"), "{md}");
+        let t = tempfile::tempdir().unwrap();
+        plot(&rows, &t.path().join("p.png"), &t.path().join("p.svg"), 2.0).unwrap();
+        let svg = std::fs::read_to_string(t.path().join("p.svg")).unwrap();
+        assert!(svg.contains("1 helper (sim.)"), "legend of the similarity line");
     }
 }

@@ -59,6 +59,11 @@
 //! `tests/blender.rs` runs Blender with `--disable-autoexec` and checks that every driver is a
 //! valid simple expression).
 //!
+//! A scaling helper (a controller with a log-scale channel, [`crate::model`]) has a seventh
+//! property [`LOG_SCALE_PROPERTY`] `ls` driven by its polynomial and `scale[i]` driven by the
+//! simple expression `exp(x)` of it: Blender's pose basis is `T(location) R S(scale)`, so
+//! `M_h = T(R_h^T dt) exp([w]_x) S(s)` and the bone is `L_h(theta) S(s)`.
+//!
 //! # Precision
 //! Blender stores rest matrices, vertex positions, weights, rotations and driver results in
 //! f32 (driver expressions are evaluated in f64), so a posed vertex agrees with
@@ -78,6 +83,9 @@ pub const NAME_LIMIT: usize = 63;
 /// The custom properties of a helper's pose bone that hold its controller channels
 /// `[dtx, dty, dtz, wx, wy, wz]`.
 pub const CHANNEL_PROPERTIES: [&str; 6] = ["dt_x", "dt_y", "dt_z", "w_x", "w_y", "w_z"];
+/// The custom property of a scaling helper's pose bone that holds its log-scale channel `ls`;
+/// the bone's `scale[i]` is driven by `exp(ls)`.
+pub const LOG_SCALE_PROPERTY: &str = "ls";
 
 /// Options of the Blender export.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -200,10 +208,20 @@ fn push_term(expr: &mut String, term: &str) {
 /// order, `coefficient*monomial` with `digits` significant digits, a new part begun when the
 /// next term would not fit. Empty when the channel is identically 0.
 pub fn channel_expressions(controller: &Controller, c: usize, digits: usize) -> Vec<String> {
+    expressions(controller.terms.iter().zip(controller.coefficients.iter().map(|x| x[c])), digits)
+}
+
+/// [`channel_expressions`] of a scaling helper's log-scale channel `ls` (empty for a rigid
+/// helper).
+pub fn log_scale_expressions(controller: &Controller, digits: usize) -> Vec<String> {
+    expressions(controller.terms.iter().zip(controller.log_scale.iter().copied()), digits)
+}
+
+/// The parts of [`channel_expressions`] for `(term, coefficient)` pairs.
+fn expressions<'a>(pairs: impl Iterator<Item = (&'a PolyTerm, f64)>, digits: usize) -> Vec<String> {
     let mut parts = Vec::new();
     let mut cur = String::new();
-    for (t, coef) in controller.terms.iter().zip(&controller.coefficients) {
-        let v = coef[c];
+    for (t, v) in pairs {
         if v == 0.0 {
             continue;
         }
@@ -437,6 +455,11 @@ pub fn blender_script(rig: &Rig, config: &BlenderConfig) -> Result<String, Blend
         let loc: Vec<String> =
             location_expressions(&rest_local, dg).iter().map(|e| format!("\"{e}\"")).collect();
         let _ = writeln!(w, "        \"location\": [{}],", loc.join(", "));
+        if ctl.scales() {
+            let parts: Vec<String> =
+                log_scale_expressions(ctl, dg).iter().map(|e| format!("\"{e}\"")).collect();
+            let _ = writeln!(w, "        \"log_scale\": [{}],  # {LOG_SCALE_PROPERTY}", parts.join(", "));
+        }
         let _ = writeln!(w, "    }},");
     }
     let _ = writeln!(w, "]");
@@ -480,6 +503,7 @@ pub fn blender_script(rig: &Rig, config: &BlenderConfig) -> Result<String, Blend
 const PY_BODY: &str = r#"
 EXPRESSION_LIMIT = 255
 CHANNELS = ("dt_x", "dt_y", "dt_z", "w_x", "w_y", "w_z")
+LOG_SCALE = "ls"
 # The glTF importer's Y-up to Z-up turn: rotation X +90 degrees.
 Y_UP_TO_Z_UP = Matrix(((1, 0, 0, 0), (0, 0, -1, 0), (0, 1, 0, 0), (0, 0, 0, 1)))
 
@@ -491,6 +515,25 @@ def _blob(text, kind):
 
 def _bone_path(bone):
     return 'pose.bones["%s"]' % bpy.utils.escape_identifier(bone)
+
+
+def _channel_drivers(arm, pb, path, channel, parts):
+    """The custom property channel of pb driven by its polynomial's parts (one driver, or one
+    per part and a Sum driver); returns the number of drivers made."""
+    pb[channel] = 0.0
+    if len(parts) == 1:
+        _driver(arm, pb, '["%s"]' % channel, None, _dof_variables(parts[0]), parts[0])
+        return 1
+    if len(parts) > 1:
+        sums = []
+        for k, part in enumerate(parts):
+            prop = "%s.%d" % (channel, k)
+            pb[prop] = 0.0
+            _driver(arm, pb, '["%s"]' % prop, None, _dof_variables(part), part)
+            sums.append(("p%d" % k, '%s["%s"]' % (path, prop)))
+        _driver(arm, pb, '["%s"]' % channel, None, sums, None)
+        return len(parts) + 1
+    return 0
 
 
 def _driver(arm, owner, path, index, variables, expression):
@@ -578,19 +621,7 @@ def build():
         pb.rotation_mode = "AXIS_ANGLE"
         path = _bone_path(bone)
         for channel, parts in zip(CHANNELS, helper["channels"]):
-            pb[channel] = 0.0
-            if len(parts) == 1:
-                _driver(arm, pb, '["%s"]' % channel, None, _dof_variables(parts[0]), parts[0])
-                drivers += 1
-            elif len(parts) > 1:
-                sums = []
-                for k, part in enumerate(parts):
-                    prop = "%s.%d" % (channel, k)
-                    pb[prop] = 0.0
-                    _driver(arm, pb, '["%s"]' % prop, None, _dof_variables(part), part)
-                    sums.append(("p%d" % k, '%s["%s"]' % (path, prop)))
-                _driver(arm, pb, '["%s"]' % channel, None, sums, None)
-                drivers += len(parts) + 1
+            drivers += _channel_drivers(arm, pb, path, channel, parts)
         dt = [(v, '%s["%s"]' % (path, c)) for v, c in zip("xyz", CHANNELS[:3])]
         w = [(v, '%s["%s"]' % (path, c)) for v, c in zip("xyz", CHANNELS[3:])]
         for i, expression in enumerate(helper["location"]):
@@ -599,6 +630,14 @@ def build():
         for i, v in enumerate("xyz"):
             _driver(arm, pb, "rotation_axis_angle", i + 1, w, v)
         drivers += 7
+        if "log_scale" in helper:
+            # A scaling helper: uniform bone scale exp(ls) (the pose basis is T R S).
+            drivers += _channel_drivers(arm, pb, path, LOG_SCALE, helper["log_scale"])
+            ls = [("x", '%s["%s"]' % (path, LOG_SCALE))]
+            pb.lock_scale = (False, False, False)
+            for i in range(3):
+                _driver(arm, pb, "scale", i, ls, "exp(x)")
+            drivers += 3
 
     # Bone colours: helpers red, primaries blue (Blender 4 bone colours, else 3.x bone groups).
     for b, (name, _, _, _) in enumerate(BONES):
@@ -683,19 +722,27 @@ pub fn script_error(path: &Path, e: BlenderError) -> FormatError {
 }
 
 /// Drivers the script creates for `rig`: per helper, one per channel part, one Sum per
-/// channel of several parts, 3 location and 4 rotation drivers.
+/// channel of several parts, 3 location and 4 rotation drivers; a scaling helper also the parts
+/// of its log-scale channel (and a Sum if several) and 3 scale drivers.
 pub fn driver_count(rig: &Rig, config: &BlenderConfig) -> usize {
     let empty = Controller::default();
     (0..rig.helpers.len())
         .map(|h| {
             let ctl = rig.controllers.get(h).unwrap_or(&empty);
-            7 + (0..6)
-                .map(|c| match channel_expressions(ctl, c, config.digits).len() {
-                    0 => 0,
-                    1 => 1,
-                    n => n + 1,
-                })
-                .sum::<usize>()
+            let parts = |n: usize| match n {
+                0 => 0,
+                1 => 1,
+                n => n + 1,
+            };
+            let scale = if ctl.scales() {
+                3 + parts(log_scale_expressions(ctl, config.digits).len())
+            } else {
+                0
+            };
+            7 + scale
+                + (0..6)
+                    .map(|c| parts(channel_expressions(ctl, c, config.digits).len()))
+                    .sum::<usize>()
         })
         .sum()
 }
@@ -743,7 +790,8 @@ mod tests {
                 [x, -x, 0.0, 1.234567891 * x, if t % 2 == 0 { x } else { 0.0 }, -0.5]
             })
             .collect();
-        Controller { terms, coefficients }
+        Controller { terms, coefficients, log_scale: Vec::new() },
+        log_scale: Vec::new(),
     }
 
     fn small_rig() -> Rig {

@@ -37,6 +37,15 @@
 //!   channels `[dtx, dty, dtz, wx, wy, wz]` (metres and radians per radian^n): channel
 //!   `c(theta) = sum_terms coefficient * monomial(theta)`.
 //!
+//! # Version 2: scaling helpers
+//!
+//! A rig with a scaling helper (fitted with `helper_transform = "similarity"`) is written as
+//! version 2, and only such a rig (a rigid rig's document is version 1, byte for byte as
+//! before): `channels` gains `"ls"`, `helper_transform` reads
+//! `L_h(theta) = T(t_h + dt) * R_h * exp([w]_x) * S(exp(ls))` (one uniform scale about the
+//! helper's joint) and each term of a scaling helper carries `"log_scale"`, its coefficient of
+//! the log-scale channel `ls` (per radian^n; `s = exp(ls)`). A term without it has 0.
+//!
 //! Readers reject unknown keys, other schema names, versions above [`SCHEMA_VERSION`], DOF or
 //! helper tables that do not match the rig, and non-finite numbers, naming the element.
 use crate::error::FormatError;
@@ -47,10 +56,17 @@ use std::path::Path;
 
 /// The schema name in `"schema"`.
 pub const SCHEMA_NAME: &str = "helperbones.controllers";
-/// The version this build writes and the highest it reads.
-pub const SCHEMA_VERSION: u32 = 1;
+/// The highest version this build reads (and writes, for a rig with scaling helpers; a rigid
+/// rig is written as version 1).
+pub const SCHEMA_VERSION: u32 = 2;
 /// Channel names, in coefficient order.
 pub const CHANNELS: [&str; 6] = ["dtx", "dty", "dtz", "wx", "wy", "wz"];
+/// The log-scale channel of version 2, after [`CHANNELS`].
+pub const LOG_SCALE_CHANNEL: &str = "ls";
+/// `helper_transform` of version 1.
+const HELPER_TRANSFORM: &str = "L_h(theta) = T(t_h + dt) * R_h * exp([w]_x)";
+/// `helper_transform` of version 2.
+const HELPER_TRANSFORM_SCALED: &str = "L_h(theta) = T(t_h + dt) * R_h * exp([w]_x) * S(exp(ls))";
 
 /// The whole sidecar document (see the module doc).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -127,6 +143,9 @@ pub struct TermDoc {
     pub kind: String,
     pub dofs: Vec<u16>,
     pub coefficients: [f64; 6],
+    /// The log-scale channel's coefficient (version 2, scaling helpers only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log_scale: Option<f64>,
 }
 
 /// `(kind, dofs)` of a term.
@@ -184,13 +203,15 @@ pub fn controller_doc(rig: &Rig) -> ControllerDoc {
                     c.terms
                         .iter()
                         .zip(&c.coefficients)
-                        .map(|(&t, &coefficients)| {
+                        .enumerate()
+                        .map(|(i, (&t, &coefficients))| {
                             let (kind, dofs) = term_parts(t);
                             TermDoc {
                                 monomial: monomial_name(t, &names),
                                 kind: kind.into(),
                                 dofs,
                                 coefficients,
+                                log_scale: c.log_scale.get(i).copied(),
                             }
                         })
                         .collect()
@@ -209,9 +230,14 @@ pub fn controller_doc(rig: &Rig) -> ControllerDoc {
             }
         })
         .collect();
+    let scaled = rig.has_scaling_helpers();
+    let mut channels: Vec<String> = CHANNELS.iter().map(|s| s.to_string()).collect();
+    if scaled {
+        channels.push(LOG_SCALE_CHANNEL.into());
+    }
     ControllerDoc {
         schema: SCHEMA_NAME.into(),
-        version: SCHEMA_VERSION,
+        version: if scaled { 2 } else { 1 },
         tool_version: crate::TOOL_VERSION.into(),
         units: Units { length: "metre".into(), angle: "radian".into() },
         axes: Axes {
@@ -221,10 +247,10 @@ pub fn controller_doc(rig: &Rig) -> ControllerDoc {
         },
         joint_transform: "L_j(theta) = T(t_j) * O_j * Rz(theta_z) * Ry(theta_y) * Rx(theta_x)"
             .into(),
-        helper_transform: "L_h(theta) = T(t_h + dt) * R_h * exp([w]_x)".into(),
+        helper_transform: if scaled { HELPER_TRANSFORM_SCALED } else { HELPER_TRANSFORM }.into(),
         rotation: "rotation vector w = axis * angle (radians), applied after the rest rotation R_h"
             .into(),
-        channels: CHANNELS.iter().map(|s| s.to_string()).collect(),
+        channels,
         dofs,
         helpers,
     }
@@ -261,10 +287,14 @@ pub fn parse_doc(doc: &ControllerDoc, path: &Path) -> Result<ParsedControllers, 
             ),
         ));
     }
-    if doc.channels != CHANNELS {
+    let mut want: Vec<&str> = CHANNELS.to_vec();
+    if doc.version >= 2 {
+        want.push(LOG_SCALE_CHANNEL);
+    }
+    if doc.channels != want {
         return Err(bad(
             "channels".into(),
-            format!("expected {CHANNELS:?}, found {:?}", doc.channels),
+            format!("expected {want:?} (version {}), found {:?}", doc.version, doc.channels),
         ));
     }
     if doc.units.length != "metre" || doc.units.angle != "radian" {
@@ -342,8 +372,22 @@ pub fn parse_doc(doc: &ControllerDoc, path: &Path) -> Result<ParsedControllers, 
             if c.terms.contains(&term) {
                 return Err(bad(field, format!("term {m:?} appears twice")));
             }
+            if let Some(x) = td.log_scale {
+                if doc.version < 2 {
+                    return Err(bad(
+                        format!("{field}.log_scale"),
+                        "a log-scale coefficient needs version 2".into(),
+                    ));
+                }
+                if !x.is_finite() {
+                    return Err(bad(format!("{field}.log_scale"), "not finite".into()));
+                }
+            }
             c.terms.push(term);
             c.coefficients.push(td.coefficients);
+        }
+        if hd.terms.iter().any(|t| t.log_scale.is_some()) {
+            c.log_scale = hd.terms.iter().map(|t| t.log_scale.unwrap_or(0.0)).collect();
         }
         controllers.push(c);
         helper_names.push(hd.name.clone());
@@ -442,6 +486,7 @@ mod tests {
                     [0.0123, 0.0, -0.5, 0.25, 0.0, 0.0],
                     [0.0, 1e-7, 0.0, 0.0, 0.0, 3.0],
                 ],
+                log_scale: Vec::new(),
             }],
         }
     }
@@ -458,6 +503,31 @@ mod tests {
     }
 
     #[test]
+    fn scaling_helpers_write_version_2_and_round_trip() {
+        let rigid = to_json_string(&controller_doc(&rig()));
+        assert!(rigid.contains("\"version\": 1,") && !rigid.contains("log_scale"));
+        assert!(!rigid.contains("\"ls\""));
+        let mut r = rig();
+        r.controllers[0].log_scale = vec![0.0, 0.125, -1e-3];
+        let text = to_json_string(&controller_doc(&r));
+        assert!(text.contains("\"version\": 2,"), "{text}");
+        assert!(text.contains("\"log_scale\": 0.125"));
+        assert!(text.contains("S(exp(ls))"));
+        let (_, p) = parse_sidecar_str(&text, Path::new("x.json")).unwrap();
+        assert_eq!(p.controllers, r.controllers);
+        // a version-1 document cannot carry a log-scale coefficient
+        let mut doc = controller_doc(&r);
+        doc.version = 1;
+        doc.channels.pop();
+        let e = parse_doc(&doc, Path::new("x.json")).unwrap_err().to_string();
+        assert!(e.contains("helpers[0].terms[0].log_scale"), "{e}");
+        let mut doc = controller_doc(&r);
+        doc.helpers[0].terms[1].log_scale = Some(f64::NAN);
+        let e = parse_doc(&doc, Path::new("x.json")).unwrap_err().to_string();
+        assert!(e.contains("terms[1].log_scale"), "{e}");
+    }
+
+    #[test]
     fn bad_documents_name_the_field() {
         let r = rig();
         let mut doc = controller_doc(&r);
@@ -465,7 +535,7 @@ mod tests {
         let e = parse_doc(&doc, Path::new("x.json")).unwrap_err().to_string();
         assert!(e.contains("helpers[0].terms[1].monomial"), "{e}");
         let mut doc = controller_doc(&r);
-        doc.version = 2;
+        doc.version = 3;
         assert!(parse_doc(&doc, Path::new("x.json")).unwrap_err().to_string().contains("version"));
         let mut doc = controller_doc(&r);
         doc.helpers[0].terms[2].dofs = vec![1, 0];

@@ -4,7 +4,7 @@
 //! | file | content |
 //! |---|---|
 //! | `rig.json` | the rig without controllers ([`crate::io::rig_file`]) |
-//! | `fit.json` | [`FitRecord`], schema `helperbones.fit` v1: the fit examples (dataset indices), the helper names and their fitted rest-to-pose transforms `S'_hk`, shape `(K, H)` row-major; no timings, so it is reproducible bit for bit |
+//! | `fit.json` | [`FitRecord`], schema `helperbones.fit` v1: the fit examples (dataset indices), the helper names and their fitted rest-to-pose transforms `S'_hk`, shape `(K, H)` row-major, and for a similarity fit their scales `helper_scales` (absent for a rigid fit); no timings, so it is reproducible bit for bit |
 //! | `report.json` | the fitter's report (timings included) and `selection` (which training examples were fitted or skipped) |
 use crate::error::FormatError;
 use crate::io::atomic::write_atomic;
@@ -36,6 +36,11 @@ pub struct FitRecord {
     pub helpers: Vec<String>,
     /// Helper rest-to-pose transforms `S'_hk`, shape `(K, H)`, row `k` for `examples[k]`.
     pub helper_transforms: Vec<Isometry3<f64>>,
+    /// The helpers' uniform scales `s_hk` of a similarity fit, shape `(K, H)` like
+    /// `helper_transforms` (the transform is `u -> S'_hk (s_hk u)`); absent (empty) for a
+    /// rigid fit, so rigid fit folders keep their bytes.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub helper_scales: Vec<f64>,
 }
 
 impl FitRecord {
@@ -47,7 +52,14 @@ impl FitRecord {
             examples,
             helpers: rig.helpers.iter().map(|h| h.name.clone()).collect(),
             helper_transforms,
+            helper_scales: Vec::new(),
         }
+    }
+
+    /// [`FitRecord::new`] with the helpers' scales of a similarity fit (empty: rigid).
+    pub fn with_scales(mut self, helper_scales: Vec<f64>) -> Self {
+        self.helper_scales = helper_scales;
+        self
     }
 }
 
@@ -127,6 +139,26 @@ pub fn read_fit_dir(dir: &Path) -> Result<(Rig, FitRecord, serde_json::Value), F
                 names.len()
             ),
         ));
+    }
+    if !record.helper_scales.is_empty() {
+        if record.helper_scales.len() != record.helper_transforms.len() {
+            return Err(FormatError::field(
+                &p,
+                "helper_scales",
+                format!(
+                    "{} scales, expected one per transform ({})",
+                    record.helper_scales.len(),
+                    record.helper_transforms.len()
+                ),
+            ));
+        }
+        if let Some(i) = record.helper_scales.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(FormatError::field(
+                &p,
+                "helper_scales",
+                format!("entry {i}: {} is not a positive finite scale", record.helper_scales[i]),
+            ));
+        }
     }
     let rp = dir.join(REPORT_FILE);
     let bytes = crate::io::input::read_input(&rp)?;

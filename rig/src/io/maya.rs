@@ -68,6 +68,9 @@
 //!    `rx = atan2(sin(rz) r02 - cos(rz) r12, cos(rz) r11 - sin(rz) r01)` from
 //!    `Rz(rz)^T R = Ry(ry) Rx(rx)`; at `cos(ry) = 0` (`r00 = r10 = 0`) `rz = atan2(0, 0) = 0`
 //!    and `rx` still makes the product exact.
+//! 5. A scaling helper (a controller with a log-scale channel, [`crate::model`]) also sets
+//!    `scaleX = scaleY = scaleZ = exp(ls)`, `ls` its polynomial: the joint matrix is then
+//!    `T JO R S(s) = L_h(theta) S(s)` (segment scale compensate is off).
 //!
 //! So the joint's matrix equals `L_h(theta)` up to rounding (9 significant digits by default,
 //! [`MayaConfig::digits`]); [`euler_xyz_of_rotation_vector`] is the same formula in Rust.
@@ -266,10 +269,19 @@ fn maya_matrix(t: &Isometry3<f64>, cm: f64, digits: usize) -> String {
 /// The polynomial `sum_t coef_t[c] * term_t` in the expression's radian locals `$tD`, e.g.
 /// `0.01 + 0.35 * $t2 - 0.006 * $t2 * $t2`; `0` when every coefficient is 0.
 fn channel_polynomial(ctl: &crate::model::Controller, c: usize, digits: usize) -> String {
+    polynomial(ctl.terms.iter().zip(ctl.coefficients.iter().map(|coef| coef[c])), digits)
+}
+
+/// [`channel_polynomial`] of a scaling helper's log-scale channel `ls`.
+fn log_scale_polynomial(ctl: &crate::model::Controller, digits: usize) -> String {
+    polynomial(ctl.terms.iter().zip(ctl.log_scale.iter().copied()), digits)
+}
+
+/// `sum_t v_t * term_t` over `(term, v)` pairs, as [`channel_polynomial`] writes it.
+fn polynomial<'a>(pairs: impl Iterator<Item = (&'a PolyTerm, f64)>, digits: usize) -> String {
     let mut constant = 0.0;
     let mut parts: Vec<String> = Vec::new();
-    for (t, coef) in ctl.terms.iter().zip(&ctl.coefficients) {
-        let v = coef[c];
+    for (t, v) in pairs {
         let m = match *t {
             PolyTerm::Constant => {
                 constant += v;
@@ -306,8 +318,9 @@ fn channel_polynomial(ctl: &crate::model::Controller, c: usize, digits: usize) -
 /// The DOFs a controller reads, sorted.
 fn used_dofs(ctl: &crate::model::Controller) -> Vec<u16> {
     let mut d: Vec<u16> = Vec::new();
-    for (t, coef) in ctl.terms.iter().zip(&ctl.coefficients) {
-        if coef.iter().all(|x| *x == 0.0) {
+    for (i, (t, coef)) in ctl.terms.iter().zip(&ctl.coefficients).enumerate() {
+        let ls = ctl.log_scale.get(i).copied().unwrap_or(0.0);
+        if coef.iter().all(|x| *x == 0.0) && ls == 0.0 {
             continue;
         }
         match *t {
@@ -665,6 +678,15 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
         }
         for (attr, v) in [("rotateX", "rx"), ("rotateY", "ry"), ("rotateZ", "rz")] {
             body.push(format!("{}.{attr} = rad_to_deg(${v});", hb.name));
+        }
+        if ctl.scales() {
+            // a scaling helper: uniform joint scale exp(ls) (segment scale compensate is off,
+            // so the joint matrix is T JO R S = L_h(theta) S(s))
+            body.push(format!("float $ls = {};", log_scale_polynomial(ctl, dg)));
+            body.push("float $sc = exp($ls);".into());
+            for attr in ["scaleX", "scaleY", "scaleZ"] {
+                body.push(format!("{}.{attr} = $sc;", hb.name));
+            }
         }
         let ename = format!("{}_controller", hb.name);
         let _ = writeln!(w, "if (`objExists \"{ename}\"`) delete \"{ename}\";");

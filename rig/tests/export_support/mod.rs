@@ -96,6 +96,7 @@ pub fn rig_with(rings: usize, segments: usize) -> Rig {
                 [0.0, -0.006, 0.01, 0.0, 0.08, 0.0],
                 [0.005, 0.0, 0.0, 0.1, 0.0, 0.0],
             ],
+            log_scale: Vec::new(),
         },
         Controller {
             terms: vec![
@@ -108,6 +109,7 @@ pub fn rig_with(rings: usize, segments: usize) -> Rig {
                 [0.02, 0.0, 0.0, 0.0, 0.0, 0.15],
                 [0.0, 0.01, 0.0, 0.0, 0.0, 0.0],
             ],
+            log_scale: Vec::new(),
         },
     ];
     let weights = weights(&bind, true);

@@ -35,7 +35,9 @@
 //!   [`GltfExportConfig::fps`]): the path of [`range_of_motion`]; per frame the rotation of every
 //!   primary joint with a DOF (`O_j Rz Ry Rx`) and the translation and rotation of every helper
 //!   (`t_h + dt`, `R_h exp([w]_x)`, from its controller), LINEAR, each quaternion track kept in
-//!   one hemisphere (consecutive keys have a non-negative dot product).
+//!   one hemisphere (consecutive keys have a non-negative dot product). A scaling helper (a
+//!   controller with a log-scale channel) also has a `scale` track `[s, s, s]`, `s = exp(ls)`:
+//!   glTF's node transform `T R S` is then exactly `L_h(theta) S(s)` of [`crate::runtime`].
 //!   `animations[0].extras.helperbones = {"dof_names": [...], "poses": [[...], ...]}` holds the
 //!   pose (radians) of every frame.
 use super::container::{parse_glb, AccessorType, Container, GlbBuilder, Target};
@@ -352,6 +354,7 @@ fn add_clip(
     let mut joint_rot: Vec<Vec<f32>> = vec![Vec::with_capacity(frames * 4); animated.len()];
     let mut helper_t: Vec<Vec<f32>> = vec![Vec::with_capacity(frames * 3); rig.helpers.len()];
     let mut helper_r: Vec<Vec<f32>> = vec![Vec::with_capacity(frames * 4); rig.helpers.len()];
+    let mut helper_s: Vec<Vec<f32>> = vec![Vec::new(); rig.helpers.len()];
     let mut prev_j: Vec<Option<[f64; 4]>> = vec![None; animated.len()];
     let mut prev_h: Vec<Option<[f64; 4]>> = vec![None; rig.helpers.len()];
     let mut local = vec![Isometry3::identity(); j_count];
@@ -370,6 +373,10 @@ fn add_clip(
                 let q = same_hemisphere(prev_h[h], quat_xyzw(&l.rotation));
                 prev_h[h] = Some(q);
                 helper_r[h].extend(q.map(|x| x as f32));
+                if ctl.scales() {
+                    let s = ctl.log_scale_at(pose).exp() as f32;
+                    helper_s[h].extend([s, s, s]);
+                }
             }
         }
     }
@@ -388,6 +395,9 @@ fn add_clip(
         for h in 0..rig.helpers.len() {
             add(b, &helper_t[h], AccessorType::Vec3, j_count + h, "translation");
             add(b, &helper_r[h], AccessorType::Vec4, j_count + h, "rotation");
+            if rig.controllers[h].scales() {
+                add(b, &helper_s[h], AccessorType::Vec3, j_count + h, "scale");
+            }
         }
     }
     let pose_rows: Vec<Vec<f64>> = poses.chunks(d_count.max(1)).map(|c| c.to_vec()).collect();
