@@ -168,7 +168,7 @@ fn export_scaling_rig_end_to_end() {
     r.controllers[0].log_scale = r.controllers[0]
         .terms
         .iter()
-        .map(|t| if *t == PolyTerm::Linear { d: 2 } { 0.2 } else { 0.0 })
+        .map(|t| if *t == (PolyTerm::Linear { d: 2 }) { 0.2 } else { 0.0 })
         .collect();
     r.validate().unwrap();
     let dir = tempfile::tempdir().unwrap();

@@ -372,9 +372,10 @@ pub fn build_controllers_with<S: Sample>(
                     solve_weights_affine(train, &t, jn + hn, &cfg.weights, previous)?
                 } else {
                     solve_weights(train, &transforms, jn + hn, &cfg.weights, Some(previous))?
+                        .weights
                 };
                 seconds_refit += t.elapsed().as_secs_f64();
-                Ok(sol.weights)
+                Ok(sol)
             };
         weights = refit(&choice, &weights)?;
         best_rmse = selector.rmse(&weights, &choice);
@@ -556,7 +557,7 @@ fn solve_weights_affine<S: Sample>(
     sys.update_rhs(data, t, &cols, true);
     sys.update_moments(t, k);
     let ring = if cfg.smoothness > 0.0 { Some(data.bind.one_ring()) } else { None };
-    Ok(sys.solve(data, cfg, Some(previous), ring.as_deref()))
+    Ok(sys.solve(data, cfg, Some(previous), ring.as_deref()).weights)
 }
 
 /// All bone transforms `(K, J + H)` of `data`'s examples with the helpers from `rig`'s

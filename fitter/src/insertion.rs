@@ -4,7 +4,8 @@
 //! the primary joint that carries most of the region's weight.
 use crate::affine::T34;
 use crate::data::{FitData, Sample};
-use crate::kabsch::rigid_from_moments;
+use crate::config::{HelperTransform, SCALE_RANGE};
+use crate::kabsch::{rigid_from_moments, similarity_from_moments};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rayon::prelude::*;
 use rig::SparseWeights;
@@ -125,10 +126,29 @@ const TRIPLE_VERTICES: usize = 8;
 /// residual summed over all examples), then a Kabsch fit on the vertices at or below the best
 /// median. A rigid patch covering half the seed region is thus recovered exactly.
 pub fn robust_region_fit<S: Sample>(data: &FitData<'_, S>, region: &[usize]) -> Vec<T34> {
+    robust_region_fit_as(data, region, HelperTransform::Rigid)
+}
+
+/// [`robust_region_fit`] whose final fit on the inliers is of the helpers' family: Kabsch, or
+/// Umeyama's similarity (`[s R | t]`, [`similarity_from_moments`]) for
+/// `helper_transform = "similarity"` (then the triples are fitted by similarities too).
+pub fn robust_region_fit_as<S: Sample>(
+    data: &FitData<'_, S>,
+    region: &[usize],
+    family: HelperTransform,
+) -> Vec<T34> {
     let n = region.len();
     let all = vec![1.0; n];
+    let scaled = family == HelperTransform::Similarity;
+    let fit_final = |c: &[f64]| match family {
+        HelperTransform::Rigid => fit_region(data, region, c),
+        HelperTransform::Similarity => {
+            let ks: Vec<usize> = (0..data.example_count()).collect();
+            fit_region_with(data, region, c, &ks, true)
+        }
+    };
     if n < 4 {
-        return fit_region(data, region, &all);
+        return fit_final(&all);
     }
     let u = &data.bind.positions;
     // Triples are scored on at most 256 evenly spaced examples; the final fit uses all.
@@ -162,7 +182,7 @@ pub fn robust_region_fit<S: Sample>(data: &FitData<'_, S>, region: &[usize]) -> 
                 c[a] = 1.0;
                 c[b] = 1.0;
                 c[d] = 1.0;
-                let t = fit_region_on(data, region, &c, &sub);
+                let t = fit_region_with(data, region, &c, &sub, scaled);
                 let e = residuals(&t, &sub);
                 let med = median(&e);
                 if best.as_ref().is_none_or(|(bm, _)| med < *bm) {
@@ -173,7 +193,7 @@ pub fn robust_region_fit<S: Sample>(data: &FitData<'_, S>, region: &[usize]) -> 
     }
     let (med, e) = best.expect("at least one triple");
     let inliers: Vec<f64> = e.iter().map(|&x| if x <= med { 1.0 } else { 0.0 }).collect();
-    fit_region(data, region, &inliers)
+    fit_final(&inliers)
 }
 
 /// Kabsch fit of the region per example with importance `c` per region vertex.
@@ -188,6 +208,17 @@ fn fit_region_on<S: Sample>(
     region: &[usize],
     c: &[f64],
     ks: &[usize],
+) -> Vec<T34> {
+    fit_region_with(data, region, c, ks, false)
+}
+
+/// [`fit_region_on`] by Kabsch, or by Umeyama's similarity when `similarity`.
+fn fit_region_with<S: Sample>(
+    data: &FitData<'_, S>,
+    region: &[usize],
+    c: &[f64],
+    ks: &[usize],
+    similarity: bool,
 ) -> Vec<T34> {
     let u = &data.bind.positions;
     let mut m = [0.0; 16];
@@ -211,8 +242,12 @@ fn fit_region_on<S: Sample>(
                     }
                 }
             }
-            rigid_from_moments(&a, &m)
-                .unwrap_or([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+            let fitted = if similarity {
+                similarity_from_moments(&a, &m, SCALE_RANGE).map(|x| x.0)
+            } else {
+                rigid_from_moments(&a, &m)
+            };
+            fitted.unwrap_or([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
         })
         .collect()
 }

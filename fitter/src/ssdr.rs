@@ -177,6 +177,13 @@ pub fn fit_helpers<S: Sample>(
                 &taken,
             )
         });
+        let mut ins = ins;
+        if cfg.helper_transform == HelperTransform::Similarity {
+            // The seed transforms of a scaling helper: the same robust fit, ending in Umeyama's.
+            ins.transforms = PhaseTimes::time(&mut phases.insertion, || {
+                crate::insertion::robust_region_fit_as(data, &ins.region, cfg.helper_transform)
+            });
+        }
         for &i in &ins.region {
             taken[i] = true;
         }

@@ -290,3 +290,124 @@ pub fn extrapolate_similarity(t_old: &[T34], t_new: &[T34], beta: f64, free: &[b
     });
     out
 }
+
+/// What one transform step of a richer family could still buy at a fit (see
+/// [`family_gains`]): squared-error sums over the fit examples and vertices.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FamilyGains {
+    /// The fit's total squared error `sum_k sum_i |v_ik - sum_j w_ij S_jk u_i|^2`.
+    pub sse: f64,
+    /// Decrease of the total squared error, summed over the free bones `h` and examples `k`,
+    /// when `S_hk` alone is replaced by its best rigid (Kabsch), similarity (Umeyama, scale
+    /// clamped to [`SCALE_RANGE`]) or affine (`[L | t]` free, `A M^-1`) transform, every other
+    /// transform and the weights fixed; negative when the family cannot reach the current
+    /// transform (a rigid step from a scaled helper).
+    pub rigid: f64,
+    pub similarity: f64,
+    pub affine: f64,
+}
+
+/// Per-axis scale or shear against uniform scale, argued from residuals: at a converged fit
+/// `t` `(K, B)` with `weights`, the gains of one block step per free bone and example
+/// ([`FamilyGains`]; the one-block objective `sum_i |w_ih T u~_i - q_i|^2` with
+/// `q_i = v_ik - sum_{l != h} w_il S_lk u~_i`, its moments `A = sum w q u~^T`,
+/// `M = sum w^2 u~ u~^T`, `err(T) = tr(T M T^T) - 2 tr(T A^T) + c`). Rigid < similarity <
+/// per-axis scale < affine as families, so the affine gain bounds what a per-axis scale could
+/// add to a uniform one. Diagnostics: allocates, runs the examples in parallel.
+pub fn family_gains<S: Sample>(
+    data: &FitData<'_, S>,
+    weights: &SparseWeights,
+    t: &[T34],
+    bones: usize,
+    free: &[bool],
+) -> FamilyGains {
+    let u = &data.bind.positions;
+    let kk = weights.influences;
+    let iv = data.vertex_count();
+    let per_k: Vec<FamilyGains> = (0..data.example_count())
+        .into_par_iter()
+        .map(|k| {
+            let tk = &t[k * bones..(k + 1) * bones];
+            // residuals r_i = v_ik - sum_j w_ij S_j u~_i
+            let r: Vec<Vector3<f64>> = (0..iv)
+                .map(|i| {
+                    let mut p = Vector3::zeros();
+                    for s in 0..kk {
+                        let w = weights.weights[i * kk + s];
+                        if w != 0.0 {
+                            p += crate::affine::apply(&tk[weights.bones[i * kk + s] as usize], &u[i])
+                                * w;
+                        }
+                    }
+                    data.position(k, i) - p
+                })
+                .collect();
+            let mut g = FamilyGains {
+                sse: r.iter().map(|x| x.norm_squared()).sum(),
+                ..FamilyGains::default()
+            };
+            for h in (0..bones).filter(|&j| free[j]) {
+                let mut a = [0.0; 12];
+                let mut m = [0.0; 16];
+                for i in 0..iv {
+                    let w: f64 = (0..kk)
+                        .filter(|&s| weights.bones[i * kk + s] as usize == h)
+                        .map(|s| weights.weights[i * kk + s])
+                        .sum();
+                    if w == 0.0 {
+                        continue;
+                    }
+                    let q = r[i] + crate::affine::apply(&tk[h], &u[i]) * w;
+                    let ut = [u[i].x, u[i].y, u[i].z, 1.0];
+                    for row in 0..3 {
+                        for c in 0..4 {
+                            a[row * 4 + c] += w * q[row] * ut[c];
+                        }
+                    }
+                    for p in 0..4 {
+                        for c in 0..4 {
+                            m[p * 4 + c] += w * w * ut[p] * ut[c];
+                        }
+                    }
+                }
+                if m[15] == 0.0 {
+                    continue;
+                }
+                // err(T) - c = tr(T M T^T) - 2 tr(T A^T)
+                let e = |t: &T34| -> f64 {
+                    let mut v = 0.0;
+                    for row in 0..3 {
+                        for p in 0..4 {
+                            let mut tm = 0.0;
+                            for c in 0..4 {
+                                tm += t[row * 4 + c] * m[c * 4 + p];
+                            }
+                            v += tm * t[row * 4 + p] - 2.0 * t[row * 4 + p] * a[row * 4 + p];
+                        }
+                    }
+                    v
+                };
+                let now = e(&tk[h]);
+                if let Some(x) = rigid_from_moments(&a, &m) {
+                    g.rigid += now - e(&x);
+                }
+                if let Some((x, _)) = similarity_from_moments(&a, &m, SCALE_RANGE) {
+                    g.similarity += now - e(&x);
+                }
+                let mm = nalgebra::Matrix4::from_row_slice(&m);
+                if let Some(inv) = mm.try_inverse() {
+                    let am = nalgebra::Matrix3x4::from_row_slice(&a) * inv;
+                    let x: T34 = std::array::from_fn(|e| am[(e / 4, e % 4)]);
+                    g.affine += now - e(&x);
+                }
+            }
+            g
+        })
+        .collect();
+    per_k.iter().fold(FamilyGains::default(), |acc, g| FamilyGains {
+        sse: acc.sse + g.sse,
+        rigid: acc.rigid + g.rigid,
+        similarity: acc.similarity + g.similarity,
+        affine: acc.affine + g.affine,
+    })
+}

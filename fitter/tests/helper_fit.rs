@@ -239,7 +239,7 @@ fn known_scaling_helper_is_recovered_by_the_similarity_fit_only() {
     let c = &rig.controllers[0];
     assert!(c.scales());
     for (t, &x) in c.terms.iter().zip(&c.log_scale) {
-        let want = if *t == rig::PolyTerm::Linear { d: 3 } { 0.15 } else { 0.0 };
+        let want = if *t == (rig::PolyTerm::Linear { d: 3 }) { 0.15 } else { 0.0 };
         assert!((x - want).abs() < 1e-6, "log-scale coefficient of {t:?}: {x}");
     }
     assert!(c.terms.contains(&rig::PolyTerm::Linear { d: 3 }));

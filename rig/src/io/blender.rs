@@ -790,8 +790,7 @@ mod tests {
                 [x, -x, 0.0, 1.234567891 * x, if t % 2 == 0 { x } else { 0.0 }, -0.5]
             })
             .collect();
-        Controller { terms, coefficients, log_scale: Vec::new() },
-        log_scale: Vec::new(),
+        Controller { terms, coefficients, log_scale: Vec::new() }
     }
 
     fn small_rig() -> Rig {
