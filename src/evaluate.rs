@@ -2,7 +2,8 @@
 //! `helperbones eval` and the pipeline's `eval` stage write).
 //!
 //! - `eval.json`: `rmse`, `max_error`, `p95_error`, `rmse_lbs`, `max_error_lbs`,
-//!   `p95_error_lbs`, `height`, `examples`, `helpers` (metres);
+//!   `p95_error_lbs`, `height`, `examples`, `helpers` (metres), and `helper_transform:
+//!   "similarity"` when the rig's helpers scale (absent for a rigid rig);
 //! - `errors.exr`: the per-vertex error (metres) of every test example, one `R` channel in the
 //!   VAT layout of the shapes (`rig::io::vat`; frame `k` is the `k`-th test example);
 //! - `errors.png`: the bind mesh from the front and from the side, coloured by each vertex's

@@ -21,10 +21,19 @@ fn main() {
     let data = FitData::with_examples(&ds, sel.examples.clone()).expect("fit data");
     let n = (data.example_count() * data.vertex_count()) as f64;
     let jn = data.joint_count();
-    println!("{} training examples, {} vertices, H = {helpers}", data.example_count(), data.vertex_count());
+    println!(
+        "{} training examples, {} vertices, H = {helpers}",
+        data.example_count(),
+        data.vertex_count()
+    );
     println!("family     | train RMSE mm | after one step: rigid | similarity | affine (mm)");
     for family in [HelperTransform::Rigid, HelperTransform::Similarity] {
-        let cfg = FitConfig { helpers, helper_transform: family, examples: filter.clone(), ..FitConfig::default() };
+        let cfg = FitConfig {
+            helpers,
+            helper_transform: family,
+            examples: filter.clone(),
+            ..FitConfig::default()
+        };
         let fit = fit_helpers(&data, &cfg, &mut |_| {}).expect("fit");
         let t = fit.bone_matrices(&data);
         let bones = jn + helpers;

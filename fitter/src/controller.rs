@@ -18,6 +18,13 @@
 //!    transform `S'_hk` gives the local transform `L_hk = W_p(theta_k)^-1 S'_hk B_h` and the six
 //!    channels `c = [dt, w]` of the rig convention ([`rig::runtime::helper_channels`]: translation
 //!    offset in the parent's space, rotation vector by the log map after the rest rotation).
+//!
+//!    A similarity fit (`helper_transform = "similarity"`, [`HelperFit::helper_scales`]) adds a
+//!    seventh channel, the log-scale `ls = ln s_hk` (the scale is intrinsic to the similarity,
+//!    so it is the same in every frame); its local transform is from
+//!    [`rig::runtime::helper_world`]. The channel is regressed like the others (LASSO path,
+//!    selection by vertex error, its coefficients [`rig::Controller::log_scale`]); at run time
+//!    `s = exp(ls) > 0` whatever the polynomial gives.
 //! 2. Features ([`crate::features`]): constant, `theta_d`, `theta_d^2` (and optional cross terms),
 //!    standardised over the training poses. With `exact_bind` (the default) there is no
 //!    constant: the columns are scaled but not centred ([`Design::through_origin`]), so every
@@ -40,17 +47,17 @@
 //!    primaries' and the *predicted* helper transforms (never worse than the given weights on
 //!    the training examples). Then, up to `alternations` times: select again with the new
 //!    weights and refit; a round is kept only if it lowers the validation error.
+use crate::affine::T34;
 use crate::config::WeightConfig;
 use crate::data::{FitData, Sample};
 use crate::features::{feature_terms, raw_features, Design};
 use crate::lasso::{lambda_max, lambda_sequence, lasso_path, least_squares_on, LassoConfig};
+use crate::ssdr::scaled34;
 use crate::ssdr::HelperFit;
 use crate::weights::solve_weights;
 use crate::FitError;
 use nalgebra::{Isometry3, Vector3};
 use rayon::prelude::*;
-use crate::affine::T34;
-use crate::ssdr::scaled34;
 use rig::runtime::{helper_channels, helper_local, helper_skinning, helper_world, BoneMatrix};
 use rig::{Controller, Dataset, PolyTerm, Rig, Role, SparseWeights};
 use serde::{Deserialize, Serialize};
@@ -360,23 +367,23 @@ pub fn build_controllers_with<S: Sample>(
 
     // 5. Weight refit, then alternations.
     if cfg.refit_weights && hn > 0 {
-        let mut refit =
-            |choice: &[usize], previous: &SparseWeights| -> Result<SparseWeights, FitError> {
-                let t = Instant::now();
-                let rig = make_rig(choice, previous);
-                let (transforms, scales) =
-                    predicted_bone_transforms(&rig, train, &train_poses, &rest, &rest_local);
-                let sol = if scaled {
-                    let t: Vec<T34> =
-                        transforms.iter().zip(&scales).map(|(t, &s)| scaled34(t, s)).collect();
-                    solve_weights_affine(train, &t, jn + hn, &cfg.weights, previous)?
-                } else {
-                    solve_weights(train, &transforms, jn + hn, &cfg.weights, Some(previous))?
-                        .weights
-                };
-                seconds_refit += t.elapsed().as_secs_f64();
-                Ok(sol)
+        let mut refit = |choice: &[usize],
+                         previous: &SparseWeights|
+         -> Result<SparseWeights, FitError> {
+            let t = Instant::now();
+            let rig = make_rig(choice, previous);
+            let (transforms, scales) =
+                predicted_bone_transforms(&rig, train, &train_poses, &rest, &rest_local);
+            let sol = if scaled {
+                let t: Vec<T34> =
+                    transforms.iter().zip(&scales).map(|(t, &s)| scaled34(t, s)).collect();
+                solve_weights_affine(train, &t, jn + hn, &cfg.weights, previous)?
+            } else {
+                solve_weights(train, &transforms, jn + hn, &cfg.weights, Some(previous))?.weights
             };
+            seconds_refit += t.elapsed().as_secs_f64();
+            Ok(sol)
+        };
         weights = refit(&choice, &weights)?;
         best_rmse = selector.rmse(&weights, &choice);
         for _ in 0..cfg.alternations {
@@ -698,7 +705,9 @@ impl<'a> Selector<'a> {
     /// Channels of helper `h` in example `k` under `choice` (the log-scale last, 0 if none).
     fn channels(&self, choice: &[usize], h: usize, k: usize) -> [f64; 7] {
         let n = self.nch;
-        std::array::from_fn(|a| if a < n { self.values[h * n + a][choice[h * n + a]][k] } else { 0.0 })
+        std::array::from_fn(
+            |a| if a < n { self.values[h * n + a][choice[h * n + a]][k] } else { 0.0 },
+        )
     }
 
     fn helper_matrix(&self, h: usize, k: usize, c: &[f64; 7]) -> BoneMatrix {

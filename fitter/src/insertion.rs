@@ -3,8 +3,8 @@
 //! there with its joint at the region's centroid, oriented as its parent joint, the parent being
 //! the primary joint that carries most of the region's weight.
 use crate::affine::T34;
-use crate::data::{FitData, Sample};
 use crate::config::{HelperTransform, SCALE_RANGE};
+use crate::data::{FitData, Sample};
 use crate::kabsch::{rigid_from_moments, similarity_from_moments};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rayon::prelude::*;

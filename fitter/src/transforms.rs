@@ -9,8 +9,8 @@
 //! then costs `O(B^2)` per example, independent of the vertex count; examples are independent
 //! and run in parallel.
 use crate::affine::{from34, to34, T34};
-use crate::data::{FitData, Sample};
 use crate::config::{HelperTransform, SCALE_RANGE};
+use crate::data::{FitData, Sample};
 use crate::kabsch::{rigid_from_moments, similarity_from_moments, split_similarity};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rayon::prelude::*;
@@ -335,8 +335,10 @@ pub fn family_gains<S: Sample>(
                     for s in 0..kk {
                         let w = weights.weights[i * kk + s];
                         if w != 0.0 {
-                            p += crate::affine::apply(&tk[weights.bones[i * kk + s] as usize], &u[i])
-                                * w;
+                            p += crate::affine::apply(
+                                &tk[weights.bones[i * kk + s] as usize],
+                                &u[i],
+                            ) * w;
                         }
                     }
                     data.position(k, i) - p

@@ -245,5 +245,10 @@ fn known_scaling_helper_is_recovered_by_the_similarity_fit_only() {
     assert!(c.terms.contains(&rig::PolyTerm::Linear { d: 3 }));
     let ls = report.helpers[0].log_scale.as_ref().expect("the log-scale channel's report");
     assert!(ls.channel_rmse < 1e-6, "{ls:?}");
-    assert!(report.train_rmse < rigid.report.rmse, "{} vs {}", report.train_rmse, rigid.report.rmse);
+    assert!(
+        report.train_rmse < rigid.report.rmse,
+        "{} vs {}",
+        report.train_rmse,
+        rigid.report.rmse
+    );
 }

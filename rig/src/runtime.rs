@@ -100,8 +100,10 @@ pub fn helper_skinning(
     log_scale: f64,
 ) -> (Isometry3<f64>, f64) {
     let s = log_scale.exp();
-    let shifted =
-        Isometry3::from_parts(Translation3::from(bind_inv.translation.vector * s), bind_inv.rotation);
+    let shifted = Isometry3::from_parts(
+        Translation3::from(bind_inv.translation.vector * s),
+        bind_inv.rotation,
+    );
     (parent_world * helper_local(rest_local, c) * shifted, s)
 }
 
@@ -303,12 +305,7 @@ impl Rig {
 
 /// `S_h(theta)` and its scale (1 for a rigid helper); `ws.world` must hold `W_j(theta)`.
 #[inline]
-fn helper_transform(
-    rig: &Rig,
-    ws: &RigWorkspace,
-    pose: &[f64],
-    h: usize,
-) -> (Isometry3<f64>, f64) {
+fn helper_transform(rig: &Rig, ws: &RigWorkspace, pose: &[f64], h: usize) -> (Isometry3<f64>, f64) {
     let ctrl = rig.controllers.get(h);
     let c = match ctrl {
         Some(ctrl) => ctrl.channels(pose),

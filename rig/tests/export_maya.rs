@@ -136,8 +136,11 @@ fn bad_names_and_config_are_errors() {
         Err(MayaError::DuplicateName { helper: 1, .. })
     ));
     let mut r = small_rig();
-    r.controllers[0] =
-        Controller { terms: vec![PolyTerm::Linear { d: 9 }], coefficients: vec![[0.0; 6]], log_scale: Vec::new() };
+    r.controllers[0] = Controller {
+        terms: vec![PolyTerm::Linear { d: 9 }],
+        coefficients: vec![[0.0; 6]],
+        log_scale: Vec::new(),
+    };
     assert!(matches!(mel_script(&r, &MayaConfig::default()), Err(MayaError::Model(_))));
     let e =
         mel_script(&small_rig(), &MayaConfig { centimetres_per_unit: 0.0, ..Default::default() });

@@ -18,12 +18,12 @@ use super::cache::StageOutput;
 use super::manifest::Manifest;
 use super::stages::{self, Score};
 use anyhow::Context;
+use fitter::config::HelperTransform;
 use plotters::prelude::*;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rig::io::atomic::write_atomic;
 use serde::{Deserialize, Serialize};
-use fitter::config::HelperTransform;
 use std::path::Path;
 
 /// `[study]`.
@@ -492,7 +492,8 @@ mod tests {
         let mut rows = Vec::new();
         for n in [50usize, 100] {
             for h in 0..2 {
-                for (f, scale) in [(HelperTransform::Rigid, 1.0), (HelperTransform::Similarity, 0.8)]
+                for (f, scale) in
+                    [(HelperTransform::Rigid, 1.0), (HelperTransform::Similarity, 0.8)]
                 {
                     rows.push(StudyRow {
                         helper_transform: f,
@@ -509,7 +510,9 @@ mod tests {
         assert_eq!(csv.lines().filter(|l| l.ends_with(",rigid")).count(), 4);
         let md = markdown(&rows);
         assert!(
-            md.starts_with("| training examples | H = 0 | H = 0 (similarity) | H = 1 | H = 1 (similarity) |"),
+            md.starts_with(
+                "| training examples | H = 0 | H = 0 (similarity) | H = 1 | H = 1 (similarity) |"
+            ),
             "{md}"
         );
         assert!(md.contains("| 50 | 10.00 | 8.00 | 5.00 | 4.00 |"), "{md}");

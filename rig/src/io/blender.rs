@@ -458,7 +458,11 @@ pub fn blender_script(rig: &Rig, config: &BlenderConfig) -> Result<String, Blend
         if ctl.scales() {
             let parts: Vec<String> =
                 log_scale_expressions(ctl, dg).iter().map(|e| format!("\"{e}\"")).collect();
-            let _ = writeln!(w, "        \"log_scale\": [{}],  # {LOG_SCALE_PROPERTY}", parts.join(", "));
+            let _ = writeln!(
+                w,
+                "        \"log_scale\": [{}],  # {LOG_SCALE_PROPERTY}",
+                parts.join(", ")
+            );
         }
         let _ = writeln!(w, "    }},");
     }
