@@ -341,7 +341,7 @@ pub fn build_controllers_with<S: Sample>(
     };
     let sel_poses = pose_rows(sel_data);
     let selector =
-        Selector::new(rig0, sel_data, &sel_poses, &terms, &rest, &rest_local, &candidates, nch);
+        Selector::new(rig0, sel_data, &sel_poses, &terms, &rest, &rest_local, &candidates);
     let mut weights = rig0.weights.clone();
     let t_sel = Instant::now();
     let mut choice = selector.select(&weights, None, cfg);
@@ -655,7 +655,6 @@ impl<'a> Selector<'a> {
         rest: &[Isometry3<f64>],
         rest_local: &'a [Isometry3<f64>],
         candidates: &[Vec<Candidate>],
-        nch: usize,
     ) -> Self {
         let (iv, kn, hn) = (data.vertex_count(), data.example_count(), rig.helpers.len());
         let jn = rig.skeleton.joint_count();
@@ -696,7 +695,8 @@ impl<'a> Selector<'a> {
             rest_local,
             bind_inv: rig.helpers.iter().map(|h| h.rest.inverse()).collect(),
             joints: jn,
-            nch,
+            // 6 channels per helper, or 7 with the log-scale
+            nch: candidates.len().checked_div(hn).unwrap_or(6),
             values,
             nonzeros,
         }

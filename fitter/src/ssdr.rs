@@ -167,7 +167,7 @@ pub fn fit_helpers<S: Sample>(
     let graph = neighbour_graph(data, &ring, cfg.seed_neighbours);
     let mut seeds: Vec<Vec<usize>> = Vec::new();
     for h in 0..cfg.helpers {
-        let ins = PhaseTimes::time(&mut phases.insertion, || {
+        let mut ins = PhaseTimes::time(&mut phases.insertion, || {
             plan_insertion(
                 data,
                 &sol.weights,
@@ -177,7 +177,6 @@ pub fn fit_helpers<S: Sample>(
                 &taken,
             )
         });
-        let mut ins = ins;
         if cfg.helper_transform == HelperTransform::Similarity {
             // The seed transforms of a scaling helper: the same robust fit, ending in Umeyama's.
             ins.transforms = PhaseTimes::time(&mut phases.insertion, || {
