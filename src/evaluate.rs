@@ -10,7 +10,8 @@
 //!   `validation_rmse_psd` (null when a baseline is off). The `us_per_pose*` fields are the
 //!   median over the test poses of one single-threaded evaluation (microseconds); the pipeline's
 //!   stage writes them as null (eval.json stays the same bytes on every run) and records them in
-//!   `run.json`'s figures;
+//!   `run.json`'s figures; `helper_transform: "similarity"` when the rig's helpers scale
+//!   (absent for a rigid rig);
 //! - `errors.exr`: the per-vertex error (metres) of every test example, one `R` channel in the
 //!   VAT layout of the shapes (`rig::io::vat`; frame `k` is the `k`-th test example);
 //! - `errors.png`: the bind mesh from the front and from the side, coloured by each vertex's

@@ -113,10 +113,12 @@ fn rig(dynamic: bool) -> Rig {
                     [0.01, 0.0, 0.0, 0.2, 0.0, 0.0],
                     [0.0, 0.02, 0.0, 0.0, 0.1, 0.0],
                 ],
+                log_scale: Vec::new(),
             },
             Controller {
                 terms: vec![PolyTerm::Square { d: 0 }],
                 coefficients: vec![[0.0, 0.0, 0.03, 0.0, -0.1, 0.05]],
+                log_scale: Vec::new(),
             },
         ],
         dynamics,

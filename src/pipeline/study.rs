@@ -16,18 +16,28 @@
 //! whose subset is one already fitted (the full set, reached by every seed and method) is not
 //! fitted again: it is the same fit.
 //!
-//! Writes `study.csv` (`method,seed,examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped`,
-//! metres and seconds), `study.md` (held-out RMSE in mm per method, sizes x helper counts, the
+//! With `[study] helper_transforms = ["rigid", "similarity"]` every cell is fitted once per
+//! helper transform family (rigid against scaling helpers, `[fitter] helper_transform`); empty
+//! (the default), the family is `[fitter] helper_transform` alone. With `[eval] psd` on (the
+//! default), every distinct subset also fits the pose-space-deformation baseline
+//! ([`stages::psd_score`]: primaries-only LBS weights and Gaussian RBF offsets fitted on the
+//! subset, chosen on the validation examples, scored on the same test examples).
+//!
+//! Writes `study.csv` ([`CSV_HEADER`]: `method,seed,examples,helpers,rmse,max_error,fit_seconds,`
+//! `nonzero_terms,capped,helper_transform,psd_rmse,psd_max_error,psd_us_per_pose,psd_runtime_bytes`,
+//! metres, seconds, microseconds and bytes; the `psd_*` columns are the PSD baseline of the row's
+//! subset, empty when it is off), `study.md` (held-out RMSE in mm per method, sizes x helper counts, the
 //! median over seeds; then the examples needed to come within 5 % of the full-data held-out
 //! RMSE per helper count and method: [`examples_needed`]) and `study.png` / `study.svg`:
 //! held-out RMSE against examples on a log axis, the median per (method, helper count) with a
 //! min-max band over the seeds, random solid, selected dashed, one colour per helper count,
 //! drawn with the bundled DejaVu Sans (`data/fonts/`), so the plots do not depend on the
-//! machine's fonts.
+//! machine's fonts. PSD is drawn as a grey line (median over seeds), similarity lines thin.
 use super::cache::StageOutput;
 use super::manifest::Manifest;
-use super::stages::{self, Score};
+use super::stages::{self, PsdScore, Score};
 use anyhow::Context;
+use fitter::config::HelperTransform;
 use plotters::prelude::*;
 use rig::io::atomic::write_atomic;
 use serde::{Deserialize, Serialize};
@@ -73,6 +83,11 @@ pub struct StudyConfig {
     /// How subsets are taken: `"random"` (seeded, per seed) and/or `"selected"` (farthest-point
     /// on the LBS residual, seed-independent). Default: ["random", "selected"].
     pub methods: Vec<StudyMethod>,
+    /// Helper transform families to fit every cell with (`"rigid"`, `"similarity"`), a line
+    /// each per helper count; empty: `[fitter] helper_transform` alone. Not written to a
+    /// manifest when empty. Default: [].
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub helper_transforms: Vec<HelperTransform>,
 }
 
 impl Default for StudyConfig {
@@ -84,6 +99,7 @@ impl Default for StudyConfig {
             seeds: vec![1, 2, 3],
             seed: None,
             methods: vec![StudyMethod::Random, StudyMethod::Selected],
+            helper_transforms: Vec::new(),
         }
     }
 }
@@ -133,6 +149,38 @@ pub struct StudyRow {
     pub examples: usize,
     pub helpers: usize,
     pub score: Score,
+    /// The helpers' transform family of the cell.
+    #[serde(default)]
+    pub helper_transform: HelperTransform,
+    /// The PSD baseline fitted on the cell's subset (`None` with `[eval] psd` off).
+    #[serde(default)]
+    pub psd: Option<PsdScore>,
+}
+
+/// `"rigid"` or `"similarity"`.
+pub fn family_name(f: HelperTransform) -> &'static str {
+    match f {
+        HelperTransform::Rigid => "rigid",
+        HelperTransform::Similarity => "similarity",
+    }
+}
+
+/// The `(helper count, family)` lines of the rows, sorted (rigid first).
+pub fn lines(rows: &[StudyRow]) -> Vec<(usize, HelperTransform)> {
+    let mut l: Vec<(usize, HelperTransform)> =
+        rows.iter().map(|r| (r.helpers, r.helper_transform)).collect();
+    l.sort_unstable_by_key(|&(h, f)| (h, !f.is_rigid()));
+    l.dedup();
+    l
+}
+
+/// A line's label: `H = 2` or `H = 2 (similarity)`.
+fn line_label(h: usize, f: HelperTransform) -> String {
+    if f.is_rigid() {
+        format!("H = {h}")
+    } else {
+        format!("H = {h} ({})", family_name(f))
+    }
 }
 
 /// The requested sizes capped at `count`, zeros and duplicates dropped, ascending.
@@ -219,33 +267,55 @@ pub fn study_stage(
             }
         }
     }
+    let families = if cfg.helper_transforms.is_empty() {
+        vec![fitter_cfg.helper_transform]
+    } else {
+        cfg.helper_transforms.clone()
+    };
     let mut rows = Vec::new();
-    let total: usize = curves.iter().map(|c| c.2.len()).sum::<usize>() * cfg.helpers.len();
+    let total: usize =
+        curves.iter().map(|c| c.2.len()).sum::<usize>() * cfg.helpers.len() * families.len();
     let bar = super::progress::bar(total as u64, "study", "cells");
     // A subset fitted once is not fitted again (the full set is reached by every curve).
-    let mut done: std::collections::BTreeMap<(Vec<usize>, usize), Score> = Default::default();
+    let mut done: std::collections::BTreeMap<(Vec<usize>, usize, bool), Score> = Default::default();
+    let mut psd_done: std::collections::BTreeMap<Vec<usize>, PsdScore> = Default::default();
     for (method, seed, subsets) in &curves {
         for subset in subsets {
-            for &h in &cfg.helpers {
-                let key = (subset.clone(), h);
+            let psd = if manifest.eval.psd {
+                if !psd_done.contains_key(subset) {
+                    let p = stages::psd_score(
+                        &ds,
+                        subset,
+                        &manifest.eval.psd_fit,
+                        &manifest.fitter.weights,
+                    )
+                    .with_context(|| format!("study PSD baseline: {} examples", subset.len()))?;
+                    psd_done.insert(subset.clone(), p);
+                }
+                psd_done.get(subset).cloned()
+            } else {
+                None
+            };
+            for (&h, &family) in
+                cfg.helpers.iter().flat_map(|h| families.iter().map(move |f| (h, f)))
+            {
+                let key = (subset.clone(), h, family.is_rigid());
                 let score = match done.get(&key) {
                     Some(s) => s.clone(),
                     None => {
-                        let s = stages::fit_and_score(
-                            &ds,
-                            subset,
-                            h,
-                            &fitter_cfg,
-                            &manifest.controller,
-                        )
-                        .with_context(|| {
-                            format!(
-                                "study cell: {} subset{}, {} examples, {h} helpers",
-                                method.name(),
-                                seed.map(|s| format!(" (seed {s})")).unwrap_or_default(),
-                                subset.len()
-                            )
-                        })?;
+                        let cell_cfg =
+                            stages::FitterConfig { helper_transform: family, ..fitter_cfg.clone() };
+                        let s =
+                            stages::fit_and_score(&ds, subset, h, &cell_cfg, &manifest.controller)
+                                .with_context(|| {
+                                    format!(
+                                        "study cell: {} subset{}, {} examples, {h} helpers ({})",
+                                        method.name(),
+                                        seed.map(|s| format!(" (seed {s})")).unwrap_or_default(),
+                                        subset.len(),
+                                        family_name(family)
+                                    )
+                                })?;
                         done.insert(key, s.clone());
                         s
                     }
@@ -263,13 +333,13 @@ pub fn study_stage(
                     examples: subset.len(),
                     helpers: h,
                     score,
+                    helper_transform: family,
+                    psd: psd.clone(),
                 });
             }
         }
     }
     bar.finish_and_clear();
-    // Baselines without helpers' fits (e.g. PSD) would be scored here, per subset size, and
-    // drawn beside the rows by `plot`.
     write_atomic(&out.join("study.csv"), csv(&rows).as_bytes())?;
     write_atomic(&out.join("study.md"), markdown(&rows, train.len()).as_bytes())?;
     plot(&rows, &out.join("study.png"), &out.join("study.svg"), ds.bind.height())?;
@@ -282,9 +352,13 @@ pub fn study_stage(
             "method": r.method.name(), "seed": r.seed,
             "examples": r.examples, "helpers": r.helpers, "rmse": r.score.rmse, "max_error": r.score.max_error,
             "nonzero_terms": r.score.nonzero_terms, "capped": r.score.capped,
+            "helper_transform": family_name(r.helper_transform),
+            "psd_rmse": r.psd.as_ref().map(|p| p.rmse),
         })).collect::<Vec<_>>(),
+        "psd_fits": psd_done.len(),
         "examples_needed": examples_needed(&rows, 0.05).iter().map(|e| serde_json::json!({
-            "helpers": e.helpers, "method": e.method.name(), "full_rmse": e.full_rmse,
+            "helpers": e.helpers, "helper_transform": family_name(e.helper_transform),
+            "method": e.method.name(), "full_rmse": e.full_rmse,
             "examples": e.examples,
         })).collect::<Vec<_>>(),
     });
@@ -292,8 +366,9 @@ pub fn study_stage(
 }
 
 /// The CSV header of `study.csv`.
-pub const CSV_HEADER: &str =
-    "method,seed,examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped";
+pub const CSV_HEADER: &str = "method,seed,examples,helpers,rmse,max_error,fit_seconds,\
+                              nonzero_terms,capped,helper_transform,psd_rmse,psd_max_error,\
+                              psd_us_per_pose,psd_runtime_bytes";
 
 /// The CSV text (header + one row per cell; floats in Rust's shortest round-trip form; `seed`
 /// empty for a seed-independent method).
@@ -301,7 +376,7 @@ pub fn csv(rows: &[StudyRow]) -> String {
     let mut s = format!("{CSV_HEADER}\n");
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{},{},{:.3},{},{}\n",
+            "{},{},{},{},{},{},{:.3},{},{},{},",
             r.method.name(),
             r.seed.map(|x| x.to_string()).unwrap_or_default(),
             r.examples,
@@ -310,8 +385,16 @@ pub fn csv(rows: &[StudyRow]) -> String {
             r.score.max_error,
             r.score.fit_seconds,
             r.score.nonzero_terms,
-            r.score.capped
+            r.score.capped,
+            family_name(r.helper_transform),
         ));
+        match &r.psd {
+            Some(p) => s.push_str(&format!(
+                "{},{},{:.1},{}\n",
+                p.rmse, p.max_error, p.us_per_pose, p.runtime_bytes
+            )),
+            None => s.push_str(",,,\n"),
+        }
     }
     s
 }
@@ -336,13 +419,40 @@ pub struct Band {
     pub max: f64,
 }
 
-/// The curve of (`method`, `helpers`): per size (ascending), the median, min and max of the
-/// held-out RMSE over its rows (one per seed).
-pub fn bands(rows: &[StudyRow], method: StudyMethod, helpers: usize) -> Vec<Band> {
+/// The curve of (`method`, `helpers`, `family`): per size (ascending), the median, min and max
+/// of the held-out RMSE over its rows (one per seed).
+pub fn bands(
+    rows: &[StudyRow],
+    method: StudyMethod,
+    helpers: usize,
+    family: HelperTransform,
+) -> Vec<Band> {
     let mut by: std::collections::BTreeMap<usize, Vec<f64>> = Default::default();
-    for r in rows.iter().filter(|r| r.method == method && r.helpers == helpers) {
+    for r in rows
+        .iter()
+        .filter(|r| r.method == method && r.helpers == helpers && r.helper_transform == family)
+    {
         by.entry(r.examples).or_default().push(r.score.rmse);
     }
+    band_points(by)
+}
+
+/// The PSD curve of `method`: per size, the median, min and max of the PSD baseline's held-out
+/// RMSE over the method's subsets (one per seed); empty without PSD.
+pub fn psd_bands(rows: &[StudyRow], method: StudyMethod) -> Vec<Band> {
+    let mut by: std::collections::BTreeMap<usize, Vec<f64>> = Default::default();
+    let mut seen = std::collections::BTreeSet::new();
+    for r in rows.iter().filter(|r| r.method == method) {
+        if let Some(p) = &r.psd {
+            if seen.insert((r.seed, r.examples)) {
+                by.entry(r.examples).or_default().push(p.rmse);
+            }
+        }
+    }
+    band_points(by)
+}
+
+fn band_points(by: std::collections::BTreeMap<usize, Vec<f64>>) -> Vec<Band> {
     by.into_iter()
         .map(|(examples, mut v)| {
             let (min, max) = v
@@ -357,6 +467,7 @@ pub fn bands(rows: &[StudyRow], method: StudyMethod, helpers: usize) -> Vec<Band
 #[derive(Clone, Debug, PartialEq)]
 pub struct Needed {
     pub helpers: usize,
+    pub helper_transform: HelperTransform,
     pub method: StudyMethod,
     /// The full-data held-out RMSE (metres): the median over every row (any method, any seed)
     /// at the largest size of this helper count.
@@ -368,13 +479,10 @@ pub struct Needed {
 }
 
 /// The examples needed to come within `within` (0.05: 5 %) of the full-data held-out RMSE, per
-/// helper count (ascending) and method (in `study.csv`'s order): see [`Needed`]. "Stays within
+/// line (helper count ascending, then family: [`lines`]) and method (in `study.csv`'s order): see [`Needed`]. "Stays within
 /// at every larger size" makes a curve that dips below the bar once and rises again not count
 /// as having reached it.
 pub fn examples_needed(rows: &[StudyRow], within: f64) -> Vec<Needed> {
-    let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
-    helpers.sort_unstable();
-    helpers.dedup();
     let mut methods: Vec<StudyMethod> = Vec::new();
     for r in rows {
         if !methods.contains(&r.method) {
@@ -382,18 +490,20 @@ pub fn examples_needed(rows: &[StudyRow], within: f64) -> Vec<Needed> {
         }
     }
     let mut out = Vec::new();
-    for &h in &helpers {
-        let largest = rows.iter().filter(|r| r.helpers == h).map(|r| r.examples).max();
+    for (h, f) in lines(rows) {
+        let of_line = |r: &&StudyRow| r.helpers == h && r.helper_transform == f;
+        let largest = rows.iter().filter(of_line).map(|r| r.examples).max();
         let Some(largest) = largest else { continue };
         let mut at: Vec<f64> = rows
             .iter()
-            .filter(|r| r.helpers == h && r.examples == largest)
+            .filter(of_line)
+            .filter(|r| r.examples == largest)
             .map(|r| r.score.rmse)
             .collect();
         let full = median(&mut at);
         let bar = full * (1.0 + within);
         for &m in &methods {
-            let curve = bands(rows, m, h);
+            let curve = bands(rows, m, h, f);
             if curve.is_empty() {
                 continue;
             }
@@ -405,7 +515,13 @@ pub fn examples_needed(rows: &[StudyRow], within: f64) -> Vec<Needed> {
                     break;
                 }
             }
-            out.push(Needed { helpers: h, method: m, full_rmse: full, examples: needed });
+            out.push(Needed {
+                helpers: h,
+                helper_transform: f,
+                method: m,
+                full_rmse: full,
+                examples: needed,
+            });
         }
     }
     out
@@ -415,9 +531,8 @@ pub fn examples_needed(rows: &[StudyRow], within: f64) -> Vec<Needed> {
 /// one row per training-set size, one column per helper count; then the table of
 /// [`examples_needed`] (within 5 %). `train_count`: the training examples the study drew from.
 pub fn markdown(rows: &[StudyRow], train_count: usize) -> String {
-    let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
-    helpers.sort_unstable();
-    helpers.dedup();
+    let helpers = lines(rows);
+    let with_psd = rows.iter().any(|r| r.psd.is_some());
     let mut sizes: Vec<usize> = rows.iter().map(|r| r.examples).collect();
     sizes.sort_unstable();
     sizes.dedup();
@@ -445,13 +560,20 @@ pub fn markdown(rows: &[StudyRow], train_count: usize) -> String {
         };
         s.push_str(&format!("### Held-out RMSE (mm): {how}\n\n"));
         s.push_str("| training examples |");
-        for h in &helpers {
-            s.push_str(&format!(" H = {h} |"));
+        for &(h, f) in &helpers {
+            s.push_str(&format!(" {} |", line_label(h, f)));
+        }
+        if with_psd {
+            s.push_str(" PSD |");
         }
         s.push_str("\n|---|");
-        s.push_str(&"---|".repeat(helpers.len()));
+        s.push_str(&"---|".repeat(helpers.len() + usize::from(with_psd)));
         s.push('\n');
-        let curves: Vec<Vec<Band>> = helpers.iter().map(|&h| bands(rows, m, h)).collect();
+        let mut curves: Vec<Vec<Band>> =
+            helpers.iter().map(|&(h, f)| bands(rows, m, h, f)).collect();
+        if with_psd {
+            curves.push(psd_bands(rows, m));
+        }
         for n in &sizes {
             s.push_str(&format!("| {n} |"));
             for c in &curves {
@@ -483,10 +605,12 @@ pub fn markdown(rows: &[StudyRow], train_count: usize) -> String {
     s.push_str(&"---|".repeat(methods.len()));
     s.push('\n');
     let needed = examples_needed(rows, 0.05);
-    for &h in &helpers {
-        let of_h: Vec<&Needed> = needed.iter().filter(|e| e.helpers == h).collect();
+    for &(h, f) in &helpers {
+        let of_h: Vec<&Needed> =
+            needed.iter().filter(|e| e.helpers == h && e.helper_transform == f).collect();
         let Some(first) = of_h.first() else { continue };
-        s.push_str(&format!("| {h} | {:.2} |", first.full_rmse * 1e3));
+        let label = if f.is_rigid() { h.to_string() } else { format!("{h} ({})", family_name(f)) };
+        s.push_str(&format!("| {label} | {:.2} |", first.full_rmse * 1e3));
         for m in &methods {
             match of_h.iter().find(|e| e.method == *m).and_then(|e| e.examples) {
                 Some(n) => s.push_str(&format!(" {n} |")),
@@ -535,7 +659,10 @@ pub fn axes(rows: &[StudyRow]) -> (Vec<f64>, (f64, f64), (f64, f64)) {
     let ticks: Vec<f64> = sizes.iter().map(|&n| n as f64).collect();
     let (xmin, xmax) =
         (ticks.first().copied().unwrap_or(1.0), ticks.last().copied().unwrap_or(1.0));
-    let mm = rows.iter().map(|r| r.score.rmse * 1e3);
+    let mm = rows
+        .iter()
+        .map(|r| r.score.rmse * 1e3)
+        .chain(rows.iter().filter_map(|r| r.psd.as_ref()).map(|p| p.rmse * 1e3));
     let (ymin, ymax) =
         mm.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(y), b.max(y)));
     let margin = (0.08 * (ymax - ymin)).max(0.05);
@@ -605,25 +732,33 @@ where
         .y_label_formatter(&|y| format!("{y:.1}"))
         .draw()
         .map_err(err)?;
-    let mut helpers: Vec<usize> = rows.iter().map(|r| r.helpers).collect();
-    helpers.sort_unstable();
+    let lines_ = lines(rows);
+    let mut helpers: Vec<usize> = lines_.iter().map(|l| l.0).collect();
     helpers.dedup();
     let mut methods: Vec<StudyMethod> = rows.iter().map(|r| r.method).collect();
     methods.sort_unstable();
     methods.dedup();
-    let curves: Vec<(usize, StudyMethod, Vec<Band>)> = helpers
+    // One colour per helper count (a similarity line: the same colour, thin); PSD grey.
+    let grey_psd = RGBColor(128, 128, 128);
+    let colour_of =
+        |h: usize| COLOURS[helpers.iter().position(|&c| c == h).unwrap_or(0) % COLOURS.len()];
+    let mut curves: Vec<(RGBColor, u32, StudyMethod, Vec<Band>)> = lines_
         .iter()
-        .enumerate()
-        .flat_map(|(n, &h)| methods.iter().map(move |&m| (n, m, h)))
-        .map(|(n, m, h)| (n, m, bands(rows, m, h)))
-        .filter(|c| !c.2.is_empty())
+        .flat_map(|&(h, f)| methods.iter().map(move |&m| (h, f, m)))
+        .map(|(h, f, m)| (colour_of(h), if f.is_rigid() { 2 } else { 1 }, m, bands(rows, m, h, f)))
+        .filter(|c| !c.3.is_empty())
         .collect();
+    for &m in &methods {
+        let b = psd_bands(rows, m);
+        if !b.is_empty() {
+            curves.push((grey_psd, 2, m, b));
+        }
+    }
     // Bands first, so that no band covers a line.
-    for (n, _, b) in &curves {
+    for (colour, _, _, b) in &curves {
         if b.iter().all(|p| p.max <= p.min) {
             continue;
         }
-        let colour = COLOURS[n % COLOURS.len()];
         let mut poly: Vec<(f64, f64)> =
             b.iter().map(|p| (p.examples as f64, p.max * 1e3)).collect();
         poly.extend(b.iter().rev().map(|p| (p.examples as f64, p.min * 1e3)));
@@ -631,13 +766,12 @@ where
             .draw_series(std::iter::once(Polygon::new(poly, colour.mix(0.15).filled())))
             .map_err(err)?;
     }
-    for (n, m, b) in &curves {
-        let colour = COLOURS[n % COLOURS.len()];
+    for &(colour, width, m, ref b) in &curves {
         let pts: Vec<(f64, f64)> = b.iter().map(|p| (p.examples as f64, p.median * 1e3)).collect();
         match m {
             StudyMethod::Random => {
                 chart
-                    .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
+                    .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(width)))
                     .map_err(err)?;
                 chart
                     .draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))
@@ -649,7 +783,7 @@ where
                         pts.clone(),
                         DASH.0,
                         DASH.1,
-                        colour.stroke_width(2),
+                        colour.stroke_width(width),
                     ))
                     .map_err(err)?;
                 chart
@@ -661,16 +795,23 @@ where
     // The legend beside the chart (inside it, it would cover the flat H = 0 line at the top):
     // one colour per helper count, then the line style of each method.
     let font = ("sans-serif", 15).into_font().color(&BLACK);
-    for (n, &h) in helpers.iter().enumerate() {
-        let colour = COLOURS[n % COLOURS.len()];
+    let mut entries: Vec<(RGBColor, String)> = helpers
+        .iter()
+        .map(|&h| {
+            (colour_of(h), if h == 1 { "1 helper".to_string() } else { format!("{h} helpers") })
+        })
+        .collect();
+    if curves.iter().any(|c| c.0 == grey_psd) {
+        entries.push((grey_psd, "PSD".to_string()));
+    }
+    for (n, (colour, label)) in entries.iter().enumerate() {
         let y = 80 + 24 * n as i32;
         legend
             .draw(&PathElement::new(vec![(8, y), (32, y)], colour.stroke_width(2)))
             .map_err(err)?;
-        let label = if h == 1 { "1 helper".to_string() } else { format!("{h} helpers") };
-        legend.draw(&Text::new(label, (40, y - 8), font.clone())).map_err(err)?;
+        legend.draw(&Text::new(label.clone(), (40, y - 8), font.clone())).map_err(err)?;
     }
-    let mut y = 80 + 24 * helpers.len() as i32 + 16;
+    let mut y = 80 + 24 * entries.len() as i32 + 16;
     for &m in &methods {
         let grey = RGBColor(80, 80, 80);
         match m {
@@ -693,7 +834,12 @@ where
         legend.draw(&Text::new(m.name(), (40, y - 8), font.clone())).map_err(err)?;
         y += 24;
     }
-    if curves.iter().any(|(_, _, b)| b.iter().any(|p| p.max > p.min)) {
+    if lines_.iter().any(|l| !l.1.is_rigid()) {
+        let small = ("sans-serif", 13).into_font().color(&BLACK);
+        legend.draw(&Text::new("thin: similarity", (8, y), small)).map_err(err)?;
+        y += 18;
+    }
+    if curves.iter().any(|c| c.3.iter().any(|p| p.max > p.min)) {
         let small = ("sans-serif", 13).into_font().color(&BLACK);
         legend.draw(&Text::new("line: median over seeds", (8, y), small.clone())).map_err(err)?;
         legend.draw(&Text::new("band: min to max", (8, y + 18), small)).map_err(err)?;
@@ -742,6 +888,8 @@ mod tests {
                 nonzero_terms: 3,
                 capped: false,
             },
+            helper_transform: HelperTransform::Rigid,
+            psd: None,
         }
     }
 
@@ -791,6 +939,8 @@ mod tests {
                         nonzero_terms: 3,
                         capped: false,
                     },
+                    helper_transform: HelperTransform::Rigid,
+                    psd: None,
                 })
             })
             .collect();
@@ -861,7 +1011,7 @@ mod tests {
         );
         assert!((got[0].full_rmse - 10.0e-3).abs() < 1e-12, "median of 9, 10, 15, 10");
         assert!((got[2].full_rmse - 6.0e-3).abs() < 1e-12);
-        let b = bands(&rows, Random, 0);
+        let b = bands(&rows, Random, 0, HelperTransform::Rigid);
         assert_eq!(b.len(), 4);
         assert!((b[0].median - 20e-3).abs() < 1e-12 && (b[0].min - 19e-3).abs() < 1e-12);
         assert!((b[0].max - 25e-3).abs() < 1e-12);
@@ -881,6 +1031,63 @@ mod tests {
             .filter_map(|piece| piece.rsplit_once('>').map(|(_, t)| t.trim()))
             .collect();
         assert!(texts.contains(&"selected") && texts.contains(&"random"), "the methods' legend");
+    }
+
+    #[test]
+    fn psd_and_similarity_lines_in_every_output() {
+        use StudyMethod::*;
+        let psd = |rmse: f64| PsdScore {
+            rmse,
+            max_error: 0.02,
+            us_per_pose: 50.0,
+            runtime_bytes: 9000,
+            ..Default::default()
+        };
+        let mut rows = Vec::new();
+        for (seed, k) in [(1u64, 1.0), (2, 1.2)] {
+            for n in [50usize, 100] {
+                for h in 0..2 {
+                    for (f, scale) in
+                        [(HelperTransform::Rigid, 1.0), (HelperTransform::Similarity, 0.8)]
+                    {
+                        rows.push(StudyRow {
+                            helper_transform: f,
+                            psd: Some(psd(k * 0.002 * 50.0 / n as f64)),
+                            ..cell(Random, Some(seed), n, h, scale * 0.01 / (1.0 + h as f64))
+                        });
+                    }
+                }
+            }
+        }
+        let text = csv(&rows);
+        assert!(text.starts_with(&format!("{CSV_HEADER}\n")));
+        assert_eq!(text.lines().filter(|l| l.contains(",similarity,")).count(), 8);
+        assert_eq!(text.lines().filter(|l| l.contains(",rigid,")).count(), 8);
+        assert!(text.lines().nth(1).unwrap().ends_with(",rigid,0.002,0.02,50.0,9000"), "{text}");
+        let no_psd: Vec<StudyRow> =
+            rows.iter().map(|r| StudyRow { psd: None, ..r.clone() }).collect();
+        assert!(csv(&no_psd).lines().nth(1).unwrap().ends_with(",rigid,,,,"));
+        // PSD: one value per (seed, size), the median over seeds 2.0 and 2.4 mm at 50.
+        let b = psd_bands(&rows, Random);
+        assert_eq!(b.len(), 2);
+        assert!((b[0].median - 2.2e-3).abs() < 1e-12 && (b[0].max - 2.4e-3).abs() < 1e-12);
+        let md = markdown(&rows, 100);
+        assert!(
+            md.contains("| training examples | H = 0 | H = 0 (similarity) | H = 1 | H = 1 (similarity) | PSD |"),
+            "{md}"
+        );
+        assert!(md.contains("| 50 | 10.00 | 8.00 | 5.00 | 4.00 | 2.20 |"), "{md}");
+        assert!(md.contains("| 1 (similarity) | 4.00 |"), "{md}");
+        let need = examples_needed(&rows, 0.05);
+        assert_eq!(need.len(), 4, "2 helper counts x 2 families x 1 method");
+        let t = tempfile::tempdir().unwrap();
+        plot(&rows, &t.path().join("p.png"), &t.path().join("p.svg"), 2.0).unwrap();
+        let svg = std::fs::read_to_string(t.path().join("p.svg")).unwrap();
+        let texts: Vec<&str> = svg
+            .split("</text>")
+            .filter_map(|piece| piece.rsplit_once('>').map(|(_, t)| t.trim()))
+            .collect();
+        assert!(texts.contains(&"PSD") && texts.contains(&"thin: similarity"), "{texts:?}");
     }
 
     #[test]
