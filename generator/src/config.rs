@@ -61,6 +61,10 @@ pub struct GeneratorConfig {
     /// [`SimulationDesc`] (the render surface).
     #[serde(default)]
     pub simulation: SimulationDesc,
+    /// The dynamic step of `sampling.mode = "clips"`. Default: see [`Dynamics`] (60 fps,
+    /// `alpha` 1, `beta` 0.002).
+    #[serde(default, skip_serializing_if = "Dynamics::is_default")]
+    pub dynamics: Dynamics,
 }
 
 /// The surface the FEM meshes, apart from the render surface the dataset stores. With every
@@ -123,8 +127,73 @@ impl GeneratorConfig {
         crate::asset::build_asset(self).map_err(|e| match e {
             AssetError::Field { field, reason } => GenerateError::Config { field, reason },
         })?;
+        self.validate_dynamics()?;
         crate::generate::check_sampling(self, None)?;
         self.validate_fem()
+    }
+
+    /// The values of the dynamic step and the motion clips (checked in every mode, though only
+    /// `clips` uses them): `materials.{near_bone,muscle,fat}.density`, `dynamics.fps`,
+    /// `dynamics.alpha`, `dynamics.beta` and the clip keys of `sampling` (`clips`, `frames`,
+    /// `max_speed`, `max_acceleration`, `max_frequency`, `stop_fraction`).
+    pub fn validate_dynamics(&self) -> Result<(), GenerateError> {
+        let err =
+            |field: &str, reason: String| GenerateError::Config { field: field.into(), reason };
+        let m = &self.materials;
+        for (key, mat) in [
+            ("materials.near_bone.density", &m.near_bone),
+            ("materials.muscle.density", &m.muscle),
+            ("materials.fat.density", &m.fat),
+        ] {
+            if !(mat.density > 0.0 && mat.density.is_finite()) {
+                return Err(err(
+                    key,
+                    format!("must be finite and > 0 (kg/m^3), got {}", mat.density),
+                ));
+            }
+        }
+        let d = &self.dynamics;
+        if !(d.fps > 0.0 && d.fps.is_finite()) {
+            return Err(err("dynamics.fps", format!("must be finite and > 0, got {}", d.fps)));
+        }
+        for (key, v) in [("dynamics.alpha", d.alpha), ("dynamics.beta", d.beta)] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(err(key, format!("must be finite and >= 0, got {v}")));
+            }
+        }
+        let s = &self.sampling;
+        if s.clips == 0 {
+            return Err(err("sampling.clips", "must be >= 1".into()));
+        }
+        if s.frames < 2 {
+            return Err(err("sampling.frames", format!("must be >= 2, got {}", s.frames)));
+        }
+        for (key, v) in [
+            ("sampling.max_speed", s.max_speed),
+            ("sampling.max_acceleration", s.max_acceleration),
+            ("sampling.max_frequency", s.max_frequency),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(err(key, format!("must be finite and > 0, got {v}")));
+            }
+        }
+        if !(0.0..=1.0).contains(&s.stop_fraction) {
+            return Err(err(
+                "sampling.stop_fraction",
+                format!("must be in 0..1, got {}", s.stop_fraction),
+            ));
+        }
+        let frames = (s.clips + s.validation_clips + s.test_clips) as f64 * s.frames as f64;
+        if frames > crate::generate::MAX_POSES as f64 {
+            return Err(err(
+                "sampling.frames",
+                format!(
+                    "{frames:.0} frames in all clips: more than the {} a run may have",
+                    crate::generate::MAX_POSES
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// The meshing and material values that meshing a limb needs (what
@@ -258,12 +327,57 @@ pub struct MuscleDesc {
     pub radius: f64,
 }
 
-/// Young's modulus (Pa) and Poisson ratio of a region.
+/// Young's modulus (Pa), Poisson ratio and density of a region.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Material {
     pub young: f64,
     pub poisson: f64,
+    /// Mass density (kg/m^3), used only by the dynamic step ([`crate::fem::dynamic`]): soft
+    /// tissue is about 900 (fat) to 1,100 (muscle). Not written when at its default, so a config
+    /// without it keeps its hash. Default: 1000.
+    #[serde(default = "default_density", skip_serializing_if = "is_default_density")]
+    pub density: f64,
+}
+
+/// The default tissue density (kg/m^3).
+pub const DEFAULT_DENSITY: f64 = 1000.0;
+
+fn default_density() -> f64 {
+    DEFAULT_DENSITY
+}
+
+fn is_default_density(x: &f64) -> bool {
+    *x == DEFAULT_DENSITY
+}
+
+/// The dynamic step of the clips (`[generator.dynamics]`): backward Euler at a fixed frame rate
+/// with Rayleigh damping `C = alpha M + beta K` ([`crate::fem::dynamic`]). Not written when every
+/// field is at its default, so a config without it keeps its hash.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Dynamics {
+    /// Frames per second of the clips, one backward-Euler step per frame (`h = 1 / fps`).
+    /// Default: 60.
+    pub fps: f64,
+    /// Mass-proportional damping `alpha` (1/s; damping ratio `alpha / (2 omega)` of a mode of
+    /// angular frequency `omega`). Default: 1.
+    pub alpha: f64,
+    /// Stiffness-proportional damping `beta` (s; damping ratio `beta omega / 2`). Default: 0.002.
+    pub beta: f64,
+}
+
+impl Default for Dynamics {
+    fn default() -> Self {
+        Dynamics { fps: 60.0, alpha: 1.0, beta: 0.002 }
+    }
+}
+
+impl Dynamics {
+    /// Every field at its default?
+    pub fn is_default(&self) -> bool {
+        *self == Dynamics::default()
+    }
 }
 
 /// Tissue materials and the muscle model.
@@ -344,10 +458,85 @@ pub struct Sampling {
     /// pose from the previous one. Fixed, so results do not depend on the thread count.
     /// Default: 75.
     pub chunk: usize,
+    /// Training motion clips in `clips` mode (seeded by `seed`; see [`crate::clips`]).
+    /// Default: 16.
+    #[serde(default = "default_clips", skip_serializing_if = "is_default_clips")]
+    pub clips: usize,
+    /// Frames per clip in `clips` mode, at `dynamics.fps` (at least 2). Default: 180.
+    #[serde(default = "default_frames", skip_serializing_if = "is_default_frames")]
+    pub frames: usize,
+    /// Validation clips in `clips` mode (seeded by `holdout_seed`). Default: 2.
+    #[serde(default = "default_holdout_clips", skip_serializing_if = "is_default_holdout_clips")]
+    pub validation_clips: usize,
+    /// Test clips in `clips` mode (seeded by `holdout_seed`, after the validation clips).
+    /// Default: 2.
+    #[serde(default = "default_holdout_clips", skip_serializing_if = "is_default_holdout_clips")]
+    pub test_clips: usize,
+    /// Largest DOF speed in a clip (degrees per second). Default: 360.
+    #[serde(default = "default_max_speed", skip_serializing_if = "is_default_max_speed")]
+    pub max_speed: f64,
+    /// Largest DOF acceleration in a clip (degrees per second squared). Default: 3600.
+    #[serde(
+        default = "default_max_acceleration",
+        skip_serializing_if = "is_default_max_acceleration"
+    )]
+    pub max_acceleration: f64,
+    /// Largest frequency of a clip's sinusoids (Hz; each DOF sums 3 with frequencies between a
+    /// quarter of this and this). Default: 1.
+    #[serde(default = "default_max_frequency", skip_serializing_if = "is_default_max_frequency")]
+    pub max_frequency: f64,
+    /// Chance that a clip ends in a sudden stop (decelerating as fast as `max_acceleration`
+    /// allows, then holding the pose to the clip's end, where the flesh jiggles), in 0..1.
+    /// Default: 0.5.
+    #[serde(default = "default_stop_fraction", skip_serializing_if = "is_default_stop_fraction")]
+    pub stop_fraction: f64,
 }
 
-/// How the training poses are chosen (`sampling.mode`); spelled `"grid"` and `"lhs"` in the
-/// file and in the JSON that cache keys hash.
+fn default_clips() -> usize {
+    16
+}
+fn is_default_clips(x: &usize) -> bool {
+    *x == default_clips()
+}
+fn default_frames() -> usize {
+    180
+}
+fn is_default_frames(x: &usize) -> bool {
+    *x == default_frames()
+}
+fn default_holdout_clips() -> usize {
+    2
+}
+fn is_default_holdout_clips(x: &usize) -> bool {
+    *x == default_holdout_clips()
+}
+fn default_max_speed() -> f64 {
+    360.0
+}
+fn is_default_max_speed(x: &f64) -> bool {
+    *x == default_max_speed()
+}
+fn default_max_acceleration() -> f64 {
+    3600.0
+}
+fn is_default_max_acceleration(x: &f64) -> bool {
+    *x == default_max_acceleration()
+}
+fn default_max_frequency() -> f64 {
+    1.0
+}
+fn is_default_max_frequency(x: &f64) -> bool {
+    *x == default_max_frequency()
+}
+fn default_stop_fraction() -> f64 {
+    0.5
+}
+fn is_default_stop_fraction(x: &f64) -> bool {
+    *x == default_stop_fraction()
+}
+
+/// How the training poses are chosen (`sampling.mode`); spelled `"grid"`, `"lhs"` and
+/// `"clips"` in the file and in the JSON that cache keys hash.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SamplingMode {
@@ -355,6 +544,10 @@ pub enum SamplingMode {
     Grid,
     /// A Latin hypercube of `sampling.poses` poses, seeded by `sampling.seed`.
     Lhs,
+    /// Seeded smooth motion clips ([`crate::clips`]), to be solved frame by frame by the
+    /// dynamic step; planned by [`crate::clips::plan_clips`] (the dataset engine does not run
+    /// them yet, and [`crate::generate::plan`] refuses this mode).
+    Clips,
 }
 
 /// TetGen settings.

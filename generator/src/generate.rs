@@ -164,6 +164,13 @@ pub fn check_sampling(
         field: field.into(),
         reason: reason.into(),
     };
+    if train_mode(cfg, lhs_poses) == SamplingMode::Clips {
+        return Err(cerr(
+            "sampling.mode",
+            "\"clips\" (motion clips for the dynamic step, generator::clips) is not run by \
+             `generate` yet: the dataset has no sequences; use \"grid\" or \"lhs\"",
+        ));
+    }
     if s.chunk == 0 {
         return Err(cerr("sampling.chunk", "must be >= 1"));
     }
@@ -177,7 +184,7 @@ pub fn check_sampling(
     if n > MAX_POSES as f64 {
         let field = match train_mode(cfg, lhs_poses) {
             SamplingMode::Lhs => "sampling.poses",
-            SamplingMode::Grid => "dofs.samples",
+            SamplingMode::Grid | SamplingMode::Clips => "dofs.samples",
         };
         return Err(GenerateError::Config {
             field: field.into(),
@@ -185,7 +192,7 @@ pub fn check_sampling(
         });
     }
     match train_mode(cfg, lhs_poses) {
-        SamplingMode::Grid => Ok(()),
+        SamplingMode::Grid | SamplingMode::Clips => Ok(()),
         SamplingMode::Lhs if lhs_poses.unwrap_or(s.poses) == 0 => {
             Err(cerr("sampling.poses", "must be >= 1"))
         }
@@ -220,7 +227,8 @@ pub fn plan(
         .map(|(&(lo, hi), &n)| sampling::grid_values(lo, hi, n))
         .collect();
     let (train, train_path) = match train_mode(cfg, lhs_poses) {
-        SamplingMode::Grid => sampling::grid(&limits, &counts),
+        // Refused by `check_sampling` above.
+        SamplingMode::Grid | SamplingMode::Clips => sampling::grid(&limits, &counts),
         SamplingMode::Lhs => {
             let p = sampling::latin_hypercube(&limits, lhs_poses.unwrap_or(s.poses), s.seed);
             let path = sampling::greedy_path(&p, &limits);

@@ -11,6 +11,7 @@
 
 pub mod asset;
 pub mod body;
+pub mod clips;
 pub mod config;
 pub mod embed;
 pub mod envelope;

@@ -1,5 +1,6 @@
-//! Quasi-static co-rotational FEM: element kernels, the mesh model (set-up once per mesh) and
-//! the per-pose solve.
+//! Co-rotational FEM: element kernels, the mesh model (set-up once per mesh), the per-pose
+//! quasi-static solve and the implicit-Euler dynamic step.
+pub mod dynamic;
 pub mod element;
 pub mod model;
 pub mod solve;

@@ -32,6 +32,10 @@ pub enum ModelSetupError {
     NothingFixed,
     #[error("no free node: every node is inside a bone")]
     NothingFree,
+    #[error("element {element} names node {node}, but the mesh has {nodes} nodes")]
+    NodeOutOfRange { element: usize, node: u32, nodes: usize },
+    #[error("{what} has {len} entries, expected {expected}")]
+    LengthMismatch { what: &'static str, len: usize, expected: usize },
     #[error("symbolic factorisation failed: {0}")]
     Symbolic(String),
 }
@@ -101,18 +105,10 @@ impl FemModel {
                 used[v as usize] = true;
             }
         }
-        let mut free_index = vec![NONE; n];
-        let mut free_count = 0usize;
-        for i in 0..n {
-            if fixed_joint[i].is_none() && used[i] {
-                free_index[i] = free_count as u32;
-                free_count += 1;
-            }
-        }
         if fixed_joint.iter().all(|f| f.is_none()) {
             return Err(ModelSetupError::NothingFixed);
         }
-        if free_count == 0 {
+        if !(0..n).any(|i| fixed_joint[i].is_none() && used[i]) {
             return Err(ModelSetupError::NothingFree);
         }
         // Regions and rest data.
@@ -141,6 +137,60 @@ impl FemModel {
             rest_e.guard_below = mat.volume_guard_below;
             elements.push(rest_e);
             region.push(reg);
+        }
+        FemModel::from_parts(
+            rest,
+            tets,
+            elements,
+            region,
+            fixed_joint,
+            asset.simulation_surface().vertex_count(),
+        )
+    }
+
+    /// Sets a model up from its element data, for meshes not built from an [`Asset`] (tests, the
+    /// free bodies of [`crate::fem::dynamic`]): `rest` `(N,)`, `tets`, `elements` and `region`
+    /// `(T,)`, `fixed_joint` `(N,)` (may be all `None`: a free body, whose free-free stiffness
+    /// is singular, usable only by a dynamic step); the free indices, the stiffness pattern,
+    /// its symbolic factorisation and the force scale as in [`FemModel::new`].
+    pub fn from_parts(
+        rest: Vec<Vector3<f64>>,
+        tets: Vec<[u32; 4]>,
+        elements: Vec<ElementRest>,
+        region: Vec<Region>,
+        fixed_joint: Vec<Option<u16>>,
+        surface_count: usize,
+    ) -> Result<FemModel, ModelSetupError> {
+        let n = rest.len();
+        let t_len = tets.len();
+        for (what, len, expected) in [
+            ("elements", elements.len(), t_len),
+            ("region", region.len(), t_len),
+            ("fixed_joint", fixed_joint.len(), n),
+        ] {
+            if len != expected {
+                return Err(ModelSetupError::LengthMismatch { what, len, expected });
+            }
+        }
+        let mut used = vec![false; n];
+        for (element, t) in tets.iter().enumerate() {
+            for &v in t {
+                if v as usize >= n {
+                    return Err(ModelSetupError::NodeOutOfRange { element, node: v, nodes: n });
+                }
+                used[v as usize] = true;
+            }
+        }
+        let mut free_index = vec![NONE; n];
+        let mut free_count = 0usize;
+        for i in 0..n {
+            if fixed_joint[i].is_none() && used[i] {
+                free_index[i] = free_count as u32;
+                free_count += 1;
+            }
+        }
+        if free_count == 0 {
+            return Err(ModelSetupError::NothingFree);
         }
         // Pattern: upper-triangle entries (row <= col) of the free-free blocks.
         let dof = 3 * free_count;
@@ -224,7 +274,7 @@ impl FemModel {
             fixed_joint,
             free_index,
             free_count,
-            surface_count: asset.simulation_surface().vertex_count(),
+            surface_count,
             col_ptr,
             row_idx,
             scatter,

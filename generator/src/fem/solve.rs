@@ -94,7 +94,7 @@ fn tet_x(x: &[Vector3<f64>], t: &[u32; 4]) -> [Vector3<f64>; 4] {
 
 /// Elastic forces at `x` with fresh rotations (warm-started from `rot`, updated); returns the
 /// norm over the free nodes.
-fn force_pass(
+pub(crate) fn force_pass(
     model: &FemModel,
     x: &[Vector3<f64>],
     gm: &[[Vector3<f64>; 4]],
@@ -137,27 +137,7 @@ pub fn solve_pose(
     a_inv: &[Matrix3<f64>],
     settings: SolveSettings,
 ) -> ExampleStatus {
-    // Dirichlet nodes and muscle gradients.
-    for (n, fj) in model.fixed_joint.iter().enumerate() {
-        if let Some(j) = fj {
-            let b = &bones[*j as usize];
-            // A bone at rest (to round-off) keeps its nodes exactly at rest.
-            let at_rest = b.rotation.angle() < 1e-14
-                && b.translation.vector.amax() < 1e-14 * (1.0 + model.rest[n].amax());
-            ws.x[n] =
-                if at_rest { model.rest[n] } else { (b * Point3::from(model.rest[n])).coords };
-        }
-    }
-    for (e, reg) in model.region.iter().enumerate() {
-        let g = &model.elements[e].g;
-        ws.gm[e] = match reg {
-            Region::Muscle(k) => {
-                let a = &a_inv[*k as usize];
-                [a * g[0], a * g[1], a * g[2], a * g[3]]
-            }
-            _ => *g,
-        };
-    }
+    pose_boundary(model, &mut ws.x, &mut ws.gm, bones, a_inv);
     // Reference force: bones posed, flesh in the bind shape.
     let f_ref = {
         let mut s = 0.0;
@@ -263,23 +243,67 @@ pub fn solve_pose(
     ExampleStatus { converged, residual, iterations, inverted: count_inverted(model, &ws.x) }
 }
 
+/// Sets the Dirichlet nodes of `x` (shape `(N,)`) to `S_j X` for pose `bones` (`(J,)`) and the
+/// muscle-modified gradients `gm` (`(T,)`, `g'_a = A^-1 g_a`) for the rest-shape inverses `a_inv`
+/// (`(M,)`); a bone at rest (to round-off) keeps its nodes exactly at rest.
+pub(crate) fn pose_boundary(
+    model: &FemModel,
+    x: &mut [Vector3<f64>],
+    gm: &mut [[Vector3<f64>; 4]],
+    bones: &[Isometry3<f64>],
+    a_inv: &[Matrix3<f64>],
+) {
+    for (n, fj) in model.fixed_joint.iter().enumerate() {
+        if let Some(j) = fj {
+            let b = &bones[*j as usize];
+            // A bone at rest (to round-off) keeps its nodes exactly at rest.
+            let at_rest = b.rotation.angle() < 1e-14
+                && b.translation.vector.amax() < 1e-14 * (1.0 + model.rest[n].amax());
+            x[n] = if at_rest { model.rest[n] } else { (b * Point3::from(model.rest[n])).coords };
+        }
+    }
+    for (e, reg) in model.region.iter().enumerate() {
+        let g = &model.elements[e].g;
+        gm[e] = match reg {
+            Region::Muscle(k) => {
+                let a = &a_inv[*k as usize];
+                [a * g[0], a * g[1], a * g[2], a * g[3]]
+            }
+            _ => *g,
+        };
+    }
+}
+
 /// Assembles the solver's matrix at `ws.x` into `ws.values`: the warped stiffness
 /// `K'_FF = sum_e R_e K_e R_e^T` with the rotations of the last force pass, or with `newton` the
 /// projected exact tangent; plus the positive semi-definite part of the volume guard's stiffness.
 fn assemble(model: &FemModel, ws: &mut Workspace, newton: bool) {
+    assemble_matrix(model, &ws.x, &ws.gm, &ws.rot, newton, &mut ws.values);
+}
+
+/// [`assemble`] on explicit state: the matrix at positions `x` (`(N,)`) with gradients `gm` and
+/// rotations `rot` (`(T,)`) into `values` (the model's pattern), overwritten.
+pub(crate) fn assemble_matrix(
+    model: &FemModel,
+    x: &[Vector3<f64>],
+    gm: &[[Vector3<f64>; 4]],
+    rot: &[Rotation3<f64>],
+    newton: bool,
+    values: &mut [f64],
+) {
     let mut k = [[Matrix3::zeros(); 4]; 4];
-    ws.values.fill(0.0);
+    values.fill(0.0);
     for (e, t) in model.tets.iter().enumerate() {
         let el = &model.elements[e];
         if newton {
-            let f = deformation_gradient(&ws.gm[e], &tet_x(&ws.x, t));
-            tangent(el, &ws.gm[e], &f, &ws.rot[e], true, &mut k);
-            guard_stiffness(el, &ws.gm[e], &f, false, &mut k);
+            let f = deformation_gradient(&gm[e], &tet_x(x, t));
+            tangent(el, &gm[e], &f, &rot[e], true, &mut k);
+            guard_stiffness(el, &gm[e], &f, false, &mut k);
         } else {
-            stiffness(el, &ws.gm[e], &ws.rot[e], &mut k);
+            stiffness(el, &gm[e], &rot[e], &mut k);
             if el.guard > 0.0 {
-                let f = deformation_gradient(&ws.gm[e], &tet_x(&ws.x, t));
-                guard_stiffness(el, &ws.gm[e], &f, false, &mut k);
+                let f = deformation_gradient(&gm[e], &tet_x(x, t));
+                guard_stiffness(el, &gm[e], &f, false, &mut k);
             }
         }
         let sc = &model.scatter[e];
@@ -290,7 +314,7 @@ fn assemble(model: &FemModel, ws: &mut Workspace, newton: bool) {
                     for j in 0..3 {
                         let p = sc[base + i * 3 + j];
                         if p != NONE {
-                            ws.values[p as usize] += k[a][b][(i, j)];
+                            values[p as usize] += k[a][b][(i, j)];
                         }
                     }
                 }
