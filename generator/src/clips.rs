@@ -169,7 +169,7 @@ impl ClipMotion {
         let latest = duration - MIN_HOLD - t_stop;
         let u = rng.random::<f64>();
         let stop = (wants_stop && t_stop > 0.0 && latest >= ramp)
-            .then(|| (ramp + (latest - ramp) * u, t_stop));
+            .then_some((ramp + (latest - ramp) * u, t_stop));
         ClipMotion { dofs, ramp, stop }
     }
 
