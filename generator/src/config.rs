@@ -588,11 +588,64 @@ mod tests {
     fn sampling_mode_spelling() {
         assert_eq!(serde_json::to_string(&SamplingMode::Grid).unwrap(), "\"grid\"");
         assert_eq!(serde_json::to_string(&SamplingMode::Lhs).unwrap(), "\"lhs\"");
+        assert_eq!(serde_json::to_string(&SamplingMode::Clips).unwrap(), "\"clips\"");
         let mut t = toml::Table::try_from(GeneratorConfig::default()).unwrap();
         t["sampling"]["mode"] = toml::Value::String("lhs".into());
         let c: GeneratorConfig = toml::from_str(&toml::to_string(&t).unwrap()).unwrap();
         assert_eq!(c.sampling.mode, SamplingMode::Lhs);
         t["sampling"]["mode"] = toml::Value::String("random".into());
+        assert!(toml::from_str::<GeneratorConfig>(&toml::to_string(&t).unwrap()).is_err());
+    }
+
+    /// The dynamics, density and clip keys are not written at their defaults (the config's
+    /// JSON, hashed into cache keys, is unchanged), are written and read back otherwise, and
+    /// `validate` names a bad one.
+    #[test]
+    fn dynamic_keys_are_not_written_at_their_defaults() {
+        let c = GeneratorConfig::default();
+        let json = serde_json::to_string(&c).unwrap();
+        for key in [
+            "dynamics",
+            "density",
+            "\"clips\"",
+            "frames",
+            "validation_clips",
+            "test_clips",
+            "max_speed",
+            "max_acceleration",
+            "max_frequency",
+            "stop_fraction",
+        ] {
+            assert!(!json.contains(key), "{key} in {json}");
+        }
+        let mut d = c.clone();
+        d.dynamics.fps = 30.0;
+        d.materials.fat.density = 900.0;
+        d.sampling.frames = 60;
+        d.sampling.stop_fraction = 1.0;
+        let json = serde_json::to_string(&d).unwrap();
+        assert!(json.contains("\"dynamics\"") && json.contains("\"density\":900.0"), "{json}");
+        let back: GeneratorConfig = toml::from_str(&toml::to_string(&d).unwrap()).unwrap();
+        assert_eq!(back, d);
+        let field = |c: &GeneratorConfig| match c.validate() {
+            Err(GenerateError::Config { field, .. }) => field,
+            other => panic!("expected a config error, got {other:?}"),
+        };
+        let mut e = c.clone();
+        e.dynamics.beta = -1.0;
+        assert_eq!(field(&e), "dynamics.beta");
+        let mut e = c.clone();
+        e.materials.near_bone.density = 0.0;
+        assert_eq!(field(&e), "materials.near_bone.density");
+        let mut e = c.clone();
+        e.sampling.stop_fraction = 1.5;
+        assert_eq!(field(&e), "sampling.stop_fraction");
+        let mut e = c.clone();
+        e.sampling.mode = SamplingMode::Clips;
+        assert_eq!(field(&e), "sampling.mode");
+        // Unknown keys in the new table are refused.
+        let mut t = toml::Table::try_from(&d).unwrap();
+        t["dynamics"]["gamma"] = toml::Value::Float(1.0);
         assert!(toml::from_str::<GeneratorConfig>(&toml::to_string(&t).unwrap()).is_err());
     }
 

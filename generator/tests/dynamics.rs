@@ -426,7 +426,8 @@ fn solve_clip_on_a_coarse_leg_jiggles_after_a_stop() {
 }
 
 /// Figures for docs/results/dynfem.md (run with `--ignored --nocapture`): per-step cost and
-/// iterations of a clip on the default DragonLeg.
+/// iterations of the first training clip on the default DragonLeg, with the warped-stiffness
+/// fixed point (the default) and with Newton.
 #[test]
 #[ignore]
 fn dragonleg_clip_figures() {
@@ -438,25 +439,35 @@ fn dragonleg_clip_figures() {
     let sk = &prep.asset.skeleton;
     let clips = generator::clips::plan_clips(&cfg, sk).unwrap();
     let clip = &clips[0];
-    let t1 = std::time::Instant::now();
-    let frames = generator::clips::solve_clip(&prep, &cfg, clip).unwrap();
-    let solve = t1.elapsed().as_secs_f64();
-    let iters: Vec<u32> = frames[1..].iter().map(|f| f.status.iterations).collect();
-    let total: u32 = iters.iter().sum();
-    let max = iters.iter().max().unwrap();
-    let conv = frames.iter().filter(|f| f.status.converged).count();
-    let inv = frames.iter().filter(|f| f.status.inverted > 0).count();
     println!(
-        "nodes {} free {} tets {}; set-up {setup:.2} s; {} frames in {solve:.2} s ({:.1} ms/frame); \
-         iterations/step mean {:.2} max {max}; converged {conv}/{}; frames with inverted elements {inv}; stop {:?}",
+        "nodes {} free {} tets {}; set-up {setup:.2} s; clip ramp {:.2} s, stop {:?}",
         prep.model.node_count(),
         prep.model.free_count,
         prep.model.tets.len(),
-        frames.len(),
-        1e3 * solve / frames.len() as f64,
-        total as f64 / iters.len() as f64,
-        frames.len(),
+        clip.motion.ramp,
         clip.motion.stop,
     );
-    assert_eq!(conv, frames.len());
+    for newton in [false, true] {
+        cfg.solver.newton = newton;
+        let t1 = std::time::Instant::now();
+        let frames = generator::clips::solve_clip(&prep, &cfg, clip).unwrap();
+        let solve = t1.elapsed().as_secs_f64();
+        let iters: Vec<u32> = frames[1..].iter().map(|f| f.status.iterations).collect();
+        let total: u32 = iters.iter().sum();
+        let max = iters.iter().max().unwrap();
+        let conv = frames.iter().filter(|f| f.status.converged).count();
+        let inv = frames.iter().filter(|f| f.status.inverted > 0).count();
+        println!(
+            "newton {newton}: {} frames in {solve:.2} s ({:.1} ms/frame, {:.1} ms/iteration); \
+             iterations/step mean {:.2} max {max}; converged {conv}/{}; frames with inverted \
+             elements {inv}",
+            frames.len(),
+            1e3 * solve / frames.len() as f64,
+            1e3 * solve / total.max(1) as f64,
+            total as f64 / iters.len() as f64,
+            frames.len(),
+        );
+        println!("iterations per step: {iters:?}");
+        assert_eq!(conv, frames.len());
+    }
 }
