@@ -645,7 +645,7 @@ mod tests {
         assert_eq!(field(&e), "sampling.mode");
         // Unknown keys in the new table are refused.
         let mut t = toml::Table::try_from(&d).unwrap();
-        t["dynamics"]["gamma"] = toml::Value::Float(1.0);
+        t["dynamics"].as_table_mut().unwrap().insert("gamma".into(), toml::Value::Float(1.0));
         assert!(toml::from_str::<GeneratorConfig>(&toml::to_string(&t).unwrap()).is_err());
     }
 
