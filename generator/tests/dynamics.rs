@@ -471,3 +471,34 @@ fn dragonleg_clip_figures() {
         assert_eq!(conv, frames.len());
     }
 }
+
+/// Bad model parts and densities are refused naming the element or the array, not a panic.
+#[test]
+fn bad_parts_and_densities_are_named() {
+    use generator::fem::dynamic::DynamicSetupError;
+    use generator::fem::model::ModelSetupError;
+    let m = box_model(1, 0.1, false);
+    let parts = |tets: Vec<[u32; 4]>, fixed: Vec<Option<u16>>| {
+        FemModel::from_parts(m.rest.clone(), tets, m.elements.clone(), m.region.clone(), fixed, 0)
+    };
+    let mut tets = m.tets.clone();
+    tets[2][1] = 99;
+    match parts(tets, vec![None; m.node_count()]) {
+        Err(ModelSetupError::NodeOutOfRange { element: 2, node: 99, .. }) => {}
+        other => panic!("{other:?}"),
+    }
+    match parts(m.tets.clone(), vec![None; 3]) {
+        Err(ModelSetupError::LengthMismatch { what: "fixed_joint", len: 3, .. }) => {}
+        other => panic!("{other:?}"),
+    }
+    let mut rho = vec![1000.0; m.tets.len()];
+    rho[4] = f64::NAN;
+    match DynamicModel::new(&m, &rho) {
+        Err(DynamicSetupError::Density { element: 4, .. }) => {}
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(
+        DynamicModel::new(&m, &rho[1..]),
+        Err(DynamicSetupError::DensityCount { .. })
+    ));
+}
