@@ -213,6 +213,7 @@ pub fn assemble(
             seed: cfg.seed,
             tool_version: rig::TOOL_VERSION.to_string(),
         },
+        sequence: None,
     };
     ds.validate()?;
     Ok(ds)

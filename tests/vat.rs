@@ -64,6 +64,7 @@ fn dataset() -> Dataset {
         roles: vec![Role::Train; k_all],
         status: vec![ExampleStatus::default(); k_all],
         provenance: Provenance::default(),
+        sequence: None,
     };
     ds.validate().unwrap();
     ds

@@ -115,6 +115,7 @@ impl Synthetic<f32> {
             roles: vec![Role::Train; k],
             status: vec![ExampleStatus::default(); k],
             provenance: Provenance::default(),
+            sequence: None,
         }
     }
 }

@@ -123,6 +123,7 @@ fn dataset_of(rig: &Rig, seed: u64) -> (Dataset, Vec<Isometry3<f64>>) {
         roles,
         status: vec![ExampleStatus::default(); k_all],
         provenance: Provenance::default(),
+        sequence: None,
     };
     ds.validate().unwrap();
     assert_eq!(d, 3);

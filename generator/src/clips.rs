@@ -304,16 +304,34 @@ pub fn solve_clip(
     cfg: &GeneratorConfig,
     clip: &Clip,
 ) -> Result<Vec<ClipFrame>, GenerateError> {
+    let d = prep.asset.skeleton.dof_count();
+    if clip.motion.dof_count() != d {
+        return Err(GenerateError::Config {
+            field: "sampling.clips".into(),
+            reason: format!("the clip has {} DOFs, the skeleton {d}", clip.motion.dof_count()),
+        });
+    }
+    solve_clip_poses(prep, cfg, &clip.poses, clip.frame_count())
+}
+
+/// [`solve_clip`] from the clip's poses alone: `frames` frames, `poses` of shape `(frames, D)`
+/// radians (what the engine stores in its plan).
+pub fn solve_clip_poses(
+    prep: &crate::generate::Prepared,
+    cfg: &GeneratorConfig,
+    poses: &[f64],
+    frames: usize,
+) -> Result<Vec<ClipFrame>, GenerateError> {
     use crate::fem::dynamic::{step, DynamicModel, DynamicWorkspace, StepSettings};
     use crate::fem::solve::{solve_pose, SolveSettings, Workspace};
     use nalgebra::{Isometry3, Matrix3};
     cfg.validate_dynamics()?;
     let sk = &prep.asset.skeleton;
     let d = sk.dof_count();
-    if clip.motion.dof_count() != d {
+    if poses.len() != frames * d || frames == 0 {
         return Err(GenerateError::Config {
-            field: "sampling.clips".into(),
-            reason: format!("the clip has {} DOFs, the skeleton {d}", clip.motion.dof_count()),
+            field: "sampling.frames".into(),
+            reason: format!("{} pose values for {frames} frames of {d} DOFs", poses.len()),
         });
     }
     let model = &prep.model;
@@ -331,10 +349,9 @@ pub fn solve_clip(
         Ok::<(), GenerateError>(())
     };
     let sv = &cfg.solver;
-    let frames = clip.frame_count();
     let mut out = Vec::with_capacity(frames);
     // Frame 0: the quasi-static start, walked from the bind pose.
-    let start = &clip.poses[..d];
+    let start = &poses[..d];
     let span = start.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     let subs = ((span / sv.max_step.to_radians() - 1e-9).ceil() as usize).max(1);
     let mut qs = Workspace::new(model);
@@ -363,7 +380,7 @@ pub fn solve_clip(
         newton: sv.newton,
     };
     for f in 1..frames {
-        pose_at(&clip.poses[f * d..(f + 1) * d], &mut bones, &mut a_inv)?;
+        pose_at(&poses[f * d..(f + 1) * d], &mut bones, &mut a_inv)?;
         let status = step(model, &dynm, &mut ws, &bones, &a_inv, settings);
         out.push(ClipFrame { status, offsets: prep.render_offsets(&ws.x) });
     }

@@ -642,7 +642,9 @@ mod tests {
         assert_eq!(field(&e), "sampling.stop_fraction");
         let mut e = c.clone();
         e.sampling.mode = SamplingMode::Clips;
-        assert_eq!(field(&e), "sampling.mode");
+        e.validate().unwrap();
+        (e.sampling.clips, e.sampling.validation_clips, e.sampling.test_clips) = (0, 0, 0);
+        assert_eq!(field(&e), "sampling.clips");
         // Unknown keys in the new table are refused.
         let mut t = toml::Table::try_from(&d).unwrap();
         t["dynamics"].as_table_mut().unwrap().insert("gamma".into(), toml::Value::Float(1.0));

@@ -145,12 +145,15 @@ pub fn prepare_asset(asset: Asset, cfg: &GeneratorConfig) -> Result<Prepared, Ge
 }
 
 /// The poses to solve: `(K, D)` radians, roles, and the chunks (lists of pose indices in solve
-/// order).
+/// order). With `sequence` (`sampling.mode = "clips"`), each chunk is one clip, its frames in
+/// order, solved as one sequence ([`crate::clips::solve_clip_poses`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
     pub poses: Vec<f64>,
     pub roles: Vec<Role>,
     pub chunks: Vec<Vec<usize>>,
+    /// Clip and frame of every example, for a plan of motion clips.
+    pub sequence: Option<rig::Sequence>,
 }
 
 /// Checks `cfg.sampling` (what [`plan`] refuses) without planning, for callers that validate
@@ -165,11 +168,18 @@ pub fn check_sampling(
         reason: reason.into(),
     };
     if train_mode(cfg, lhs_poses) == SamplingMode::Clips {
-        return Err(cerr(
-            "sampling.mode",
-            "\"clips\" (motion clips for the dynamic step, generator::clips) is not run by \
-             `generate` yet: the dataset has no sequences; use \"grid\" or \"lhs\"",
-        ));
+        cfg.validate_dynamics()?;
+        let n = (s.clips + s.validation_clips + s.test_clips) as f64 * s.frames as f64;
+        if s.clips + s.validation_clips + s.test_clips == 0 {
+            return Err(cerr("sampling.clips", "clips mode needs at least one clip"));
+        }
+        if n > MAX_POSES as f64 || s.frames > u32::MAX as usize {
+            return Err(GenerateError::Config {
+                field: "sampling.frames".into(),
+                reason: format!("{n:.0} frames in all: more than the {MAX_POSES} a run may have"),
+            });
+        }
+        return Ok(());
     }
     if s.chunk == 0 {
         return Err(cerr("sampling.chunk", "must be >= 1"));
@@ -218,6 +228,9 @@ pub fn plan(
     lhs_poses: Option<usize>,
 ) -> Result<Plan, GenerateError> {
     check_sampling(cfg, lhs_poses)?;
+    if train_mode(cfg, lhs_poses) == SamplingMode::Clips {
+        return plan_clip_examples(cfg, skeleton);
+    }
     let s = &cfg.sampling;
     let limits: Vec<(f64, f64)> = skeleton.dofs.iter().map(|d| (d.lower, d.upper)).collect();
     let counts: Vec<usize> = cfg.dofs.iter().map(|d| d.samples.max(1)).collect();
@@ -227,7 +240,7 @@ pub fn plan(
         .map(|(&(lo, hi), &n)| sampling::grid_values(lo, hi, n))
         .collect();
     let (train, train_path) = match train_mode(cfg, lhs_poses) {
-        // Refused by `check_sampling` above.
+        // Clips are planned above.
         SamplingMode::Grid | SamplingMode::Clips => sampling::grid(&limits, &counts),
         SamplingMode::Lhs => {
             let p = sampling::latin_hypercube(&limits, lhs_poses.unwrap_or(s.poses), s.seed);
@@ -255,7 +268,28 @@ pub fn plan(
     push_path(train_path, 0);
     push_path(sampling::greedy_path(&val, &limits), k_train);
     push_path(sampling::greedy_path(&test, &limits), k_train + n_val);
-    Ok(Plan { poses, roles, chunks })
+    Ok(Plan { poses, roles, chunks, sequence: None })
+}
+
+/// The plan of `sampling.mode = "clips"`: the clips of [`crate::clips::plan_clips`] (training,
+/// then validation, then test), their frames as consecutive examples, one chunk per clip.
+fn plan_clip_examples(
+    cfg: &GeneratorConfig,
+    skeleton: &rig::Skeleton,
+) -> Result<Plan, GenerateError> {
+    let clips = crate::clips::plan_clips(cfg, skeleton)?;
+    let (mut poses, mut roles, mut chunks, mut frames) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (c, clip) in clips.iter().enumerate() {
+        let n = clip.frame_count();
+        let first = roles.len();
+        poses.extend_from_slice(&clip.poses);
+        roles.extend(std::iter::repeat_n(clip.role, n));
+        chunks.push((first..first + n).collect());
+        frames.extend((0..n).map(|f| rig::ClipRef { clip: c as u32, frame: f as u32 }));
+    }
+    let sequence = Some(rig::Sequence { fps: cfg.dynamics.fps, frames });
+    Ok(Plan { poses, roles, chunks, sequence })
 }
 
 struct PoseSolver<'a> {
@@ -424,6 +458,48 @@ pub fn solve_chunk(
     out
 }
 
+/// Solves one chunk of a plan of clips: the chunk's examples are one clip's frames in order,
+/// solved as one sequence ([`crate::clips::solve_clip_poses`]). Deterministic. A clip that
+/// cannot be set up (which [`plan`]'s checks rule out) gives frames of zero offsets, not
+/// converged, with residual `f64::MAX` (finite, so the dataset can record them).
+pub fn solve_clip_chunk(
+    prep: &Prepared,
+    cfg: &GeneratorConfig,
+    poses: &[f64],
+    chunk: &[usize],
+    progress: &(dyn Fn(u64) + Sync),
+) -> Vec<SolvedPose> {
+    let d = prep.asset.skeleton.dof_count();
+    let mut clip_poses = Vec::with_capacity(chunk.len() * d);
+    for &k in chunk {
+        clip_poses.extend_from_slice(&poses[k * d..(k + 1) * d]);
+    }
+    let frames = crate::clips::solve_clip_poses(prep, cfg, &clip_poses, chunk.len());
+    let n = 3 * prep.asset.surface.vertex_count();
+    let out = match frames {
+        Ok(f) => chunk
+            .iter()
+            .zip(f)
+            .map(|(&k, fr)| SolvedPose { pose: k, status: fr.status, offsets: fr.offsets })
+            .collect(),
+        Err(_) => chunk
+            .iter()
+            .map(|&k| SolvedPose {
+                pose: k,
+                status: ExampleStatus {
+                    converged: false,
+                    residual: f64::MAX,
+                    iterations: 0,
+                    inverted: 0,
+                },
+                offsets: vec![0.0; n],
+            })
+            .collect(),
+    };
+    progress(chunk.len() as u64);
+    out
+}
+
 /// Solves the chunks `which` (indices into `plan.chunks`) on the current rayon pool and hands
 /// each one's results to `done(chunk, results)` as soon as it finishes (from a worker thread,
 /// in no particular order). A chunk's results depend only on the chunk, so they are the same
@@ -444,7 +520,11 @@ pub fn solve_chunks<E: Send>(
         if failed.load(std::sync::atomic::Ordering::Relaxed) {
             return Ok(());
         }
-        let r = solve_chunk(prep, cfg, &plan.poses, &plan.chunks[c], progress);
+        let r = if plan.sequence.is_some() {
+            solve_clip_chunk(prep, cfg, &plan.poses, &plan.chunks[c], progress)
+        } else {
+            solve_chunk(prep, cfg, &plan.poses, &plan.chunks[c], progress)
+        };
         if failed.load(std::sync::atomic::Ordering::Relaxed) {
             return Ok(());
         }
@@ -461,6 +541,9 @@ pub const MAX_POSES: usize = 100_000_000;
 /// instead of overflowing.
 pub fn estimated_pose_count(cfg: &GeneratorConfig, lhs_poses: Option<usize>) -> f64 {
     let s = &cfg.sampling;
+    if train_mode(cfg, lhs_poses) == SamplingMode::Clips {
+        return (s.clips + s.validation_clips + s.test_clips) as f64 * s.frames as f64;
+    }
     let train = if train_mode(cfg, lhs_poses) == SamplingMode::Lhs {
         lhs_poses.unwrap_or(s.poses) as f64
     } else {
@@ -493,12 +576,14 @@ pub fn assemble(
         provenance(cfg),
         plan.poses,
         plan.roles,
+        plan.sequence,
         results.into_iter().flatten(),
     ))
 }
 
 /// [`assemble`] from the parts (as a work folder stores them): bind mesh, skeleton, provenance,
-/// poses `(K, D)`, roles `(K,)` and every pose's result; a pose without a result keeps zero
+/// poses `(K, D)`, roles `(K,)`, the clips and frames of a plan of clips, and every pose's
+/// result; a pose without a result keeps zero
 /// offsets and a default status (callers check completeness first).
 pub fn assemble_parts(
     bind: rig::Mesh,
@@ -506,6 +591,7 @@ pub fn assemble_parts(
     provenance: Provenance,
     poses: Vec<f64>,
     roles: Vec<Role>,
+    sequence: Option<rig::Sequence>,
     results: impl IntoIterator<Item = SolvedPose>,
 ) -> Dataset {
     let k = roles.len();
@@ -516,5 +602,5 @@ pub fn assemble_parts(
         offsets[r.pose * n..(r.pose + 1) * n].copy_from_slice(&r.offsets);
         status[r.pose] = r.status;
     }
-    Dataset { bind, skeleton, poses, offsets, roles, status, provenance }
+    Dataset { bind, skeleton, poses, offsets, roles, status, provenance, sequence }
 }

@@ -367,11 +367,35 @@ fn plan_clips_gives_roles_per_clip_and_checks_keys() {
     let mut c = cfg.clone();
     c.materials.muscle.density = -1.0;
     assert_eq!(field(&c), "materials.muscle.density");
-    // The engine does not run clips yet: `generate::plan` refuses the mode by name.
+    // `generate::plan` runs clips: one chunk per clip, its frames consecutive examples, each
+    // example's clip and frame in the plan's sequence, every clip in one role.
     let mut c = cfg.clone();
     c.sampling.mode = generator::SamplingMode::Clips;
+    c.sampling.clips = 3;
+    c.sampling.frames = 5;
+    let plan = generator::generate::plan(&c, &sk, None).unwrap();
+    let n_clips = 3 + c.sampling.validation_clips + c.sampling.test_clips;
+    assert_eq!(plan.chunks.len(), n_clips);
+    let seq = plan.sequence.as_ref().expect("a plan of clips has a sequence");
+    seq.check(&plan.roles).unwrap();
+    for (ci, chunk) in plan.chunks.iter().enumerate() {
+        assert_eq!(chunk, &(ci * 5..ci * 5 + 5).collect::<Vec<_>>());
+        for (f, &k) in chunk.iter().enumerate() {
+            assert_eq!(seq.frames[k], rig::ClipRef { clip: ci as u32, frame: f as u32 });
+        }
+    }
+    // Its clips are `plan_clips`' clips, in order.
+    let clips = generator::clips::plan_clips(&c, &sk).unwrap();
+    let d = sk.dof_count();
+    for (ci, clip) in clips.iter().enumerate() {
+        assert_eq!(&plan.poses[ci * 5 * d..(ci + 1) * 5 * d], &clip.poses[..]);
+        assert_eq!(plan.roles[ci * 5], clip.role);
+    }
+    c.sampling.clips = 0;
+    c.sampling.validation_clips = 0;
+    c.sampling.test_clips = 0;
     match generator::generate::plan(&c, &sk, None) {
-        Err(generator::GenerateError::Config { field, .. }) => assert_eq!(field, "sampling.mode"),
+        Err(generator::GenerateError::Config { field, .. }) => assert_eq!(field, "sampling.clips"),
         other => panic!("expected a config error, got {other:?}"),
     }
 }

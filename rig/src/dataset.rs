@@ -1,4 +1,5 @@
-//! Datasets: a bind mesh, a primary skeleton and `K` examples (pose, deformed shape, role).
+//! Datasets: a bind mesh, a primary skeleton and `K` examples (pose, deformed shape, role), and,
+//! for a dataset of motion clips, each example's clip and frame ([`Sequence`]).
 use crate::error::ModelError;
 use crate::mesh::Mesh;
 use crate::skeleton::Skeleton;
@@ -67,6 +68,82 @@ pub struct Provenance {
     pub tool_version: String,
 }
 
+/// Where an example lies in a dataset of motion clips: clip `clip`, frame `frame` (frame `f` is
+/// at time `f / fps`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct ClipRef {
+    pub clip: u32,
+    pub frame: u32,
+}
+
+/// The sequences of a dataset of motion clips: the frame rate and each example's clip and
+/// frame. Every clip has one role (train, validation and test clips share no frame) and its
+/// examples, in example order, are its frames `0, 1, 2, ...`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sequence {
+    /// Frames per second (the time step is `1 / fps`).
+    pub fps: f64,
+    /// Clip and frame of each example, shape `(K,)`.
+    pub frames: Vec<ClipRef>,
+}
+
+impl Sequence {
+    /// Checks the sequence against the examples' `roles`: one entry per example, `fps` finite
+    /// and positive, every clip in one role, its frames consecutive from 0 in example order.
+    /// The error names the example and the clip.
+    pub fn check(&self, roles: &[Role]) -> Result<(), String> {
+        if !(self.fps.is_finite() && self.fps > 0.0) {
+            return Err(format!("fps {} must be finite and > 0", self.fps));
+        }
+        if self.frames.len() != roles.len() {
+            return Err(format!("{} clip frames for {} examples", self.frames.len(), roles.len()));
+        }
+        // Per clip: (role, next frame expected, first example).
+        let mut seen: std::collections::BTreeMap<u32, (Role, u32, usize)> = Default::default();
+        for (k, (cf, &role)) in self.frames.iter().zip(roles).enumerate() {
+            match seen.get_mut(&cf.clip) {
+                None => {
+                    if cf.frame != 0 {
+                        return Err(format!(
+                            "example {k}: clip {} starts at frame {}, not 0 (its frames must be consecutive)",
+                            cf.clip, cf.frame
+                        ));
+                    }
+                    seen.insert(cf.clip, (role, 1, k));
+                }
+                Some((r, next, first)) => {
+                    if *r != role {
+                        return Err(format!(
+                            "example {k}: clip {} is in two roles ({} at example {first}, {} here): train, validation and test clips must not share frames",
+                            cf.clip,
+                            r.as_str(),
+                            role.as_str()
+                        ));
+                    }
+                    if cf.frame != *next {
+                        return Err(format!(
+                            "example {k}: clip {} has frame {} after frame {} (its frames must be consecutive)",
+                            cf.clip,
+                            cf.frame,
+                            *next - 1
+                        ));
+                    }
+                    *next += 1;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of distinct clips.
+    pub fn clip_count(&self) -> usize {
+        let mut c: Vec<u32> = self.frames.iter().map(|f| f.clip).collect();
+        c.sort_unstable();
+        c.dedup();
+        c.len()
+    }
+}
+
 /// Bind mesh + skeleton + `K` examples.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dataset {
@@ -83,6 +160,8 @@ pub struct Dataset {
     /// Solver status of each example, shape `(K,)`.
     pub status: Vec<ExampleStatus>,
     pub provenance: Provenance,
+    /// Clip and frame of each example, for a dataset of motion clips; `None` for a static one.
+    pub sequence: Option<Sequence>,
 }
 
 impl Dataset {
@@ -144,6 +223,9 @@ impl Dataset {
         count("pose values (examples x dofs)", k * d, self.poses.len())?;
         count("offset values (examples x vertices x 3)", k * i * 3, self.offsets.len())?;
         count("example statuses", k, self.status.len())?;
+        if let Some(seq) = &self.sequence {
+            seq.check(&self.roles).map_err(ModelError::Invalid)?;
+        }
         if let Some(p) = self.poses.iter().position(|x| !x.is_finite()) {
             return Err(ModelError::Invalid(format!(
                 "example {}: DOF {} ({}) is not finite",

@@ -34,7 +34,9 @@ pub mod skeleton;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
 
-pub use dataset::{Dataset, ExampleStatus, MeshSequence, Provenance, Role, SolvedPose};
+pub use dataset::{
+    ClipRef, Dataset, ExampleStatus, MeshSequence, Provenance, Role, Sequence, SolvedPose,
+};
 pub use error::{error_chain, FormatError, ModelError};
 pub use mesh::Mesh;
 pub use model::{Controller, HelperBone, PolyTerm, Rig, SparseWeights};

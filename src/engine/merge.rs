@@ -150,8 +150,15 @@ pub fn merge(shards: &[PathBuf], out: &Path, force: bool) -> anyhow::Result<Merg
         }
     }
     let k = plan.roles.len();
-    let ds =
-        assemble_parts(plan.bind, plan.skeleton, plan.provenance, plan.poses, plan.roles, results);
+    let ds = assemble_parts(
+        plan.bind,
+        plan.skeleton,
+        plan.provenance,
+        plan.poses,
+        plan.roles,
+        plan.sequence,
+        results,
+    );
     rig::io::dataset_dir::write_dataset_with(out, &ds, force)
         .with_context(|| format!("writing {}", out.display()))?;
     Ok(Merged { shards: n, chunks: first.chunks, poses: k })

@@ -302,6 +302,15 @@ pub fn run_inputs(prep: &Prepared, cfg: &GeneratorConfig, plan: &Plan) -> RunInp
         p.extend_from_slice(&(c.len() as u64).to_le_bytes());
         c.iter().for_each(|k| p.extend_from_slice(&(*k as u64).to_le_bytes()));
     }
+    // Absent from static plans, whose hashes stay what they were.
+    if let Some(seq) = &plan.sequence {
+        p.extend_from_slice(b"sequence");
+        p.extend_from_slice(&seq.fps.to_bits().to_le_bytes());
+        for f in &seq.frames {
+            p.extend_from_slice(&f.clip.to_le_bytes());
+            p.extend_from_slice(&f.frame.to_le_bytes());
+        }
+    }
     RunInputs {
         config_sha256: sha(&serde_json::to_vec(cfg).unwrap_or_default()),
         mesh_sha256: sha(&mesh),
@@ -358,6 +367,7 @@ fn open_work(
         roles: plan.roles.clone(),
         chunks: plan.chunks.clone(),
         provenance: generator::generate::provenance(cfg),
+        sequence: plan.sequence.clone(),
     };
     if hpath.exists() {
         let old = chunks::read_header(work).with_context(|| {

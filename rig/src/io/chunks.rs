@@ -234,6 +234,10 @@ pub struct WorkPlan {
     pub chunks: Vec<Vec<usize>>,
     /// The dataset's provenance.
     pub provenance: Provenance,
+    /// Clip and frame of every example, for a run of motion clips (one chunk per clip); absent
+    /// otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequence: Option<crate::dataset::Sequence>,
 }
 
 /// Writes `header.json` into `dir` (atomically).

@@ -8,6 +8,9 @@
 //! ([`crate::io::staged::StagedDir`]) and renames it into place only when complete; an existing
 //! dataset at `dir` is replaced only then, and only the files its manifest lists (a folder
 //! holding anything else is refused, naming the entry).
+//! A dataset with a [`crate::dataset::Sequence`] (motion clips) is written as version 2 (each
+//! example's clip and frame, and the frame rate, in `dataset.json`); a static one as version 1,
+//! byte for byte as before. [`read_dataset`] reads both.
 //! [`read_dataset`] checks every file's size and sha256 against the manifest, every count,
 //! shape and value, and that the files agree with each other; the error names the file and
 //! the field.
@@ -81,7 +84,7 @@ fn write_into(tmp: &Path, ds: &Dataset) -> Result<(), FormatError> {
     let (width, rows_per_frame) = layout(i);
     let manifest = Manifest {
         schema: DATASET_SCHEMA.into(),
-        version: DATASET_VERSION,
+        version: if ds.sequence.is_some() { DATASET_VERSION_CLIPS } else { DATASET_VERSION },
         counts: Counts {
             examples: k,
             vertices: i,
@@ -103,12 +106,18 @@ fn write_into(tmp: &Path, ds: &Dataset) -> Result<(), FormatError> {
             .roles
             .iter()
             .zip(&ds.status)
-            .map(|(r, s)| ExampleEntry {
-                role: *r,
-                converged: s.converged,
-                residual: s.residual,
-                iterations: s.iterations,
-                inverted: s.inverted,
+            .enumerate()
+            .map(|(k, (r, s))| {
+                let at = ds.sequence.as_ref().map(|q| q.frames[k]);
+                ExampleEntry {
+                    role: *r,
+                    converged: s.converged,
+                    residual: s.residual,
+                    iterations: s.iterations,
+                    inverted: s.inverted,
+                    clip: at.map(|a| a.clip),
+                    frame: at.map(|a| a.frame),
+                }
             })
             .collect(),
         shapes: ShapesInfo {
@@ -122,6 +131,11 @@ fn write_into(tmp: &Path, ds: &Dataset) -> Result<(), FormatError> {
         bind: BindInfo { file: BIND_FILE.into(), exact: "extras.helperbones".into() },
         provenance: ds.provenance.clone(),
         files,
+        sequence: ds.sequence.as_ref().map(|q| SequenceInfo {
+            fps: q.fps,
+            dt: 1.0 / q.fps,
+            clips: q.clip_count(),
+        }),
     };
     let p = tmp.join(MANIFEST);
     let json = serde_json::to_vec_pretty(&manifest)
@@ -149,7 +163,7 @@ pub fn verify_files(dir: &Path, m: &Manifest) -> Result<(), FormatError> {
         return Err(FormatError::field(
             &mpath,
             format!("files.{extra}"),
-            "not a file of a version 1 dataset",
+            "not a file of a helperbones dataset",
         ));
     }
     for (name, entry) in &m.files {
@@ -298,6 +312,7 @@ pub fn read_dataset(dir: &Path) -> Result<Dataset, FormatError> {
                 inverted: e.inverted,
             })
             .collect(),
+        sequence: m.clip_sequence(),
         provenance: m.provenance,
     };
     ds.validate().map_err(|e| FormatError::model(dir, e))?;

@@ -18,6 +18,14 @@
 //! ```
 //! DOF limits are in degrees here (for people); the exact radians are in `bind.glb`'s skeleton
 //! and the reader checks that the two agree.
+//!
+//! Version 2 is a dataset of motion clips (`generate` with `sampling.mode = "clips"`): the same
+//! files and fields, plus `"sequence": {"fps": 60.0, "dt": 0.0166..., "clips": 20}` after
+//! `"files"` and `"clip"`, `"frame"` in every example
+//! (`{"role": "train", ..., "inverted": 0, "clip": 0, "frame": 0}`). Every clip has one role and
+//! its examples, in order, are its frames `0, 1, 2, ...` (else the reader refuses the file,
+//! naming the clip). A static dataset is written as version 1, without these fields; the reader
+//! reads both versions.
 use crate::dataset::{Provenance, Role};
 use crate::error::FormatError;
 use serde::{Deserialize, Serialize};
@@ -26,8 +34,10 @@ use std::path::Path;
 
 /// Schema name.
 pub const DATASET_SCHEMA: &str = "helperbones.dataset";
-/// Current version.
+/// The version of a static dataset (no clips).
 pub const DATASET_VERSION: u32 = 1;
+/// The version of a dataset of motion clips (examples with `clip` and `frame`, `sequence`).
+pub const DATASET_VERSION_CLIPS: u32 = 2;
 /// The manifest's file name.
 pub const MANIFEST: &str = "dataset.json";
 /// The bind mesh + skeleton.
@@ -99,6 +109,24 @@ pub struct ExampleEntry {
     pub residual: f64,
     pub iterations: u32,
     pub inverted: u32,
+    /// The example's clip (version 2 only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip: Option<u32>,
+    /// The example's frame in its clip (version 2 only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<u32>,
+}
+
+/// The time base of a dataset of motion clips (version 2).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceInfo {
+    /// Frames per second.
+    pub fps: f64,
+    /// Seconds between frames, `1 / fps` (informative).
+    pub dt: f64,
+    /// Number of clips.
+    pub clips: usize,
 }
 
 /// How `shapes.exr` is laid out.
@@ -149,6 +177,27 @@ pub struct Manifest {
     pub provenance: Provenance,
     /// sha256 and size of every other file, by name.
     pub files: BTreeMap<String, FileEntry>,
+    /// The time base of a dataset of motion clips (version 2 only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequence: Option<SequenceInfo>,
+}
+
+impl Manifest {
+    /// The examples' clips and frames of a version-2 manifest, `None` for version 1.
+    pub fn clip_sequence(&self) -> Option<crate::dataset::Sequence> {
+        let info = self.sequence.as_ref()?;
+        Some(crate::dataset::Sequence {
+            fps: info.fps,
+            frames: self
+                .examples
+                .iter()
+                .map(|e| crate::dataset::ClipRef {
+                    clip: e.clip.unwrap_or(0),
+                    frame: e.frame.unwrap_or(0),
+                })
+                .collect(),
+        })
+    }
 }
 
 /// Parses `dataset.json` and checks the schema, version, units, up axis and that the lists
@@ -162,13 +211,13 @@ pub fn parse_manifest(path: &Path, text: &[u8]) -> Result<Manifest, FormatError>
         other => return Err(err("schema", format!("{other:?}, expected {DATASET_SCHEMA:?}"))),
     }
     match v.get("version").and_then(|s| s.as_u64()) {
-        Some(x) if x == DATASET_VERSION as u64 => {}
-        other => {
-            return Err(err(
-                "version",
-                format!("{other:?}, this tool reads version {DATASET_VERSION}"),
-            ))
-        }
+        Some(x) if x == DATASET_VERSION as u64 || x == DATASET_VERSION_CLIPS as u64 => {}
+        other => return Err(err(
+            "version",
+            format!(
+                "{other:?}, this tool reads versions {DATASET_VERSION} and {DATASET_VERSION_CLIPS}"
+            ),
+        )),
     }
     let m: Manifest = serde_json::from_value(v).map_err(|e| err("json", e.to_string()))?;
     if m.units != Units::default() {
@@ -200,6 +249,7 @@ pub fn parse_manifest(path: &Path, text: &[u8]) -> Result<Manifest, FormatError>
             return Err(err(&format!("examples[{k}].residual"), "not finite".into()));
         }
     }
+    check_sequence(path, &m)?;
     for (d, e) in m.dofs.iter().enumerate() {
         if !(e.lower_degrees.is_finite() && e.upper_degrees.is_finite())
             || e.lower_degrees > e.upper_degrees
@@ -214,6 +264,45 @@ pub fn parse_manifest(path: &Path, text: &[u8]) -> Result<Manifest, FormatError>
         }
     }
     Ok(m)
+}
+
+/// Version 1: no `sequence`, no example with `clip` or `frame`. Version 2: `sequence` with
+/// `dt = 1 / fps` and the clip count, every example with `clip` and `frame`, every clip in one
+/// role with its frames consecutive from 0 ([`crate::dataset::Sequence::check`]).
+fn check_sequence(path: &Path, m: &Manifest) -> Result<(), FormatError> {
+    let err = |field: &str, msg: String| FormatError::field(path, field, msg);
+    let tagged = |e: &ExampleEntry| e.clip.is_some() || e.frame.is_some();
+    if m.version == DATASET_VERSION {
+        if m.sequence.is_some() {
+            return Err(err("sequence", "not a field of a version 1 dataset".into()));
+        }
+        if let Some(k) = m.examples.iter().position(tagged) {
+            return Err(err(
+                &format!("examples[{k}]"),
+                "has a clip or frame, which a version 1 dataset has not".into(),
+            ));
+        }
+        return Ok(());
+    }
+    let Some(info) = &m.sequence else {
+        return Err(err("sequence", "missing: a version 2 dataset is one of motion clips".into()));
+    };
+    if let Some(k) = m.examples.iter().position(|e| e.clip.is_none() || e.frame.is_none()) {
+        return Err(err(&format!("examples[{k}]"), "needs `clip` and `frame` in version 2".into()));
+    }
+    let seq = m.clip_sequence().expect("sequence checked above");
+    let roles: Vec<Role> = m.examples.iter().map(|e| e.role).collect();
+    seq.check(&roles).map_err(|e| err("examples", e))?;
+    if (info.dt * info.fps - 1.0).abs() > 1e-9 {
+        return Err(err("sequence.dt", format!("{}, but 1 / fps is {}", info.dt, 1.0 / info.fps)));
+    }
+    if info.clips != seq.clip_count() {
+        return Err(err(
+            "sequence.clips",
+            format!("{}, but the examples have {}", info.clips, seq.clip_count()),
+        ));
+    }
+    Ok(())
 }
 
 /// Reads `dataset.json` (see [`parse_manifest`]).

@@ -90,5 +90,6 @@ pub fn small_dataset(examples: usize) -> Dataset {
             seed: 42,
             tool_version: rig::TOOL_VERSION.to_string(),
         },
+        sequence: None,
     }
 }
