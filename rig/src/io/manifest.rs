@@ -210,14 +210,15 @@ pub fn parse_manifest(path: &Path, text: &[u8]) -> Result<Manifest, FormatError>
         Some(DATASET_SCHEMA) => {}
         other => return Err(err("schema", format!("{other:?}, expected {DATASET_SCHEMA:?}"))),
     }
+    let (v1, v2) = (DATASET_VERSION as u64, DATASET_VERSION_CLIPS as u64);
     match v.get("version").and_then(|s| s.as_u64()) {
-        Some(x) if x == DATASET_VERSION as u64 || x == DATASET_VERSION_CLIPS as u64 => {}
-        other => return Err(err(
-            "version",
-            format!(
-                "{other:?}, this tool reads versions {DATASET_VERSION} and {DATASET_VERSION_CLIPS}"
-            ),
-        )),
+        Some(x) if x == v1 || x == v2 => {}
+        other => {
+            return Err(err(
+                "version",
+                format!("{other:?}, this tool reads versions {v1} and {v2}"),
+            ))
+        }
     }
     let m: Manifest = serde_json::from_value(v).map_err(|e| err("json", e.to_string()))?;
     if m.units != Units::default() {
