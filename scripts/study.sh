@@ -6,8 +6,8 @@
 # all scored on the same held-out test poses.
 # Runs in OUT (default out/dragonleg, reusing the dataset of scripts/reproduce-dragonleg.sh when
 # it is there, cached) and writes its record to study-run.json there, and OUT/study/
-# {study.csv, study.md, study.png, study.svg}: with the default manifest it copies the four files
-# to docs/results/ for the README (README=0: do not; README=1: copy for another manifest too).
+# {study.csv, study.md, study.png, study.svg}: nothing outside out/. README=1 also copies the
+# four files to docs/results/ for the README.
 #   MANIFEST=scripts/demo.toml OUT=out/demo scripts/study.sh   # the quicker study on the demo dataset
 # HB=path/to/helperbones SKIP_BUILD=1 use a built binary and skip set-up and build.
 set -euo pipefail
@@ -24,9 +24,7 @@ t0=$(date +%s)
 "$hb" study "$manifest" --out "$out"
 t1=$(date +%s)
 echo "study: $((t1 - t0)) s; results in $out/study/"
-default_copy=0
-if [ "$manifest" = pipeline.toml ]; then default_copy=1; fi
-if [ "${README:-$default_copy}" = 1 ]; then
+if [ "${README:-0}" = 1 ]; then
   mkdir -p docs/results
   cp "$out/study/study.csv" "$out/study/study.md" "$out/study/study.png" "$out/study/study.svg" docs/results/
   echo "study: copied study.csv, study.md, study.png, study.svg to docs/results/"

@@ -961,7 +961,8 @@ mod tests {
         let csv = csv(&rows);
         assert_eq!(csv.lines().count(), rows.len() + 1);
         assert!(csv.starts_with(
-            "method,seed,examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped\n"
+            "method,seed,examples,helpers,rmse,max_error,fit_seconds,nonzero_terms,capped,\
+             helper_transform,psd_rmse,psd_max_error,psd_us_per_pose,psd_runtime_bytes\n"
         ));
         assert!(csv.lines().nth(1).unwrap().starts_with("random,1,50,0,0.01,"), "{csv}");
         let md = markdown(&rows, 400);
