@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The error-versus-examples study of pipeline.toml's [study] table on the full 6,750-pose default
+# The error-versus-examples study of pipelines/study-dragonleg.toml on the full 6,750-pose default
 # dataset: nested training subsets of 25, 50, 100, 200, 400, 800, 1600, 3200 and 6,750 examples,
 # helper counts 0 to 8, random subsets for seeds 1, 2, 3 (the plot's min-max band) and the
 # selected subsets (farthest-point order on the primaries-only LBS residual, seed-independent),
@@ -12,7 +12,7 @@
 # HB=path/to/helperbones SKIP_BUILD=1 use a built binary and skip set-up and build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-manifest=${MANIFEST:-pipeline.toml}
+manifest=${MANIFEST:-pipelines/study-dragonleg.toml}
 out=${OUT:-out/dragonleg}
 hb=${HB:-target/release/helperbones}
 echo "study: expected duration on an idle 2-core machine: set-up + build about 250 s (once), then the dataset (about 110 s unless cached) and the study's 297 fits (see docs/results/select.md)"
