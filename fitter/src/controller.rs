@@ -377,7 +377,8 @@ pub fn build_controllers_with<S: Sample>(
             let sol = if scaled {
                 let t: Vec<T34> =
                     transforms.iter().zip(&scales).map(|(t, &s)| scaled34(t, s)).collect();
-                solve_weights_affine(train, &t, jn + hn, &cfg.weights, previous)?
+                crate::weights::solve_weights34(train, &t, jn + hn, &cfg.weights, Some(previous))?
+                    .weights
             } else {
                 solve_weights(train, &transforms, jn + hn, &cfg.weights, Some(previous))?.weights
             };
@@ -539,32 +540,6 @@ fn controller_of(terms: &[PolyTerm], channels: &[&Vec<f64>]) -> Controller {
         }
     }
     c
-}
-
-/// [`solve_weights`] on 3x4 transforms `[s R | t]` `(K, B)` (a similarity fit's scaled helpers):
-/// the same normal equations and simplex solve, never worse than `previous`.
-fn solve_weights_affine<S: Sample>(
-    data: &FitData<'_, S>,
-    t: &[T34],
-    bones: usize,
-    cfg: &WeightConfig,
-    previous: &SparseWeights,
-) -> Result<SparseWeights, FitError> {
-    cfg.validate()?;
-    let k = data.example_count();
-    if t.len() != k * bones {
-        return Err(FitError::Shape {
-            what: "transforms (examples x bones)".into(),
-            expected: k * bones,
-            found: t.len(),
-        });
-    }
-    let mut sys = crate::weights::WeightSystem::new(data.vertex_count(), bones);
-    let cols: Vec<usize> = (0..bones).collect();
-    sys.update_rhs(data, t, &cols, true);
-    sys.update_moments(t, k);
-    let ring = if cfg.smoothness > 0.0 { Some(data.bind.one_ring()) } else { None };
-    Ok(sys.solve(data, cfg, Some(previous), ring.as_deref()).weights)
 }
 
 /// All bone transforms `(K, J + H)` of `data`'s examples with the helpers from `rig`'s

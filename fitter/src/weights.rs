@@ -70,6 +70,19 @@ pub fn solve_weights<S: Sample>(
     cfg: &WeightConfig,
     previous: Option<&SparseWeights>,
 ) -> Result<WeightSolution, FitError> {
+    let t: Vec<T34> = transforms.iter().map(to34).collect();
+    solve_weights34(data, &t, bones, cfg, previous)
+}
+
+/// [`solve_weights`] for transforms given as 3x4 affine matrices `[A | t]` (a scaling helper's
+/// `[s R | t]`), shape `(K, B)`: the same checks, the same normal equations.
+pub(crate) fn solve_weights34<S: Sample>(
+    data: &FitData<'_, S>,
+    transforms: &[T34],
+    bones: usize,
+    cfg: &WeightConfig,
+    previous: Option<&SparseWeights>,
+) -> Result<WeightSolution, FitError> {
     cfg.validate()?;
     let k = data.example_count();
     if k == 0 {
@@ -89,11 +102,10 @@ pub fn solve_weights<S: Sample>(
         p.validate(data.vertex_count(), bones, 1e-6)
             .map_err(|e| FitError::Input { what: "previous weights", reason: e.to_string() })?;
     }
-    let t: Vec<T34> = transforms.iter().map(to34).collect();
     let mut sys = WeightSystem::new(data.vertex_count(), bones);
     let cols: Vec<usize> = (0..bones).collect();
-    sys.update_rhs(data, &t, &cols, true);
-    sys.update_moments(&t, k);
+    sys.update_rhs(data, transforms, &cols, true);
+    sys.update_moments(transforms, k);
     let ring = if cfg.smoothness > 0.0 { Some(data.bind.one_ring()) } else { None };
     Ok(sys.solve(data, cfg, previous, ring.as_deref()))
 }
