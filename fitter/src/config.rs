@@ -77,6 +77,15 @@ pub struct FitConfig {
     /// Not serialised at its default. Default: 1.
     #[serde(skip_serializing_if = "is_one")]
     pub insertion_candidates: usize,
+    /// How an insertion with several candidates keeps one: `"train"`, the lowest training RMSE
+    /// of the fit stage (free helper transforms); `"validation"`, the lowest RMSE on the
+    /// dataset's validation examples of the rig with a quick controller (the controller
+    /// stage's regression with its default settings and no weight refit,
+    /// [`crate::ssdr::ValidationSet`]), that is, what the finished rig does on poses it was not
+    /// fitted to. Needs validation examples; no effect with one candidate. Not serialised at
+    /// its default. Default: `"train"`.
+    #[serde(skip_serializing_if = "InsertionChoice::is_train")]
+    pub insertion_choice: InsertionChoice,
     /// The weight solve (its `influences` is the CLI's `--influences`).
     pub weights: WeightConfig,
     /// Which training examples to fit, by the generator's status: by default those that did
@@ -118,6 +127,24 @@ impl HelperTransform {
     }
 }
 
+/// How an insertion with several candidate regions keeps one ([`FitConfig::insertion_choice`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InsertionChoice {
+    /// The lowest training RMSE of the candidate's fit stage.
+    #[default]
+    Train,
+    /// The lowest validation RMSE of the rig with quick controllers.
+    Validation,
+}
+
+impl InsertionChoice {
+    /// `true` for [`InsertionChoice::Train`].
+    pub fn is_train(&self) -> bool {
+        *self == InsertionChoice::Train
+    }
+}
+
 /// The bounds `[s_min, s_max]` a similarity helper's scale is clamped to in every fit step
 /// (the exact constrained minimiser: the objective is a convex quadratic in `s` for fixed
 /// rotation). A helper that would need more than a factor 4 is not a helper bone.
@@ -135,6 +162,7 @@ impl Default for FitConfig {
             helper_reach: 2,
             extrapolate: true,
             insertion_candidates: 1,
+            insertion_choice: InsertionChoice::Train,
             weights: WeightConfig::default(),
             examples: crate::select::ExampleFilter::default(),
             keep_skin: None,

@@ -40,11 +40,11 @@ pub mod synthetic;
 pub mod transforms;
 pub mod weights;
 
-pub use config::{DecomposeConfig, FitConfig, WeightConfig};
+pub use config::{DecomposeConfig, FitConfig, InsertionChoice, WeightConfig};
 pub use data::{FitData, Sample};
 pub use decompose::{decompose, Decomposition};
 pub use error::FitError;
 pub use keep_skin::{map_artist_skin, ArtistSkin, KeepSkinReport, VertexMapping};
-pub use report::{FitReport, IterationReport, StageReport, StopReason};
+pub use report::{CandidateReport, FitReport, IterationReport, StageReport, StopReason};
 pub use select::{select_examples, ExampleFilter, Selection};
-pub use ssdr::{fit_helpers, fit_helpers_keep_skin, HelperFit};
+pub use ssdr::{fit_helpers, fit_helpers_keep_skin, fit_helpers_validated, HelperFit, ValidationSet};

@@ -22,8 +22,9 @@ pub struct IterationReport {
     pub seconds: f64,
 }
 
-/// The summary of a fit, written as `report.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// The summary of a fit, written as `report.json`. (`Default`: an empty report, for a fit
+/// assembled in passing, like an insertion candidate's.)
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FitReport {
     /// Root of the mean over fit examples and vertices of the squared Euclidean vertex error
     /// (Dem Bones' definition), computed exactly from the final rig.
@@ -123,6 +124,26 @@ pub struct StageReport {
     /// Relative RMSE improvement of the stage's last iteration, `(before - after) / before`
     /// (`None` when it ran none).
     pub last_improvement: Option<f64>,
+    /// With several insertion candidates (`[fitter] insertion_candidates`), each one tried, in
+    /// the order tried, and which was kept. Empty (and not written) with one candidate.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub candidates: Vec<CandidateReport>,
+}
+
+/// One insertion candidate of a stage ([`StageReport::candidates`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CandidateReport {
+    /// The candidate's seed vertex.
+    pub vertex: usize,
+    /// Its parent primary joint.
+    pub parent: usize,
+    /// Training RMSE after the candidate's fit stage.
+    pub train_rmse: f64,
+    /// Validation RMSE of the rig with quick controllers (`insertion_choice = "validation"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_rmse: Option<f64>,
+    /// Whether this candidate was kept.
+    pub kept: bool,
 }
 
 impl FitReport {

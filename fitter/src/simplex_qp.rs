@@ -159,12 +159,20 @@ pub(crate) fn solve_vertex(
             ws.best.copy_from_slice(&ws.w);
         }
     }
-    // 3. the previous support, re-solved exactly: never worse than the previous weights.
+    // 3. the previous support, re-solved exactly: never worse than the previous weights. A
+    // previous skin with more than `k` influences (a refit to a smaller `K`) offers its `k`
+    // largest weights, so the support stays within `k`.
     if let Some((pb, pw)) = prev {
         ws.set.clear();
-        for (&bone, &w) in pb.iter().zip(pw) {
-            if w > 0.0 && (bone as usize) < n && !ws.set.contains(&(bone as usize)) {
-                ws.set.push(bone as usize);
+        ws.order.clear();
+        ws.order.extend((0..pb.len()).filter(|&s| pw[s] > 0.0 && (pb[s] as usize) < n));
+        ws.order.sort_by(|&x, &y| {
+            pw[y].partial_cmp(&pw[x]).unwrap_or(std::cmp::Ordering::Equal).then(x.cmp(&y))
+        });
+        for s in 0..ws.order.len() {
+            let bone = pb[ws.order[s]] as usize;
+            if ws.set.len() < k && !ws.set.contains(&bone) {
+                ws.set.push(bone);
             }
         }
         if !ws.set.is_empty() {

@@ -10,12 +10,14 @@
 //! worse than the previous ones), so the training RMSE does not rise; an iteration that would
 //! raise it through rounding is undone and ends the stage.
 use crate::affine::{from34, to34, T34};
-use crate::config::{FitConfig, HelperTransform, WeightConfig};
+use crate::config::{FitConfig, HelperTransform, InsertionChoice, WeightConfig};
 use crate::data::{FitData, Sample};
 use crate::insertion::{plan_insertions, Insertion};
 use crate::kabsch::split_similarity;
 use crate::keep_skin::KeepSkinReport;
-use crate::report::{measure34, FitReport, IterationReport, PhaseTimes, StageReport, StopReason};
+use crate::report::{
+    measure34, CandidateReport, FitReport, IterationReport, PhaseTimes, StageReport, StopReason,
+};
 use crate::transforms::{extrapolate, extrapolate_similarity, update_transforms_as};
 use crate::weights::{FixedSkin, WeightSolution, WeightSystem};
 use crate::FitError;
@@ -113,7 +115,36 @@ pub fn fit_helpers<S: Sample>(
     cfg: &FitConfig,
     progress: &mut dyn FnMut(&IterationReport),
 ) -> Result<HelperFit, FitError> {
-    fit_impl(data, cfg, None, progress).map(|(fit, _)| fit)
+    fit_impl(data, cfg, None, None, progress).map(|(fit, _)| fit)
+}
+
+/// The validation examples that judge an insertion's candidates
+/// (`[fitter] insertion_choice = "validation"`, [`fit_helpers_validated`]).
+#[derive(Clone, Copy)]
+pub struct ValidationSet<'v, 'a, S: Sample> {
+    /// The validation examples (the dataset's `Validation` role).
+    pub data: &'v FitData<'a, S>,
+    /// Every stored pose of the dataset, shape `(K_all, D)`, as
+    /// [`crate::controller::build_controllers_with`] takes them.
+    pub poses: &'v [f64],
+}
+
+/// [`fit_helpers`] (or, with `artist`, [`fit_helpers_keep_skin`]) with validation examples:
+/// when `cfg.insertion_candidates > 1` and `cfg.insertion_choice` is `"validation"`, each
+/// insertion keeps the candidate whose rig, with quick controllers regressed on the training
+/// examples (the controller stage's defaults, no weight refit), has the lowest vertex RMSE on
+/// `validation`. That is the error the finished rig is judged by; the free helper transforms'
+/// training RMSE can rank two regions the other way round when one helper's motion is easy to
+/// fit per example but hard to predict from the pose (the DragonLeg study's two levels).
+/// Errors if the choice needs validation examples and there are none.
+pub fn fit_helpers_validated<S: Sample>(
+    data: &FitData<'_, S>,
+    validation: Option<ValidationSet<'_, '_, S>>,
+    cfg: &FitConfig,
+    artist: Option<&SparseWeights>,
+    progress: &mut dyn FnMut(&IterationReport),
+) -> Result<(HelperFit, Option<KeepSkinReport>), FitError> {
+    fit_impl(data, cfg, artist, validation, progress)
 }
 
 /// [`fit_helpers`] on top of the artist's skin (`fit --keep-skin`, issue #17 item 4): the
@@ -134,7 +165,7 @@ pub fn fit_helpers_keep_skin<S: Sample>(
     artist: &SparseWeights,
     progress: &mut dyn FnMut(&IterationReport),
 ) -> Result<(HelperFit, KeepSkinReport), FitError> {
-    let (fit, report) = fit_impl(data, cfg, Some(artist), progress)?;
+    let (fit, report) = fit_impl(data, cfg, Some(artist), None, progress)?;
     let report = report.ok_or(FitError::Input {
         what: "artist skin",
         reason: "the fit made no keep-skin report".into(),
@@ -167,10 +198,24 @@ fn fit_impl<S: Sample>(
     data: &FitData<'_, S>,
     cfg: &FitConfig,
     artist: Option<&SparseWeights>,
+    validation: Option<ValidationSet<'_, '_, S>>,
     progress: &mut dyn FnMut(&IterationReport),
 ) -> Result<(HelperFit, Option<KeepSkinReport>), FitError> {
     let start = Instant::now();
     cfg.validate()?;
+    let judge = match (cfg.insertion_choice, cfg.insertion_candidates > 1) {
+        (InsertionChoice::Validation, true) => match validation {
+            Some(v) if v.data.example_count() > 0 => Some(v),
+            _ => {
+                return Err(FitError::config(
+                    "fitter.insertion_choice",
+                    "\"validation\" needs validation examples and the dataset has none (give it \
+                     some, or choose \"train\")",
+                ))
+            }
+        },
+        _ => None,
+    };
     check_common(data, cfg.weights.influences)?;
     let skeleton = data.skeleton.ok_or(FitError::NoJoint)?;
     if skeleton.joint_count() == 0 {
@@ -272,6 +317,8 @@ fn fit_impl<S: Sample>(
             candidates
         };
         let ctx = StageContext { data, cfg, jn, graph: &graph, smooth_ring, cap };
+        let mut tried: Vec<CandidateReport> = Vec::new();
+        let mut chosen = 0;
         let (ins, trial) = if candidates.len() == 1 {
             // One candidate: its stage reports as it goes.
             let ins = candidates.into_iter().next().expect("one candidate");
@@ -284,9 +331,10 @@ fn fit_impl<S: Sample>(
             )?;
             (ins, trial)
         } else {
-            // Each candidate region gets the stage; the lowest training RMSE is kept and its
-            // iterations reported (ties: the worse-vertex candidate, the first).
-            let mut best: Option<(Insertion, Trial, Vec<Event>)> = None;
+            // Each candidate region gets the stage; the lowest score (training RMSE, or the
+            // validation RMSE with quick controllers) is kept and its iterations reported
+            // (ties: the worse-vertex candidate, the first).
+            let mut best: Option<(f64, Insertion, Trial, Vec<Event>)> = None;
             for ins in candidates {
                 let mut events = Vec::new();
                 let trial = insertion_stage(
@@ -296,16 +344,34 @@ fn fit_impl<S: Sample>(
                     &mut phases,
                     &mut |stage, rmse| events.push((stage, rmse)),
                 )?;
-                if best.as_ref().is_none_or(|b| trial.sol.rmse < b.1.sol.rmse) {
-                    best = Some((ins, trial, events));
+                let validation_rmse = match &judge {
+                    Some(v) => Some(PhaseTimes::time(&mut phases.insertion, || {
+                        validation_rmse(data, v, cfg, skeleton, &helpers, &ins, &trial)
+                    })?),
+                    None => None,
+                };
+                let score = validation_rmse.unwrap_or(trial.sol.rmse);
+                tried.push(CandidateReport {
+                    vertex: ins.vertex,
+                    parent: ins.parent,
+                    train_rmse: trial.sol.rmse,
+                    validation_rmse,
+                    kept: false,
+                });
+                if best.as_ref().is_none_or(|b| score < b.0) {
+                    best = Some((score, ins, trial, events));
+                    chosen = tried.len() - 1;
                 }
             }
-            let (ins, trial, events) = best.expect("at least one candidate");
+            let (_, ins, trial, events) = best.expect("at least one candidate");
             for (stage, rmse) in events {
                 push(&mut history, h + 1, stage, rmse);
             }
             (ins, trial)
         };
+        if let Some(c) = tried.get_mut(chosen) {
+            c.kept = true;
+        }
         for &i in &ins.region {
             taken[i] = true;
         }
@@ -315,26 +381,13 @@ fn fit_impl<S: Sample>(
             rest: ins.rest,
         });
         (t, bones, sys, sol, seeds) = (trial.t, trial.bones, trial.sys, trial.sol, trial.seeds);
-        stages.push(trial.stopped.report(h + 1, cap));
+        stages.push(StageReport { candidates: tried, ..trial.stopped.report(h + 1, cap) });
     }
 
     let exact = PhaseTimes::time(&mut phases.measure, || measure34(data, &t, bones, &sol.weights));
     let hn = helpers.len();
-    let mut helper_transforms = Vec::with_capacity(kn * hn);
-    let mut helper_scales = Vec::new();
-    for k in 0..kn {
-        for h in 0..hn {
-            let m = &t[k * bones + jn + h];
-            match cfg.helper_transform {
-                HelperTransform::Rigid => helper_transforms.push(from34(m)),
-                HelperTransform::Similarity => {
-                    let (s, r) = split_similarity(m);
-                    helper_transforms.push(from34(&r));
-                    helper_scales.push(s);
-                }
-            }
-        }
-    }
+    let (helper_transforms, helper_scales) =
+        helper_parts(&t, kn, bones, jn, hn, cfg.helper_transform);
     let keep = match (sys.fixed.as_deref(), artist_error) {
         (Some(fx), Some(ae)) => Some(KeepSkinReport::new(fx, &sol.weights, cfg, ae)),
         _ => None,
@@ -373,6 +426,81 @@ fn fit_impl<S: Sample>(
         },
         keep,
     ))
+}
+
+/// The helpers' isometries `(K, H)` and, for a similarity fit, their scales `(K, H)` (empty
+/// for a rigid fit), split out of the fit's bone matrices `t` `(K, bones)`.
+fn helper_parts(
+    t: &[T34],
+    kn: usize,
+    bones: usize,
+    jn: usize,
+    hn: usize,
+    family: HelperTransform,
+) -> (Vec<Isometry3<f64>>, Vec<f64>) {
+    let mut helper_transforms = Vec::with_capacity(kn * hn);
+    let mut helper_scales = Vec::new();
+    for k in 0..kn {
+        for h in 0..hn {
+            let m = &t[k * bones + jn + h];
+            match family {
+                HelperTransform::Rigid => helper_transforms.push(from34(m)),
+                HelperTransform::Similarity => {
+                    let (s, r) = split_similarity(m);
+                    helper_transforms.push(from34(&r));
+                    helper_scales.push(s);
+                }
+            }
+        }
+    }
+    (helper_transforms, helper_scales)
+}
+
+/// `insertion_choice = "validation"`'s score of one candidate: the fit so far with the
+/// candidate's helper (`helpers` before it, then `ins`'s) and its stage's transforms and
+/// weights, given quick controllers ([`crate::controller::build_controllers_with`] with the
+/// controller stage's defaults and no weight refit, the fit's weight settings), scored by the
+/// vertex RMSE on the validation examples (the controller report's `selection_rmse`).
+fn validation_rmse<S: Sample>(
+    data: &FitData<'_, S>,
+    v: &ValidationSet<'_, '_, S>,
+    cfg: &FitConfig,
+    skeleton: &rig::Skeleton,
+    helpers: &[HelperBone],
+    ins: &Insertion,
+    trial: &Trial,
+) -> Result<f64, FitError> {
+    let mut all = helpers.to_vec();
+    all.push(HelperBone {
+        name: format!("helper{}", helpers.len() + 1),
+        parent: ins.parent,
+        rest: ins.rest,
+    });
+    let (jn, hn, kn) = (skeleton.joint_count(), all.len(), data.example_count());
+    let (helper_transforms, helper_scales) =
+        helper_parts(&trial.t, kn, trial.bones, jn, hn, cfg.helper_transform);
+    let fit = HelperFit {
+        rig: Rig {
+            skeleton: skeleton.clone(),
+            bind: data.bind.clone(),
+            helpers: all,
+            weights: trial.sol.weights.clone(),
+            controllers: Vec::new(),
+            dynamics: Vec::new(),
+        },
+        helper_transforms,
+        helper_scales,
+        examples: data.examples.clone(),
+        report: FitReport::default(),
+    };
+    let quick = crate::controller::ControllerConfig {
+        refit_weights: false,
+        weights: cfg.weights.clone(),
+        ..Default::default()
+    };
+    let (_, report) =
+        crate::controller::build_controllers_with(data, Some(v.data), v.poses, &fit, &quick)?;
+    Ok(report.selection_rmse)
 }
 
 /// What every insertion stage of one fit shares.
@@ -681,6 +809,7 @@ impl Stopped {
             stopped_by: self.by,
             capped: self.by == StopReason::Cap,
             last_improvement: self.last_improvement,
+            candidates: Vec::new(),
         }
     }
 }

@@ -387,7 +387,9 @@ impl WeightSystem {
                                 .unwrap_or(std::cmp::Ordering::Equal)
                                 .then(x.cmp(&y))
                         });
-                        let sum: f64 = ws.order.iter().map(|&a| best[a]).sum();
+                        // (`solve_vertex` keeps at most `kk` non-zeros; the sum runs over the
+                        // slots kept all the same, so they sum to 1 whatever it returned.)
+                        let sum: f64 = ws.order.iter().take(kk).map(|&a| best[a]).sum();
                         slots.fill(0);
                         wslots.fill(0.0);
                         for (s, &a) in ws.order.iter().enumerate().take(kk) {

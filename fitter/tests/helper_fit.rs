@@ -252,3 +252,77 @@ fn known_scaling_helper_is_recovered_by_the_similarity_fit_only() {
         rigid.report.rmse
     );
 }
+
+/// A weight refit to fewer influences than the previous skin (the CesiumMan report: a fit with
+/// `K = 8` refitted by the controller with `K = 4` gave "vertex 44: weights sum to 0.998"): the
+/// previous support, offered to every vertex's solve, must not bring more than `K` bones in,
+/// and the stored weights sum to 1.
+#[test]
+fn a_refit_to_fewer_influences_than_the_previous_skin_stays_a_partition_of_unity() {
+    let syn = make::<f64>(&SyntheticSpec::small());
+    let data = syn.fit_data();
+    let iv = data.vertex_count();
+    // Every vertex on all three bones: more influences than the refit keeps.
+    let previous = rig::SparseWeights {
+        influences: 3,
+        bones: (0..iv).flat_map(|_| [0u32, 1, 2]).collect(),
+        weights: vec![1.0 / 3.0; iv * 3],
+    };
+    for k in [1, 2] {
+        let cfg = fitter::WeightConfig { influences: k, ..fitter::WeightConfig::default() };
+        let sol = fitter::weights::solve_weights(&data, &data.primary, 3, &cfg, Some(&previous))
+            .unwrap();
+        check_weights(&sol.weights, iv, 3, k);
+    }
+}
+
+/// `insertion_choice = "validation"`: every candidate is scored on the validation examples
+/// with quick controllers, the lowest is kept, the report lists them all, and the fit is
+/// deterministic; without validation examples the choice is refused, naming its key.
+#[test]
+fn insertion_chosen_on_validation_keeps_the_candidate_of_lowest_validation_error() {
+    let spec = SyntheticSpec { examples: 60, bulge: 0.25, ..SyntheticSpec::small() };
+    let syn = make::<f64>(&spec);
+    let (train_ex, val_ex): (Vec<usize>, Vec<usize>) = (0..60).partition(|k| k % 4 != 0);
+    let fd = |ex: Vec<usize>| {
+        FitData::new(&syn.bind, &syn.skeleton, &syn.poses, &syn.offsets, ex).unwrap()
+    };
+    let (train, val) = (fd(train_ex), fd(val_ex));
+    let v = fitter::ValidationSet { data: &val, poses: &syn.poses };
+    let cfg = FitConfig {
+        helpers: 2,
+        insertion_candidates: 3,
+        insertion_choice: fitter::InsertionChoice::Validation,
+        ..FitConfig::default()
+    };
+    let (fit, _) = fitter::fit_helpers_validated(&train, Some(v), &cfg, None, &mut quiet()).unwrap();
+    assert_eq!(fit.report.stages.len(), 2);
+    for st in &fit.report.stages {
+        assert_eq!(st.candidates.len(), 3, "{st:?}");
+        let kept: Vec<_> = st.candidates.iter().filter(|c| c.kept).collect();
+        assert_eq!(kept.len(), 1);
+        let best = st
+            .candidates
+            .iter()
+            .map(|c| c.validation_rmse.expect("scored on validation"))
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(kept[0].validation_rmse, Some(best));
+        assert!(best.is_finite() && best > 0.0);
+    }
+    // The helpers sit where the kept candidates were seeded.
+    let (again, _) =
+        fitter::fit_helpers_validated(&train, Some(v), &cfg, None, &mut quiet()).unwrap();
+    assert_eq!(again.rig, fit.rig, "deterministic");
+    // By training error: no validation scores, and the kept one has the lowest training RMSE.
+    let by_train = FitConfig { insertion_choice: fitter::InsertionChoice::Train, ..cfg.clone() };
+    let (t, _) =
+        fitter::fit_helpers_validated(&train, Some(v), &by_train, None, &mut quiet()).unwrap();
+    for st in &t.report.stages {
+        assert!(st.candidates.iter().all(|c| c.validation_rmse.is_none()));
+        let best = st.candidates.iter().map(|c| c.train_rmse).fold(f64::INFINITY, f64::min);
+        assert_eq!(st.candidates.iter().find(|c| c.kept).unwrap().train_rmse, best);
+    }
+    // No validation examples.
+    let e = fitter::fit_helpers_validated(&train, None, &cfg, None, &mut quiet()).unwrap_err();
+    assert!(e.to_string().contains("fitter.insertion_choice"), "{e}");
+}

@@ -30,7 +30,8 @@ pub struct Args {
     #[arg(long)]
     pub force: bool,
     /// Controller settings as TOML (the keys of pipeline.toml's `[controller]` table, without
-    /// the header); the defaults without it.
+    /// the header); the defaults without it. Unless it has a `[weights]` table, the weight
+    /// refit keeps the fit's influences per vertex.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Add the products theta_a * theta_b to the terms 1, theta_d, theta_d^2.
@@ -48,9 +49,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     let staged = StagedDir::new(&args.out, Some("controller"), args.force)?;
+    // Whether the settings say how to refit the weights (`[weights]`); if not, the refit keeps
+    // the fit's influence count (a `fit --influences 8` rig stays an 8-influence rig).
+    let mut weights_given = false;
     let mut cfg: ControllerConfig = match &args.config {
         Some(p) => {
             let text = rig::io::input::read_input_text(p)?;
+            let table: toml::Table = toml::from_str(&text)
+                .map_err(|e| anyhow::anyhow!(crate::cmd::generate::toml_error_line(p, &text, &e)))?;
+            weights_given = table.contains_key("weights");
             toml::from_str(&text)
                 .map_err(|e| anyhow::anyhow!(crate::cmd::generate::toml_error_line(p, &text, &e)))?
         }
@@ -62,7 +69,10 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     cfg.validate().with_context(|| "controller settings".to_string())?;
     let ds = rig::io::dataset_dir::read_dataset(&args.dataset)?;
     let fit = helperbones::pipeline::stages::read_fit(&args.fit)?;
-    let cfg = helperbones::pipeline::stages::controller_config_for_fit(&cfg, &args.fit)?;
+    let mut cfg = helperbones::pipeline::stages::controller_config_for_fit(&cfg, &args.fit)?;
+    if !weights_given {
+        cfg.weights.influences = fit.rig.weights.influences;
+    }
     // A rig without helpers (`fit --helpers 0`: plain LBS, e.g. a user's cache of a skinned
     // mesh) has nothing to control; it goes through as is, so that eval and export take it.
     if fit.rig.bind.vertex_count() != ds.vertex_count() {

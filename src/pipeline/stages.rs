@@ -237,11 +237,19 @@ pub fn fit_dataset_keep(
             crate::output::mm(it.rmse)
         ));
     };
-    let fit = match &artist {
-        None => fitter::fit_helpers(&data, cfg, &mut progress).map(|f| (f, None)),
-        Some((_, a)) => fitter::fit_helpers_keep_skin(&data, cfg, &a.weights, &mut progress)
-            .map(|(f, r)| (f, Some(r))),
-    };
+    // `insertion_choice = "validation"` judges the candidates on the dataset's validation
+    // examples, the ones the controller stage chooses its lambda on.
+    let judged = cfg.insertion_candidates > 1 && !cfg.insertion_choice.is_train();
+    let val_examples = if judged { ds.with_role(rig::Role::Validation) } else { Vec::new() };
+    let val = fitter::FitData::with_examples(ds, val_examples)?;
+    let validation = judged.then_some(fitter::ValidationSet { data: &val, poses: &ds.poses });
+    let fit = fitter::fit_helpers_validated(
+        &data,
+        validation,
+        cfg,
+        artist.as_ref().map(|(_, a)| &a.weights),
+        &mut progress,
+    );
     bar.finish_and_clear();
     let (fit, keep) = fit?;
     let keep = match (&artist, keep) {
