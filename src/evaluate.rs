@@ -14,9 +14,14 @@
 //!   (absent for a rigid rig);
 //! - `errors.exr`: the per-vertex error (metres) of every test example, one `R` channel in the
 //!   VAT layout of the shapes (`rig::io::vat`; frame `k` is the `k`-th test example);
+//! - for a dataset of motion clips: `eval.json`'s `dynamic` (LBS, static and dynamic rig on the
+//!   test clips played from rest, overall and on the after-stop frames, the rank curve),
+//!   `trajectory.csv`, `trajectory.svg`, `rank.svg` ([`dynamic`]);
 //! - `errors.png`: the bind mesh from the front and from the side, coloured by each vertex's
 //!   largest test error, with a title (what, how many test examples, how many helpers) and a
 //!   colour bar from 0 mm on the left to the maximum on the right, labelled in mm.
+pub mod dynamic;
+
 use anyhow::Context;
 use fitter::eval::{evaluate, lbs_baseline, ErrorStats, EvalSummary, Evaluation};
 use fitter::psd::{fit_psd, PsdConfig, PsdModel, PsdWorkspace};
@@ -45,6 +50,10 @@ pub struct EvalOptions {
     pub maps: bool,
     /// The baseline's weight solve. Default: [`WeightConfig::default`] (4 influences).
     pub weights: WeightConfig,
+    /// The rig's dynamic model identified at every rank (the controller stage's
+    /// `dynamic_ranks.json`), for the level-of-detail curve of a clip dataset; `None`: no
+    /// curve. Default: `None`.
+    pub dynamic_ranks: Option<Vec<rig::DynamicController>>,
 }
 
 impl Default for EvalOptions {
@@ -56,6 +65,7 @@ impl Default for EvalOptions {
             timing_in_json: true,
             maps: true,
             weights: WeightConfig::default(),
+            dynamic_ranks: None,
         }
     }
 }
@@ -84,6 +94,10 @@ pub struct EvalRecord {
     pub lambda_psd: Option<f64>,
     pub centres_psd: Option<usize>,
     pub validation_rmse_psd: Option<f64>,
+    /// The test clips of a clip dataset ([`dynamic::DynamicEval`]: LBS, static and dynamic rig,
+    /// overall and after the stops, the rank curve); absent for a static dataset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dynamic: Option<dynamic::DynamicEval>,
 }
 
 impl EvalRecord {
@@ -237,6 +251,8 @@ pub fn eval_to_dir(
         lambda_psd: psd.as_ref().map(|p| p.model.lambda),
         centres_psd: psd.as_ref().map(|p| p.model.centre_count()),
         validation_rmse_psd: psd.as_ref().map(|p| p.model.validation_rmse),
+        dynamic: dynamic::dynamic_eval(rig, scored_lbs, dataset, opts.dynamic_ranks.as_deref(), dir)
+            .context("scoring the test clips")?,
     };
     let written = if opts.timing_in_json { record.clone() } else { record.without_timing() };
     let json = serde_json::to_vec_pretty(&written)?;
@@ -442,6 +458,26 @@ pub fn table(ev: &Evaluation, record: &EvalRecord) -> String {
     {
         s += &format!(
             "PSD: Gaussian RBF, {c} centres, sigma {sg}, lambda {l} (chosen on validation)\n"
+        );
+    }
+    if let Some(d) = &record.dynamic {
+        let o = |x: Option<f64>| x.map_or("-".to_string(), crate::output::mm);
+        s += &format!(
+            "test clips: {} ({} frames, {} after stops), {} dynamic states\n\
+             {:<16} {:>12} {:>16}\n",
+            d.clips, d.frames, d.after_stop_frames, d.states, "", "RMSE", "after stops"
+        );
+        for (name, all, stop) in [
+            ("LBS (H = 0)", d.rmse_lbs, d.rmse_lbs_after_stop),
+            ("static rig", Some(d.rmse_static), d.rmse_static_after_stop),
+            ("dynamic rig", Some(d.rmse_dynamic), d.rmse_dynamic_after_stop),
+        ] {
+            s += &format!("{name:<16} {:>12} {:>16}\n", o(all), o(stop));
+        }
+        s += &format!(
+            "RMSE ratio dynamic / static: {:.3} overall, {} after stops\n",
+            d.ratio,
+            d.ratio_after_stop.map_or("-".to_string(), |r| format!("{r:.3}"))
         );
     }
     s

@@ -50,6 +50,7 @@
 use crate::affine::T34;
 use crate::config::WeightConfig;
 use crate::data::{FitData, Sample};
+use crate::dynamic::DynamicConfig;
 use crate::features::{feature_terms, raw_features, Design};
 use crate::lasso::{lambda_max, lambda_sequence, lasso_path, least_squares_on, LassoConfig};
 use crate::ssdr::scaled34;
@@ -94,6 +95,12 @@ pub struct ControllerConfig {
     /// an animation or the expressions switch on). `false` fits the constant too (Mukai 2015's
     /// second-degree polynomial with a constant). Default true.
     pub exact_bind: bool,
+    /// `[controller.dynamic]`: the dynamic (jiggle) controller identified after the static one,
+    /// for datasets of motion clips ([`crate::dynamic`]; the pipeline's controller stage runs
+    /// it). Left out of the JSON at its default, so configs without it keep their hash.
+    /// Default: [`DynamicConfig::default`] (off).
+    #[serde(skip_serializing_if = "DynamicConfig::is_default")]
+    pub dynamic: DynamicConfig,
 }
 
 impl Default for ControllerConfig {
@@ -110,6 +117,7 @@ impl Default for ControllerConfig {
             alternations: 1,
             weights: WeightConfig::default(),
             exact_bind: true,
+            dynamic: DynamicConfig::default(),
         }
     }
 }
@@ -120,6 +128,7 @@ impl ControllerConfig {
     /// `controller.lasso.max_sweeps`, `controller.weights.smoothness`).
     pub fn validate(&self) -> Result<(), FitError> {
         self.weights.validate_at("controller.weights")?;
+        self.dynamic.validate()?;
         if self.path_length == 0 {
             return Err(FitError::config("controller.path_length", "must be at least 1"));
         }

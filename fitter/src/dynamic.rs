@@ -187,6 +187,54 @@ pub struct DynamicModel {
     pub spectral_radius: f64,
     /// True when no validation clip was given and the ranks were scored on the training clips.
     pub validated_on_training: bool,
+    /// The model identified at every rank scored, `0..=` the largest tried (index = rank), in
+    /// the clips' units: each a rank-`r` ERA realisation, stabilised, with `B`, `D` re-fitted
+    /// (steps 2-4 at that fixed rank; entry `rank` is `(a, b, c, d)`). The level-of-detail
+    /// curve: what a runtime with fewer states gets, each re-identified at its rank.
+    pub ranks: Vec<StateSpace>,
+}
+
+/// A state-space model `(A, B, C, D)`, shapes `(n, n)`, `(n, m)`, `(p, n)`, `(p, m)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StateSpace {
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+    pub c: DMatrix<f64>,
+    pub d: DMatrix<f64>,
+}
+
+impl StateSpace {
+    /// `n`.
+    pub fn rank(&self) -> usize {
+        self.a.nrows()
+    }
+
+    /// The runtime form (see [`DynamicModel::to_controller`]).
+    pub fn to_controller(
+        &self,
+        dt: f64,
+        input: DynamicInput,
+        outputs: Vec<ChannelRef>,
+    ) -> Result<DynamicController, FitError> {
+        if outputs.len() != self.c.nrows() {
+            return Err(FitError::Shape {
+                what: "dynamic controller output channels".into(),
+                expected: self.c.nrows(),
+                found: outputs.len(),
+            });
+        }
+        let rows = |m: &DMatrix<f64>| m.transpose().as_slice().to_vec();
+        Ok(DynamicController {
+            dt,
+            input,
+            outputs,
+            states: self.rank(),
+            a: rows(&self.a),
+            b: rows(&self.b),
+            c: rows(&self.c),
+            d: rows(&self.d),
+        })
+    }
 }
 
 impl DynamicModel {
@@ -208,24 +256,8 @@ impl DynamicModel {
         input: DynamicInput,
         outputs: Vec<ChannelRef>,
     ) -> Result<DynamicController, FitError> {
-        if outputs.len() != self.c.nrows() {
-            return Err(FitError::Shape {
-                what: "dynamic controller output channels".into(),
-                expected: self.c.nrows(),
-                found: outputs.len(),
-            });
-        }
-        let rows = |m: &DMatrix<f64>| m.transpose().as_slice().to_vec();
-        Ok(DynamicController {
-            dt,
-            input,
-            outputs,
-            states: self.rank,
-            a: rows(&self.a),
-            b: rows(&self.b),
-            c: rows(&self.c),
-            d: rows(&self.d),
-        })
+        StateSpace { a: self.a.clone(), b: self.b.clone(), c: self.c.clone(), d: self.d.clone() }
+            .to_controller(dt, input, outputs)
     }
 }
 
@@ -647,11 +679,20 @@ pub fn identify(
     }
     let rank =
         scores.iter().position(|s| s.validation_error <= best + cfg.rank_tolerance).unwrap_or(0);
-    let Candidate { a, b, c, d } = candidates.swap_remove(rank);
     // Back to the clips' units: u = diag(su) u_s, y = diag(sy) y_s.
-    let b = DMatrix::from_fn(rank, m, |i, j| b[(i, j)] / su[j]);
-    let c = DMatrix::from_fn(p, rank, |o, i| c[(o, i)] * sy[o]);
-    let d = DMatrix::from_fn(p, m, |o, j| d[(o, j)] * sy[o] / su[j]);
+    let ranks: Vec<StateSpace> = candidates
+        .into_iter()
+        .map(|Candidate { a, b, c, d }| {
+            let n = a.nrows();
+            StateSpace {
+                b: DMatrix::from_fn(n, m, |i, j| b[(i, j)] / su[j]),
+                c: DMatrix::from_fn(p, n, |o, i| c[(o, i)] * sy[o]),
+                d: DMatrix::from_fn(p, m, |o, j| d[(o, j)] * sy[o] / su[j]),
+                a,
+            }
+        })
+        .collect();
+    let StateSpace { a, b, c, d } = ranks[rank].clone();
     let radius = spectral_radius(rank, a.transpose().as_slice());
     if !(radius < 1.0) || [&a, &b, &c, &d].iter().any(|x| x.iter().any(|v| !v.is_finite())) {
         return Err(FitError::Diverged(format!(
@@ -668,6 +709,7 @@ pub fn identify(
         hankel_singular_values: sv,
         spectral_radius: radius,
         validated_on_training,
+        ranks,
     })
 }
 

@@ -80,9 +80,19 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
         fit.examples.len(),
         args.dataset.display()
     ));
-    let report = controller_to_dir(&cfg, &ds, &fit, staged.path())
+    let outcome = controller_to_dir(&cfg, &ds, &args.dataset, &fit, staged.path())
         .with_context(|| format!("{} with {}", args.dataset.display(), args.fit.display()))?;
     staged.commit()?;
+    let report = &outcome.report;
+    if let Some(d) = &outcome.dynamic {
+        eprintln!(
+            "controller: dynamic model of rank {} (spectral radius {:.4}, normalised validation error {:.4}) on {} training clips",
+            d.rank,
+            d.spectral_radius,
+            d.scores.get(d.rank).map_or(f64::NAN, |s| s.validation_error),
+            d.train_clips
+        );
+    }
     let nonzero: usize = report.helpers.iter().map(|h| h.nonzeros.iter().sum::<usize>()).sum();
     eprintln!(
         "controller: {nonzero} non-zero terms in all; {} RMSE {} (free helpers {} on the training set), {:.2} s -> {}",

@@ -72,6 +72,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         timing_in_json: true,
         maps: !args.no_maps,
         weights: WeightConfig { influences: args.influences, ..Default::default() },
+        dynamic_ranks: {
+            // The controller stage's models at every rank, beside the rig (clip datasets).
+            let p = args
+                .rig
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join(helperbones::pipeline::dynamic::RANKS_FILE);
+            if p.is_file() {
+                Some(helperbones::pipeline::stages::read_dynamic_ranks(&p)?)
+            } else {
+                None
+            }
+        },
     };
     let (ev, record) = helperbones::threads::in_pool(args.threads, || {
         eval_to_dir(&rig, &dataset, staged.path(), &opts)

@@ -7,8 +7,10 @@
 //! - [`stages`]: one small adapter per stage over the stage crates' library APIs.
 //! - [`run`]: runs the stages in order and writes `run.json`.
 //! - [`verify`]: redoes a recorded run in a temporary folder and compares every hash.
+//! - [`dynamic`]: the dynamic (jiggle) controller of the controller stage, for clip datasets.
 //! - [`study`]: error against the number of examples, per helper count; CSV + PNG + SVG.
 pub mod cache;
+pub mod dynamic;
 pub mod manifest;
 pub mod progress;
 pub mod run;

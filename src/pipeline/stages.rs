@@ -366,27 +366,71 @@ pub fn read_fit(dir: &Path) -> anyhow::Result<fitter::HelperFit> {
     })
 }
 
-/// Builds the controllers of `fit` on `ds` and writes `rig.json` (with controllers) and
-/// `controller.json` (the report, timing zeroed) into `dir`: what `helperbones controller` and
-/// the `controller` stage both do. Returns the report with its timing.
+/// The controller stage's result: the static report and, with `[controller.dynamic] enabled`,
+/// the dynamic controller's ([`super::dynamic::DynamicReport`]).
+#[derive(Clone, Debug)]
+pub struct ControllerOutcome {
+    pub report: fitter::controller::ControllerReport,
+    pub dynamic: Option<super::dynamic::DynamicReport>,
+}
+
+/// Builds the controllers of `fit` on `ds` (read from `dataset`, which errors name) and, with
+/// `cfg.dynamic.enabled`, the dynamic controller ([`super::dynamic::add_dynamics`]); writes
+/// `rig.json` (with controllers) and `controller.json` (the report, timing zeroed, with
+/// `dynamic` when enabled; then also `dynamic_ranks.json`, the model at every rank) into `dir`: what `helperbones controller` and the `controller` stage
+/// both do. Returns the reports with their timing.
 pub fn controller_to_dir(
     cfg: &ControllerConfig,
     ds: &rig::Dataset,
+    dataset: &Path,
     fit: &fitter::HelperFit,
     dir: &Path,
-) -> anyhow::Result<fitter::controller::ControllerReport> {
+) -> anyhow::Result<ControllerOutcome> {
+    if cfg.dynamic.enabled && ds.sequence.is_none() {
+        // Before the static controllers: a refusal should not cost their fit.
+        anyhow::bail!(
+            "controller.dynamic.enabled = true, but the dataset {} is static (no motion clips): \
+             generate one with [generator.sampling] mode = \"clips\", or set \
+             controller.dynamic.enabled = false",
+            dataset.display()
+        );
+    }
     let spinner = crate::output::spinner(
         "controller",
         &format!("sparse quadratic controllers of {} helpers (LASSO)", fit.rig.helpers.len()),
     );
     let built = fitter::controller::build_controllers(ds, fit, cfg);
     spinner.finish_and_clear();
-    let (rig, report) = built?;
+    let (mut rig, report) = built?;
+    let dynamic = if cfg.dynamic.enabled {
+        let spinner = crate::output::spinner(
+            "controller",
+            "dynamic controller (Markov parameters, ERA, rank on validation clips)",
+        );
+        let d = super::dynamic::add_dynamics(&cfg.dynamic, ds, fit, &mut rig, dataset);
+        spinner.finish_and_clear();
+        let (report, ranks) = d?;
+        write_json(&dir.join(super::dynamic::RANKS_FILE), &ranks)?;
+        Some(report)
+    } else {
+        None
+    };
     rig::io::rig_file::write_rig(&dir.join(RIG_FILE), &rig)?;
     let mut zeroed = report.clone();
     zeroed.seconds = 0.0;
-    write_json(&dir.join("controller.json"), &zeroed)?;
-    Ok(report)
+    // The static report's own field order (a static run's controller.json keeps its bytes).
+    #[derive(Serialize)]
+    struct WithDynamic<'a> {
+        #[serde(flatten)]
+        report: &'a fitter::controller::ControllerReport,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        dynamic: Option<&'a super::dynamic::DynamicReport>,
+    }
+    write_json(
+        &dir.join("controller.json"),
+        &WithDynamic { report: &zeroed, dynamic: dynamic.as_ref() },
+    )?;
+    Ok(ControllerOutcome { report, dynamic })
 }
 
 /// The controller settings for the fit folder `fit_dir`: `cfg`, except that a fit that kept
@@ -424,18 +468,23 @@ pub fn controller(
     let ds = read_dataset(dataset)?;
     let fit = read_fit(fit_dir)?;
     let cfg = &controller_config_for_fit(cfg, fit_dir)?;
-    let report = controller_to_dir(cfg, &ds, &fit, out)?;
+    let outcome = controller_to_dir(cfg, &ds, dataset, &fit, out)?;
+    let report = &outcome.report;
     let nonzero: usize = report.helpers.iter().map(|h| h.nonzeros.iter().sum::<usize>()).sum();
-    Ok(StageOutput {
-        figures: serde_json::json!({
+    let mut figures = serde_json::json!({
             "nonzero_terms": nonzero, "features": report.features,
             "nonzero_per_helper": report.helpers.iter().map(|h| h.nonzeros).collect::<Vec<_>>(),
             "selection_role": report.selection_role, "selection_rmse": report.selection_rmse,
             "train_rmse": report.train_rmse, "train_rmse_free_helpers": report.train_rmse_free_helpers,
             "controller_seconds": report.seconds,
-        }),
-        volatile: vec![],
-    })
+    });
+    if let Some(d) = &outcome.dynamic {
+        figures["dynamic_rank"] = serde_json::json!(d.rank);
+        figures["dynamic_spectral_radius"] = serde_json::json!(d.spectral_radius);
+        figures["dynamic_validation_error"] =
+            serde_json::json!(d.scores.get(d.rank).map(|s| s.validation_error));
+    }
+    Ok(StageOutput { figures, volatile: vec![] })
 }
 
 /// `eval`: reads the dataset and the final rig, writes `eval.json`, `errors.exr`, `errors.png`
@@ -451,6 +500,10 @@ pub fn eval(
     let ds = read_dataset(dataset)?;
     let rig = rig::io::rig_file::read_rig(&rig_dir.join(RIG_FILE))?;
     cfg.validate()?;
+    // The controller stage's models at every rank (a clip dataset's level-of-detail curve).
+    let ranks_file = rig_dir.join(super::dynamic::RANKS_FILE);
+    let dynamic_ranks =
+        if ranks_file.is_file() { Some(read_dynamic_ranks(&ranks_file)?) } else { None };
     let opts = crate::evaluate::EvalOptions {
         lbs_baseline: cfg.lbs_baseline,
         psd: cfg.psd,
@@ -459,6 +512,7 @@ pub fn eval(
         timing_in_json: false,
         maps: cfg.maps,
         weights: weights.clone(),
+        dynamic_ranks,
     };
     let spinner = crate::output::spinner("eval", "scoring the held-out test examples");
     let scored = crate::evaluate::eval_to_dir(&rig, &ds, out, &opts);
@@ -466,6 +520,14 @@ pub fn eval(
     let (_, record) =
         scored.with_context(|| format!("{} on {}", rig_dir.display(), dataset.display()))?;
     Ok(StageOutput { figures: serde_json::to_value(&record)?, volatile: vec![] })
+}
+
+/// Reads a controller stage's `dynamic_ranks.json` ([`super::dynamic::RANKS_FILE`]); errors
+/// name the file.
+pub fn read_dynamic_ranks(path: &Path) -> anyhow::Result<Vec<rig::DynamicController>> {
+    let bytes = rig::io::input::read_input(path)?;
+    serde_json::from_slice(&bytes)
+        .with_context(|| format!("{}: not a list of dynamic controllers", path.display()))
 }
 
 /// `export`: reads the final rig, writes `rig.glb`, `rig.mel`, `rig.py` and

@@ -697,6 +697,100 @@ pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::R
 /// Dash length and gap (pixels) of the `selected` lines.
 const DASH: (i32, i32) = (9, 6);
 
+/// A plain line chart as SVG, in the study plot's style (bundled font, its colours, dashed lines
+/// as [`DASH`]): `series` as `(label, points, dashed)`, one colour each in order, the legend
+/// beside the chart; axes span the data with a margin of 5 % of the y span. With `mark`, a grey
+/// vertical line at that x. Used by the eval of clip datasets (`crate::evaluate::dynamic`).
+pub fn line_chart_svg(
+    svg: &Path,
+    caption: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[(String, Vec<(f64, f64)>, bool)],
+    mark: Option<f64>,
+) -> anyhow::Result<()> {
+    register_bundled_font()?;
+    let pts = || series.iter().flat_map(|s| s.1.iter().copied());
+    if pts().next().is_none() {
+        anyhow::bail!("{}: nothing to plot", svg.display());
+    }
+    let (mut xlo, mut xhi, mut ylo, mut yhi) =
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for (x, y) in pts() {
+        (xlo, xhi, ylo, yhi) = (xlo.min(x), xhi.max(x), ylo.min(y), yhi.max(y));
+    }
+    if xhi <= xlo {
+        xhi = xlo + 1.0;
+    }
+    let margin = (0.05 * (yhi - ylo)).max(1e-6);
+    let (ylo, yhi) = (ylo - margin, yhi + margin);
+    let (w, h) = (960u32, 560u32);
+    let mut text = String::new();
+    {
+        let root = SVGBackend::with_string(&mut text, (w, h)).into_drawing_area();
+        let err = |e: DrawingAreaErrorKind<std::io::Error>| anyhow::anyhow!("{e:?}");
+        root.fill(&WHITE).map_err(err)?;
+        let (area, legend) = root.split_horizontally(w - 190);
+        let mut chart = ChartBuilder::on(&area)
+            .caption(caption, ("sans-serif", 22))
+            .margin(16)
+            .x_label_area_size(48)
+            .y_label_area_size(72)
+            .build_cartesian_2d(xlo..xhi, ylo..yhi)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()
+            .map_err(err)?;
+        if let Some(x) = mark {
+            chart
+                .draw_series(LineSeries::new(
+                    vec![(x, ylo), (x, yhi)],
+                    RGBColor(170, 170, 170).stroke_width(1),
+                ))
+                .map_err(err)?;
+        }
+        let font = ("sans-serif", 15).into_font().color(&BLACK);
+        for (n, (label, p, dashed)) in series.iter().enumerate() {
+            let colour = COLOURS[n % COLOURS.len()];
+            let y = 80 + 24 * n as i32;
+            if *dashed {
+                chart
+                    .draw_series(DashedLineSeries::new(
+                        p.clone(),
+                        DASH.0,
+                        DASH.1,
+                        colour.stroke_width(2),
+                    ))
+                    .map_err(err)?;
+                legend
+                    .draw(&plotters::element::DashedPathElement::new(
+                        vec![(8, y), (32, y)],
+                        DASH.0,
+                        DASH.1,
+                        colour.stroke_width(2),
+                    ))
+                    .map_err(err)?;
+            } else {
+                chart
+                    .draw_series(LineSeries::new(p.clone(), colour.stroke_width(2)))
+                    .map_err(err)?;
+                legend
+                    .draw(&PathElement::new(vec![(8, y), (32, y)], colour.stroke_width(2)))
+                    .map_err(err)?;
+            }
+            legend.draw(&Text::new(label.clone(), (40, y - 8), font.clone())).map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    write_atomic(svg, text.as_bytes())?;
+    Ok(())
+}
+
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     rows: &[StudyRow],
