@@ -251,8 +251,14 @@ pub fn eval_to_dir(
         lambda_psd: psd.as_ref().map(|p| p.model.lambda),
         centres_psd: psd.as_ref().map(|p| p.model.centre_count()),
         validation_rmse_psd: psd.as_ref().map(|p| p.model.validation_rmse),
-        dynamic: dynamic::dynamic_eval(rig, scored_lbs, dataset, opts.dynamic_ranks.as_deref(), dir)
-            .context("scoring the test clips")?,
+        dynamic: dynamic::dynamic_eval(
+            rig,
+            scored_lbs,
+            dataset,
+            opts.dynamic_ranks.as_deref(),
+            dir,
+        )
+        .context("scoring the test clips")?,
     };
     let written = if opts.timing_in_json { record.clone() } else { record.without_timing() };
     let json = serde_json::to_vec_pretty(&written)?;

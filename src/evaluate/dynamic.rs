@@ -48,8 +48,8 @@ use crate::pipeline::dynamic::clips_of;
 use anyhow::Context;
 use nalgebra::{Isometry3, Vector3};
 use rayon::prelude::*;
-use rig::DynamicController;
 use rig::runtime::{skin, BoneMatrix, RigWorkspace};
+use rig::DynamicController;
 use rig::{Dataset, DynamicState, Rig, Role};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -131,18 +131,16 @@ fn play(
         let pose = ds.pose(k);
         match mode {
             Mode::Static => rig.deform(pose, &mut ws, &mut pos),
-            Mode::Dynamic => {
-                rig.step(pose, dt, &mut state, &mut ws, &mut helpers).map(|()| {
-                    let (world, rest_inv) = (ws.world_transforms(), ws.primary_rest_inv());
-                    for b in 0..jn {
-                        bones[b] = BoneMatrix::from_isometry(&(world[b] * rest_inv[b]));
-                    }
-                    for h in 0..hn {
-                        bones[jn + h] = BoneMatrix::from_isometry(&helpers[h]);
-                    }
-                    skin(&rig.bind.positions, &rig.weights, &bones, &mut pos);
-                })
-            }
+            Mode::Dynamic => rig.step(pose, dt, &mut state, &mut ws, &mut helpers).map(|()| {
+                let (world, rest_inv) = (ws.world_transforms(), ws.primary_rest_inv());
+                for b in 0..jn {
+                    bones[b] = BoneMatrix::from_isometry(&(world[b] * rest_inv[b]));
+                }
+                for h in 0..hn {
+                    bones[jn + h] = BoneMatrix::from_isometry(&helpers[h]);
+                }
+                skin(&rig.bind.positions, &rig.weights, &bones, &mut pos);
+            }),
         }
         .with_context(|| format!("example {k}"))?;
         f(t, &pos);
@@ -392,9 +390,9 @@ fn write_trajectory(
     rig::io::atomic::write_atomic(&dir.join("trajectory.csv"), csv.as_bytes())?;
     // The coordinate with the largest simulated range, relative to the bind position, in mm.
     let range = |a: usize| {
-        let (lo, hi) = sim.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
-            (l.min(v[a]), h.max(v[a]))
-        });
+        let (lo, hi) = sim
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(v[a]), h.max(v[a])));
         hi - lo
     };
     let axis = (0..3).fold(0, |b, a| if range(a) > range(b) { a } else { b });
