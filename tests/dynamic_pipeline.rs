@@ -170,3 +170,17 @@ fn static_dataset_with_dynamic_enabled_is_refused_naming_the_key() {
     assert!(err.contains("dataset"), "the error should name the dataset: {err}");
     assert!(!out.join("rig/rig.json").exists(), "no rig was written");
 }
+
+/// `pipelines/dragonleg-dynamic.toml` loads and validates, with clips and the dynamic controller
+/// on.
+#[test]
+fn dynamic_manifest_loads() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let m = root.join("pipelines/dragonleg-dynamic.toml");
+    let o = common::bin().args(["run", "--print-config"]).arg(&m).output().unwrap();
+    let o = common::succeeded(o, &["run", "--print-config", "pipelines/dragonleg-dynamic.toml"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    for want in ["mode = \"clips\"", "[controller.dynamic]", "enabled = true", "helpers = 4"] {
+        assert!(text.contains(want), "{want} not in the printed configuration:\n{text}");
+    }
+}
