@@ -2,7 +2,7 @@
 //
 // A dependency-free ES module (three.js is passed in, never imported here). It reads the
 // controllers of an exported `rig.glb` (`skins[0].extras.helperbones`, schema
-// `helperbones.controllers` v1, the same object as the JSON sidecar `helperbones export
+// `helperbones.controllers` v1 to v3, the same object as the JSON sidecar `helperbones export
 // --sidecar`) and, every frame, sets each helper bone's position and quaternion from the
 // primary joints' current rotations, so a rig posed by sliders, an AnimationMixer or IK gets its
 // helpers as `Rig::deform` computes them (rig/src/runtime.rs). Nothing is allocated per frame.
@@ -21,6 +21,14 @@
 // - A scaling helper (schema version 2: terms carry `log_scale`, the channel ls) also has
 //     L_h(theta) = T(t_h + dt) * R_h * exp([w]_x) * S(exp(ls)),
 //   one uniform scale: the bone's scale is set to (s, s, s) (three.js' T R S), else (1, 1, 1).
+// - Dynamic helpers (schema version 3, `dynamics`; Mukai & Kuriyama 2016; rig/src/dynamic.rs):
+//   per model g, a discrete-time state-space model stepped once per frame (dt apart):
+//     u = [theta[t], (theta[t] - theta[t-1]) / dt]   (input "pose_velocity", m = 2D)
+//     u = (theta[t] - theta[t-1]) / dt                (input "velocity", m = D)
+//     y = C x + D u,  added to channel outputs[o].channel of helper outputs[o].helper,
+//     x <- A x + B u
+//   (A (n,n), B (n,m), C (p,n), D (p,m) row-major); a state starts at rest: x = 0 and the first
+//   frame's velocity 0. Exactly what Rig::step computes.
 // - three.js then skins with S_b = W_b(theta) * B_b^-1 (the GLB's inverse bind matrices), as
 //   the rig's runtime does.
 //
@@ -46,12 +54,25 @@
 //                         frame after an AnimationMixer or any code that rotates the primaries
 //   hb.updateHelpers()    sets the helpers from hb.pose
 //   hb.channels(h, out)   the channels of helper h at hb.pose into out (length 6, or 7: the
-//                         seventh is the log-scale ls, 0 for a rigid helper)
+//                         seventh is the log-scale ls, 0 for a rigid helper); static part only
+//   hb.dynamics           the dynamic models (empty for a static rig)
+//   const st = hb.createState()
+//                         a dynamic state at rest (allocates its Float64Arrays once):
+//                         st.x (sum n), st.y (sum p: the last step's outputs), st.offsets
+//                         (6 H: the channel offsets added at the last step), st.prev (D)
+//   hb.resetState(st)     back to rest (x = 0, the next step's velocity 0)
+//   hb.step(pose, st)     one frame of the dynamic rig, one model step: pose as setPose's
+//                         (or null: the primaries' current rotations, as update()), then
+//                         y = C x + D u added to the static channels, x <- A x + B u, and the
+//                         helpers set. Call it once per frame at the models' rate 1 / dt
+//                         (hb.dynamics[g].dt); without dynamics it is setPose / update.
+//                         Allocates nothing.
 // Errors (a missing skin, another schema, a DOF naming no joint, a helper bone out of range)
 // are thrown as Error with a message naming the element.
 
 const SCHEMA = 'helperbones.controllers';
-const VERSION = 2;
+const VERSION = 3;
+const CHANNEL_NAMES = ['dtx', 'dty', 'dtz', 'wx', 'wy', 'wz'];
 const KIND = { constant: 0, linear: 1, square: 2, cross: 3 };
 const AXIS = { rotateX: 0, rotateY: 1, rotateZ: 2 };
 
@@ -131,6 +152,33 @@ export class HelperBoneRig {
         kind, a, b: bb, coef, ls, scales,
       };
     });
+    // Dynamic models (version 3).
+    this.dynamics = (doc.dynamics || []).map((g, gi) => {
+      const where = `helperbones: dynamics[${gi}]`;
+      const velocityOnly = g.input === 'velocity';
+      if (!velocityOnly && g.input !== 'pose_velocity') throw new Error(`${where}.input: ${g.input} is not pose_velocity or velocity`);
+      const n = g.states, m = velocityOnly ? D : 2 * D, p = g.outputs.length;
+      if (!(Number.isInteger(n) && n >= 0)) throw new Error(`${where}.states: ${n}`);
+      if (g.inputs !== m) throw new Error(`${where}.inputs: ${g.inputs}, expected ${m} for ${g.input} over ${D} DOFs`);
+      if (!(Number.isFinite(g.dt) && g.dt > 0)) throw new Error(`${where}.dt: ${g.dt} must be finite and > 0`);
+      for (const [key, len] of [['a', n * n], ['b', n * m], ['c', p * n], ['d', p * m]]) {
+        if (!Array.isArray(g[key]) || g[key].length !== len) throw new Error(`${where}.${key}: expected ${len} numbers`);
+        const bad = g[key].findIndex((x) => !Number.isFinite(x));
+        if (bad >= 0) throw new Error(`${where}.${key}[${bad}]: not finite`);
+      }
+      const outH = new Uint32Array(p), outC = new Uint8Array(p);
+      g.outputs.forEach((o, oi) => {
+        const c = CHANNEL_NAMES.indexOf(o.channel);
+        if (c < 0) throw new Error(`${where}.outputs[${oi}].channel: ${o.channel}`);
+        if (!(Number.isInteger(o.helper) && o.helper >= 0 && o.helper < H)) throw new Error(`${where}.outputs[${oi}].helper: ${o.helper} out of range (${H} helpers)`);
+        outH[oi] = o.helper;
+        outC[oi] = c;
+      });
+      return {
+        dt: g.dt, velocityOnly, n, m, p, outH, outC,
+        A: Float64Array.from(g.a), B: Float64Array.from(g.b), C: Float64Array.from(g.c), D: Float64Array.from(g.d),
+      };
+    });
     // Scratch, allocated once.
     this._c = new Float64Array(7);
     this._q = new THREE.Quaternion();
@@ -144,6 +192,11 @@ export class HelperBoneRig {
   }
 
   setPose(values) {
+    this._setPrimaries(values);
+    this.updateHelpers();
+  }
+
+  _setPrimaries(values) {
     const D = this.pose.length;
     if (values.length !== D) throw new Error(`helperbones: pose of ${values.length} values for ${D} DOFs`);
     for (let d = 0; d < D; d++) this.pose[d] = values[d];
@@ -157,10 +210,14 @@ export class HelperBoneRig {
       // O_j * Rz * Ry * Rx
       j.bone.quaternion.copy(j.orient).multiply(this._qz).multiply(this._qy).multiply(this._qx);
     }
-    this.updateHelpers();
   }
 
   update() {
+    this._readPrimaries();
+    this.updateHelpers();
+  }
+
+  _readPrimaries() {
     for (const j of this.joints) {
       this._q.copy(j.orient).invert().multiply(j.bone.quaternion);
       // Matrix Rz Ry Rx is three.js Euler order 'ZYX'.
@@ -169,7 +226,69 @@ export class HelperBoneRig {
       if (j.dof[1] >= 0) this.pose[j.dof[1]] = this._e.y;
       if (j.dof[2] >= 0) this.pose[j.dof[2]] = this._e.z;
     }
-    this.updateHelpers();
+  }
+
+  createState() {
+    let n = 0, p = 0, maxN = 0, maxM = 0;
+    for (const g of this.dynamics) {
+      n += g.n; p += g.p;
+      maxN = Math.max(maxN, g.n); maxM = Math.max(maxM, g.m);
+    }
+    return {
+      x: new Float64Array(n), next: new Float64Array(maxN), u: new Float64Array(maxM),
+      y: new Float64Array(p), offsets: new Float64Array(6 * this.helpers.length),
+      prev: new Float64Array(this.pose.length), started: false,
+    };
+  }
+
+  resetState(st) {
+    st.x.fill(0);
+    st.y.fill(0);
+    st.offsets.fill(0);
+    st.started = false;
+  }
+
+  step(values, st) {
+    if (values === null || values === undefined) this._readPrimaries(); else this._setPrimaries(values);
+    const pose = this.pose, D = pose.length;
+    if (!st.started) st.prev.set(pose);
+    st.offsets.fill(0);
+    let xs = 0, ys = 0;
+    for (const g of this.dynamics) {
+      const { n, m, p, A, B, C } = g;
+      const u = st.u, x = st.x, y = st.y, next = st.next;
+      const inv = 1 / g.dt;
+      if (g.velocityOnly) {
+        for (let d = 0; d < D; d++) u[d] = (pose[d] - st.prev[d]) * inv;
+      } else {
+        for (let d = 0; d < D; d++) {
+          u[d] = pose[d];
+          u[D + d] = (pose[d] - st.prev[d]) * inv;
+        }
+      }
+      // y = C x + D u
+      for (let o = 0; o < p; o++) {
+        let s = 0;
+        for (let k = 0; k < n; k++) s += C[o * n + k] * x[xs + k];
+        for (let k = 0; k < m; k++) s += g.D[o * m + k] * u[k];
+        y[ys + o] = s;
+        st.offsets[6 * g.outH[o] + g.outC[o]] += s;
+      }
+      // x <- A x + B u
+      for (let r = 0; r < n; r++) {
+        let s = 0;
+        for (let k = 0; k < n; k++) s += A[r * n + k] * x[xs + k];
+        for (let k = 0; k < m; k++) s += B[r * m + k] * u[k];
+        next[r] = s;
+      }
+      for (let r = 0; r < n; r++) x[xs + r] = next[r];
+      xs += n;
+      ys += p;
+    }
+    st.prev.set(pose);
+    st.started = true;
+    this.updateHelpers(st.offsets);
+    return st;
   }
 
   channels(h, out) {
@@ -190,11 +309,15 @@ export class HelperBoneRig {
     return out;
   }
 
-  updateHelpers() {
+  // offsets (optional, 6 H): dynamic channel offsets added to the static channels.
+  updateHelpers(offsets = null) {
     const c = this._c;
     for (let h = 0; h < this.helpers.length; h++) {
       const hp = this.helpers[h];
-      if (this.helpersEnabled) this.channels(h, c); else c.fill(0);
+      if (this.helpersEnabled) {
+        this.channels(h, c);
+        if (offsets) for (let k = 0; k < 6; k++) c[k] += offsets[6 * h + k];
+      } else c.fill(0);
       hp.bone.position.set(hp.t.x + c[0], hp.t.y + c[1], hp.t.z + c[2]);
       expRotationVector(c[3], c[4], c[5], this._q);
       hp.bone.quaternion.copy(hp.r).multiply(this._q); // R_h * exp([w]_x)

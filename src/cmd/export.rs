@@ -5,7 +5,12 @@
 //! rig with a driver on every helper channel: [`rig::io::blender`]) and as a controller JSON
 //! sidecar (schema `helperbones.controllers` v1). `--dress-from INPUT.glb` dresses the GLB from
 //! the mesh the rig was fitted on ([`rig::dress`]): its vertices, triangles, UVs, normals and
-//! tangents.
+//! tangents. `--bake-clip DATASET[:CLIP]` or `--bake-clip POSES.csv` adds a baked motion to the
+//! GLB ([`rig::io::gltf::export::BakedMotion`]): a held-out clip of a dataset of motion clips (the
+//! first test clip unless CLIP is given) or the frames of a poses CSV, with the helpers' keys
+//! from `Rig::step` when the rig has dynamic controllers (the jiggle, playable without the
+//! runtime). The Maya and Blender scripts carry only the static controllers: for a rig with
+//! dynamic ones the export says so on stderr ([`rig::io::maya::dynamics_warning`]).
 use anyhow::Context;
 use rig::io::blender::{self, BlenderConfig};
 use rig::io::controller_json;
@@ -47,6 +52,13 @@ pub struct Args {
     /// Frames per second of the clip.
     #[arg(long, default_value_t = GltfExportConfig::default().fps)]
     pub fps: f64,
+    /// Bake a motion into the GLB as one more animation: `DATASET` (a dataset folder of motion
+    /// clips: its first test clip), `DATASET:CLIP` (clip number CLIP) or `POSES.csv` (header =
+    /// DOF names, one row per frame, radians). For a rig with dynamic controllers the helpers'
+    /// keys are `Rig::step`'s (the jiggle) and the frames are at the models' rate (a dataset's
+    /// fps must be it); a CSV's frames are taken at that rate (a static rig: at --fps).
+    #[arg(long, value_name = "DATASET[:CLIP]|POSES.csv", requires = "gltf")]
+    pub bake_clip: Option<String>,
     /// Write a PNG preview here: the bind pose and the clip's most bent frame side by side,
     /// coloured by the helpers' share of each vertex's weight (dark blue 0, red the largest).
     #[arg(long)]
@@ -89,6 +101,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // the files this run created are removed.
     let mut files: Vec<(PathBuf, Output)> = Vec::new();
     let mut said: Vec<String> = Vec::new();
+    let mut warnings: Vec<String> = Vec::new();
     if let Some(out) = &args.gltf {
         let dress = match &args.dress_from {
             None => None,
@@ -123,11 +136,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )
         });
         let config = GltfExportConfig { clip_frames: args.clip_frames, fps: args.fps, dress };
-        let bytes = gltf_export::export_glb(&rig, &config, out)?;
+        let bake = match &args.bake_clip {
+            None => None,
+            Some(spec) => Some(rig::io::clip_poses::baked_motion(&rig, spec, args.fps)?),
+        };
+        let bytes = gltf_export::export_glb_with(&rig, &config, bake.as_ref(), out)?;
         let back = gltf_export::parse_exported_glb(out, &bytes)
             .context("reading the exported GLB back")?;
+        let baked = back.baked.as_ref().map_or(String::new(), |c| {
+            format!(
+                "; baked clip {:?} ({}): {} frames at {} fps, helpers {}",
+                c.name,
+                c.source,
+                c.times.len(),
+                bake.as_ref().map_or(0.0, |m| m.fps),
+                if c.dynamic { "from Rig::step (static + dynamic controllers)" } else { "static" }
+            )
+        });
         said.push(format!(
-            "{}: {} joints + {} helpers, {} vertices{}, clip {} frames at {} fps",
+            "{}: {} joints + {} helpers, {} vertices{}, clip {} frames at {} fps{baked}",
             out.display(),
             back.primary_count,
             back.bone_names.len() - back.primary_count,
@@ -155,6 +182,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             text.len()
         ));
         files.push((out.clone(), Output::Bytes(text.into_bytes())));
+        warnings.extend(maya::dynamics_warning(&rig, &format!("{}", out.display())));
     }
     if let Some(out) = &args.blender {
         let config = BlenderConfig::default();
@@ -170,15 +198,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             out.display()
         ));
         files.push((out.clone(), Output::Bytes(text.into_bytes())));
+        warnings.extend(maya::dynamics_warning(&rig, &format!("{}", out.display())));
     }
     if let Some(out) = &args.sidecar {
-        let text = controller_json::to_json_string(&controller_json::controller_doc(&rig));
+        let doc = controller_json::controller_doc(&rig);
+        let text = controller_json::to_json_string(&doc);
         let nnz: usize = rig.controllers.iter().map(|c| c.nonzeros().iter().sum::<usize>()).sum();
+        let dynamics = if rig.dynamics.is_empty() {
+            String::new()
+        } else {
+            format!(", {} dynamic controllers", rig.dynamics.len())
+        };
         said.push(format!(
-            "{}: schema {} v{}, {} helpers, {nnz} non-zero coefficients",
+            "{}: schema {} v{}, {} helpers, {nnz} non-zero coefficients{dynamics}",
             out.display(),
             controller_json::SCHEMA_NAME,
-            controller_json::SCHEMA_VERSION,
+            doc.version,
             rig.helpers.len()
         ));
         files.push((out.clone(), Output::Bytes(text.into_bytes())));
@@ -216,56 +251,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for line in said {
         println!("{line}");
     }
-    Ok(())
-}
-
-/// One output file's content.
-enum Output {
-    Bytes(Vec<u8>),
-    Png(rig::render::Image),
-}
-
-/// Renders the preview picture; returns the frame shown and the picture.
-fn preview(rig: &rig::Rig, frames: usize) -> anyhow::Result<(usize, rig::render::Image)> {
-    use rig::render::{render, Camera, RenderConfig};
-    let d = rig.skeleton.dof_count();
-    let poses = gltf_export::range_of_motion(&rig.skeleton, frames);
-    let mut ws = rig::runtime::RigWorkspace::new(rig);
-    let mut pos = vec![nalgebra::Vector3::zeros(); rig.bind.vertex_count()];
-    let (mut best, mut best_move) = (0, -1.0);
-    for f in 0..frames {
-        rig.deform(&poses[f * d..(f + 1) * d], &mut ws, &mut pos)?;
-        let m =
-            pos.iter().zip(&rig.bind.positions).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
-        if m > best_move {
-            (best, best_move) = (f, m);
-        }
+    for line in warnings {
+        eprintln!("warning: {line}");
     }
-    rig.deform(&poses[best * d..(best + 1) * d], &mut ws, &mut pos)?;
-    let j = rig.skeleton.joint_count() as u32;
-    let share: Vec<f64> = (0..rig.bind.vertex_count())
-        .map(|i| rig.weights.vertex(i).filter(|s| s.0 >= j).map(|s| s.1).sum())
-        .collect();
-    let top = share.iter().cloned().fold(0.0, f64::max);
-    let colours = rig::render::heat_colours(&share, top);
-    // One scale for both pictures (framing both shapes), each centred on its own shape.
-    let mut both = rig.bind.positions.clone();
-    both.extend_from_slice(&pos);
-    let cam = Camera::framing(&both, nalgebra::Vector3::new(0.6, 0.25, 1.0), false);
-    let centred = |p: &[nalgebra::Vector3<f64>]| {
-        let (lo, hi) = rig::mesh::bounds_of(p.iter().copied());
-        let shift = (lo + hi) * 0.5 - cam.target;
-        Camera { eye: cam.eye + shift, target: cam.target + shift, ..cam }
-    };
-    let cfg = RenderConfig::default();
-    let a = render(
-        &rig.bind.positions,
-        &rig.bind.triangles,
-        &colours,
-        &centred(&rig.bind.positions),
-        &cfg,
-    )?;
-    let b = render(&pos, &rig.bind.triangles, &colours, &centred(&pos), &cfg)?;
-    let img = rig::render::Image::hconcat(&[a, b], cfg.background);
-    Ok((best, img))
+    Ok(())
 }

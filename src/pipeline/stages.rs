@@ -469,7 +469,8 @@ pub fn eval(
 }
 
 /// `export`: reads the final rig, writes `rig.glb`, `rig.mel`, `rig.py` and
-/// `rig.controllers.json`.
+/// `rig.controllers.json`; for a rig with dynamic controllers on a dataset of clips also
+/// `rig.test_clip.glb` ([`rig::io::clip_poses::write_baked_test_clip`]).
 pub fn export(cfg: &ExportConfig, rig_dir: &Path, out: &Path) -> anyhow::Result<StageOutput> {
     let rig = rig::io::rig_file::read_rig(&rig_dir.join(RIG_FILE))?;
     let mut files = Vec::new();
@@ -502,6 +503,10 @@ pub fn export(cfg: &ExportConfig, rig_dir: &Path, out: &Path) -> anyhow::Result<
         files.push("rig.controllers.json");
         bar.inc(1);
     }
+    // A rig with dynamic controllers: its first test clip baked by Rig::step (the dataset is
+    // the controller stage's input, the run's `dataset/` beside `rig/`).
+    let dataset = rig_dir.parent().unwrap_or(rig_dir).join(super::run::Stage::Generate.folder());
+    files.extend(rig::io::clip_poses::write_baked_test_clip(&rig, &dataset, &cfg.glb, out)?);
     bar.finish_and_clear();
     Ok(StageOutput { figures: serde_json::json!({ "files": files }), volatile: vec![] })
 }

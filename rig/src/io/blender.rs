@@ -373,6 +373,11 @@ pub fn blender_script(rig: &Rig, config: &BlenderConfig) -> Result<String, Blend
         w,
         "# radians; the rig is Y up, the armature object turns it Z up (rotation X +90 degrees)."
     );
+    let warning = crate::io::maya::dynamics_warning(rig, "this script");
+    if let Some(text) = &warning {
+        let _ = writeln!(w, "#");
+        let _ = writeln!(w, "# WARNING: {text}.");
+    }
     let _ = writeln!(w, "import base64");
     let _ = writeln!(w, "import json");
     let _ = writeln!(w, "import re");
@@ -500,6 +505,9 @@ pub fn blender_script(rig: &Rig, config: &BlenderConfig) -> Result<String, Blend
         let _ = writeln!(w, "{name} = \"\"\"\n{}\n\"\"\"", base64(bytes));
     }
     w.push_str(PY_BODY);
+    if let Some(text) = &warning {
+        let _ = writeln!(w, "\nprint(\"helperbones: warning: \" + {})", py_str(text));
+    }
     Ok(s)
 }
 

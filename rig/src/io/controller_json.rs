@@ -46,8 +46,37 @@
 //! helper's joint) and each term of a scaling helper carries `"log_scale"`, its coefficient of
 //! the log-scale channel `ls` (per radian^n; `s = exp(ls)`). A term without it has 0.
 //!
+//! # Version 3: dynamic helpers
+//!
+//! A rig with dynamic controllers ([`crate::dynamic`], Mukai & Kuriyama 2016) is written as
+//! version 3, and only such a rig (a rig without them keeps its version 1 or 2 document byte for
+//! byte). Everything of versions 1 and 2 stays: `channels` is the six channels, plus `"ls"` when
+//! the rig has a scaling helper (only then may a term carry `log_scale`). Two keys are added:
+//!
+//! ```json
+//! "dynamic_model": "x[t+1] = A x[t] + B u[t]; y[t] = C x[t] + D u[t]; c_h(t) = poly_h(theta[t]) + sum_{o: helper_o = h} y_o[t] e_{channel_o}",
+//! "dynamics": [ {
+//!     "index": 0, "dt": 0.0333333, "input": "pose_velocity",
+//!     "input_vector": "u = [theta[t], (theta[t] - theta[t-1]) / dt]; first frame: theta[-1] = theta[0], x[0] = 0",
+//!     "states": 2, "inputs": 4,
+//!     "outputs": [ { "helper": 0, "channel": "dtx" }, { "helper": 0, "channel": "wz" } ],
+//!     "a": [0.5, 0.1, 0.0, 0.4], "b": [ ... n*m ... ], "c": [ ... p*n ... ], "d": [ ... p*m ... ]
+//! } ]
+//! ```
+//!
+//! - `dynamics[g]`: one discrete-time linear state-space model, one step per frame `dt` seconds
+//!   apart. `states` is `n` (the model's rank), `inputs` is `m` (`2 D` for `input =
+//!   "pose_velocity"`, `u = [theta, dtheta/dt]`; `D` for `"velocity"`, `u = dtheta/dt`), the
+//!   outputs are `p = outputs.len()`; `a`, `b`, `c`, `d` are `A (n, n)`, `B (n, m)`, `C (p, n)`,
+//!   `D (p, m)`, row-major. Output `o` is added to channel `channel` (a name of [`CHANNELS`]) of
+//!   helper `helper`, after the static polynomial. Per frame `t`: `u[t]` from the pose and the
+//!   previous frame's pose, `y = C x + D u` (added to the channels), then `x <- A x + B u`; a
+//!   clip starts at rest (`x = 0`, velocity 0). Every `A` has spectral radius below 1 (readers
+//!   check it, as [`Rig::validate`] does).
+//!
 //! Readers reject unknown keys, other schema names, versions above [`SCHEMA_VERSION`], DOF or
 //! helper tables that do not match the rig, and non-finite numbers, naming the element.
+use crate::dynamic::{ChannelRef, DynamicController, DynamicInput};
 use crate::error::FormatError;
 use crate::model::{Controller, PolyTerm, Rig};
 use crate::skeleton::Skeleton;
@@ -56,9 +85,11 @@ use std::path::Path;
 
 /// The schema name in `"schema"`.
 pub const SCHEMA_NAME: &str = "helperbones.controllers";
-/// The highest version this build reads (and writes, for a rig with scaling helpers; a rigid
-/// rig is written as version 1).
-pub const SCHEMA_VERSION: u32 = 2;
+/// The highest version this build reads (and writes, for a rig with dynamic controllers; a rig
+/// without them is version 2 with scaling helpers, else version 1).
+pub const SCHEMA_VERSION: u32 = 3;
+/// `dynamic_model` of version 3.
+pub const DYNAMIC_MODEL: &str = "x[t+1] = A x[t] + B u[t]; y[t] = C x[t] + D u[t]; c_h(t) = poly_h(theta[t]) + sum_{o: helper_o = h} y_o[t] e_{channel_o}";
 /// Channel names, in coefficient order.
 pub const CHANNELS: [&str; 6] = ["dtx", "dty", "dtz", "wx", "wy", "wz"];
 /// The log-scale channel of version 2, after [`CHANNELS`].
@@ -83,6 +114,90 @@ pub struct ControllerDoc {
     pub channels: Vec<String>,
     pub dofs: Vec<DofDoc>,
     pub helpers: Vec<HelperDoc>,
+    /// [`DYNAMIC_MODEL`] (version 3 only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dynamic_model: Option<String>,
+    /// The dynamic controllers (version 3 only; absent for a rig without them).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub dynamics: Vec<DynamicDoc>,
+}
+
+/// One entry of `"dynamics"` (version 3): a state-space model, matrices row-major.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DynamicDoc {
+    pub index: usize,
+    /// Seconds between frames (one model step per frame).
+    pub dt: f64,
+    /// `"pose_velocity"` or `"velocity"`.
+    pub input: DynamicInput,
+    /// The input vector in words (informative; must match `input`).
+    pub input_vector: String,
+    /// `n`, the state dimension (the model's rank).
+    pub states: usize,
+    /// `m`, the input width.
+    pub inputs: usize,
+    /// Where each output goes, shape `(p,)`.
+    pub outputs: Vec<OutputDoc>,
+    /// `A`, shape `(n, n)`.
+    pub a: Vec<f64>,
+    /// `B`, shape `(n, m)`.
+    pub b: Vec<f64>,
+    /// `C`, shape `(p, n)`.
+    pub c: Vec<f64>,
+    /// `D`, shape `(p, m)`.
+    pub d: Vec<f64>,
+}
+
+/// One output of a dynamic controller: the helper and the channel name it is added to.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputDoc {
+    pub helper: usize,
+    pub channel: String,
+}
+
+/// `input_vector` of an input kind.
+pub fn input_vector(input: DynamicInput) -> &'static str {
+    match input {
+        DynamicInput::PoseVelocity => {
+            "u = [theta[t], (theta[t] - theta[t-1]) / dt]; first frame: theta[-1] = theta[0], x[0] = 0"
+        }
+        DynamicInput::Velocity => {
+            "u = (theta[t] - theta[t-1]) / dt; first frame: theta[-1] = theta[0], x[0] = 0"
+        }
+    }
+}
+
+/// The `"dynamics"` entries of `rig`.
+pub fn dynamics_doc(rig: &Rig) -> Vec<DynamicDoc> {
+    let dofs = rig.skeleton.dof_count();
+    rig.dynamics
+        .iter()
+        .enumerate()
+        .map(|(g, c)| DynamicDoc {
+            index: g,
+            dt: c.dt,
+            input: c.input,
+            input_vector: input_vector(c.input).into(),
+            states: c.states,
+            inputs: c.input_width(dofs),
+            outputs: c
+                .outputs
+                .iter()
+                .map(|r| OutputDoc {
+                    helper: r.helper as usize,
+                    channel: CHANNELS
+                        .get(r.channel as usize)
+                        .map_or_else(|| format!("channel{}", r.channel), |c| c.to_string()),
+                })
+                .collect(),
+            a: c.a.clone(),
+            b: c.b.clone(),
+            c: c.c.clone(),
+            d: c.d.clone(),
+        })
+        .collect()
 }
 
 /// `"units"`.
@@ -235,9 +350,16 @@ pub fn controller_doc(rig: &Rig) -> ControllerDoc {
     if scaled {
         channels.push(LOG_SCALE_CHANNEL.into());
     }
+    let dynamic = !rig.dynamics.is_empty();
     ControllerDoc {
         schema: SCHEMA_NAME.into(),
-        version: if scaled { 2 } else { 1 },
+        version: if dynamic {
+            3
+        } else if scaled {
+            2
+        } else {
+            1
+        },
         tool_version: crate::TOOL_VERSION.into(),
         units: Units { length: "metre".into(), angle: "radian".into() },
         axes: Axes {
@@ -253,6 +375,8 @@ pub fn controller_doc(rig: &Rig) -> ControllerDoc {
         channels,
         dofs,
         helpers,
+        dynamic_model: dynamic.then(|| DYNAMIC_MODEL.into()),
+        dynamics: dynamics_doc(rig),
     }
 }
 
@@ -267,6 +391,8 @@ pub struct ParsedControllers {
     pub helper_parents: Vec<String>,
     /// One controller per helper, shape `(H,)`.
     pub controllers: Vec<Controller>,
+    /// The dynamic controllers (version 3), checked (shapes, channels, stability).
+    pub dynamics: Vec<DynamicController>,
 }
 
 /// Checks a document and returns its controllers. `path` only names the source in errors.
@@ -288,7 +414,10 @@ pub fn parse_doc(doc: &ControllerDoc, path: &Path) -> Result<ParsedControllers, 
         ));
     }
     let mut want: Vec<&str> = CHANNELS.to_vec();
-    if doc.version >= 2 {
+    // Version 2 always has the log-scale channel; version 3 has it when the rig scales.
+    let scaled = doc.version == 2
+        || (doc.version >= 3 && doc.channels.last().map(String::as_str) == Some(LOG_SCALE_CHANNEL));
+    if scaled {
         want.push(LOG_SCALE_CHANNEL);
     }
     if doc.channels != want {
@@ -373,10 +502,10 @@ pub fn parse_doc(doc: &ControllerDoc, path: &Path) -> Result<ParsedControllers, 
                 return Err(bad(field, format!("term {m:?} appears twice")));
             }
             if let Some(x) = td.log_scale {
-                if doc.version < 2 {
+                if !scaled {
                     return Err(bad(
                         format!("{field}.log_scale"),
-                        "a log-scale coefficient needs version 2".into(),
+                        "a log-scale coefficient needs version 2 (or version 3 with the \"ls\" channel)".into(),
                     ));
                 }
                 if !x.is_finite() {
@@ -393,7 +522,84 @@ pub fn parse_doc(doc: &ControllerDoc, path: &Path) -> Result<ParsedControllers, 
         helper_names.push(hd.name.clone());
         helper_parents.push(hd.parent.clone());
     }
-    Ok(ParsedControllers { dof_names, helper_names, helper_parents, controllers })
+    let dynamics = parse_dynamics(doc, dcount, path)?;
+    Ok(ParsedControllers { dof_names, helper_names, helper_parents, controllers, dynamics })
+}
+
+/// The dynamic controllers of a document (version 3), checked against its `dcount` DOFs and its
+/// helpers: `dynamic_model`, indices, `inputs` against `input`, channel names, helper indices,
+/// matrix sizes, finiteness and stability ([`DynamicController::validate`]).
+fn parse_dynamics(
+    doc: &ControllerDoc,
+    dcount: usize,
+    path: &Path,
+) -> Result<Vec<DynamicController>, FormatError> {
+    let bad = |field: String, msg: String| FormatError::field(path, field, msg);
+    if doc.version < 3 {
+        if !doc.dynamics.is_empty() || doc.dynamic_model.is_some() {
+            return Err(bad(
+                "dynamics".into(),
+                format!("dynamic controllers need version 3, found version {}", doc.version),
+            ));
+        }
+        return Ok(Vec::new());
+    }
+    if doc.dynamic_model.as_deref() != Some(DYNAMIC_MODEL) {
+        return Err(bad(
+            "dynamic_model".into(),
+            format!("expected {DYNAMIC_MODEL:?}, found {:?}", doc.dynamic_model),
+        ));
+    }
+    let helpers = doc.helpers.len();
+    let mut out = Vec::with_capacity(doc.dynamics.len());
+    for (g, dd) in doc.dynamics.iter().enumerate() {
+        let field = format!("dynamics[{g}]");
+        if dd.index != g {
+            return Err(bad(format!("{field}.index"), format!("expected {g}, found {}", dd.index)));
+        }
+        if dd.input_vector != input_vector(dd.input) {
+            return Err(bad(
+                format!("{field}.input_vector"),
+                format!("{:?} does not describe input {:?}", dd.input_vector, dd.input),
+            ));
+        }
+        let m = dd.input.width(dcount);
+        if dd.inputs != m {
+            return Err(bad(
+                format!("{field}.inputs"),
+                format!("{} inputs, but {:?} over {dcount} DOFs has {m}", dd.inputs, dd.input),
+            ));
+        }
+        let mut outputs = Vec::with_capacity(dd.outputs.len());
+        for (o, od) in dd.outputs.iter().enumerate() {
+            let Some(channel) = CHANNELS.iter().position(|c| *c == od.channel) else {
+                return Err(bad(
+                    format!("{field}.outputs[{o}].channel"),
+                    format!("{:?} is not one of {CHANNELS:?}", od.channel),
+                ));
+            };
+            if od.helper >= helpers {
+                return Err(bad(
+                    format!("{field}.outputs[{o}].helper"),
+                    format!("helper {} out of range ({helpers} helpers)", od.helper),
+                ));
+            }
+            outputs.push(ChannelRef { helper: od.helper as u32, channel: channel as u8 });
+        }
+        let c = DynamicController {
+            dt: dd.dt,
+            input: dd.input,
+            outputs,
+            states: dd.states,
+            a: dd.a.clone(),
+            b: dd.b.clone(),
+            c: dd.c.clone(),
+            d: dd.d.clone(),
+        };
+        c.validate(g, helpers, dcount).map_err(|e| bad(field.clone(), e.to_string()))?;
+        out.push(c);
+    }
+    Ok(out)
 }
 
 /// Checks that a parsed document belongs to `skeleton` (same DOF names in the same order).
@@ -536,8 +742,13 @@ mod tests {
         let e = parse_doc(&doc, Path::new("x.json")).unwrap_err().to_string();
         assert!(e.contains("helpers[0].terms[1].monomial"), "{e}");
         let mut doc = controller_doc(&r);
-        doc.version = 3;
+        doc.version = 4;
         assert!(parse_doc(&doc, Path::new("x.json")).unwrap_err().to_string().contains("version"));
+        // Version 3 needs its dynamic model.
+        let mut doc = controller_doc(&r);
+        doc.version = 3;
+        let e = parse_doc(&doc, Path::new("x.json")).unwrap_err().to_string();
+        assert!(e.contains("dynamic_model"), "{e}");
         let mut doc = controller_doc(&r);
         doc.helpers[0].terms[2].dofs = vec![1, 0];
         assert!(parse_doc(&doc, Path::new("x.json"))

@@ -85,6 +85,32 @@
 //! edits another skinCluster.
 use crate::model::{PolyTerm, Rig};
 use crate::skeleton::Skeleton;
+
+/// The warning for a script export (`what`: "the Maya script", "the Blender script") of a rig
+/// with dynamic controllers, which such scripts do not carry: `None` for a rig without them.
+/// The library never prints it; the binary does (and the scripts print it when run).
+///
+/// Decided (issue #18): the dynamic part `x[t+1] = A x + B u` needs a state carried from frame
+/// to frame. A Maya expression could keep it in global variables and a Blender frame-change
+/// handler in Python, but both are wrong as soon as the user scrubs, jumps or plays backwards
+/// (the state is that of the frames evaluated before, not of the frames before), Blender
+/// drivers cannot keep state at all, and a handler would need auto-run Python (the script
+/// needs none). So the scripts keep the static controllers live and say so, and the jiggle
+/// travels as a baked clip (`helperbones export --gltf ... --bake-clip ...`: every helper key
+/// from `Rig::step`), which Maya and Blender import as keys.
+pub fn dynamics_warning(rig: &Rig, what: &str) -> Option<String> {
+    if rig.dynamics.is_empty() {
+        return None;
+    }
+    let states: usize = rig.dynamics.iter().map(|g| g.states).sum();
+    Some(format!(
+        "{what} drives the helpers with the static controllers only: the rig's {} dynamic \
+         (jiggle) controller(s) ({states} states) need a state from frame to frame, which \
+         {what} does not carry; bake a motion with them into a GLB (helperbones export --gltf \
+         OUT.glb --bake-clip DATASET[:CLIP] or POSES.csv) and import its keys",
+        rig.dynamics.len()
+    ))
+}
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -414,6 +440,10 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
         w,
         "// angles of exp([w]x); dt, w = the controller polynomial in the DOFs (radians)."
     );
+    let warning = dynamics_warning(rig, "this script");
+    if let Some(text) = &warning {
+        let _ = writeln!(w, "// WARNING: {text}.");
+    }
     let _ = writeln!(w, "currentUnit -linear cm -angle deg;");
     let _ = writeln!(w);
     let _ = writeln!(
@@ -700,6 +730,9 @@ pub fn mel_script(rig: &Rig, config: &MayaConfig) -> Result<String, MayaError> {
         }
     }
     let _ = writeln!(w, "select -clear;");
+    if let Some(text) = &warning {
+        let _ = writeln!(w, "warning \"helperbones: {}\";", text.replace('"', "'"));
+    }
     Ok(s)
 }
 

@@ -3,6 +3,7 @@
 pub mod atomic;
 pub mod blender;
 pub mod chunks;
+pub mod clip_poses;
 pub mod controller_json;
 pub mod dataset_dir;
 pub mod fit_dir;

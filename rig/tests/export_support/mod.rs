@@ -169,3 +169,104 @@ pub fn have_node(test: &str) -> bool {
          (scripts/setup.sh installs them; set HELPERBONES_SKIP_GLTF_CHECKS=1 to skip locally)"
     );
 }
+
+/// Deterministic numbers in `[-1, 1)` (an LCG: the tests need no seeded crate).
+pub fn lcg(seed: u64) -> impl FnMut() -> f64 {
+    let mut s = seed;
+    move || {
+        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    }
+}
+
+/// A stable random state-space model of `n` states driving `outputs` of a rig with `dofs` DOFs,
+/// at 30 fps: entries of `A` at most `0.9 / n` (row sums below 0.9: spectral radius below 0.9).
+pub fn dynamic_controller(
+    seed: u64,
+    n: usize,
+    input: rig::DynamicInput,
+    outputs: Vec<rig::ChannelRef>,
+    dofs: usize,
+) -> rig::DynamicController {
+    let mut r = lcg(seed);
+    let (m, p) = (input.width(dofs), outputs.len());
+    rig::DynamicController {
+        dt: 1.0 / 30.0,
+        input,
+        outputs,
+        states: n,
+        a: (0..n * n).map(|_| 0.9 / n as f64 * r()).collect(),
+        b: (0..n * m).map(|_| 0.2 * r()).collect(),
+        c: (0..p * n).map(|_| 0.1 * r()).collect(),
+        d: (0..p * m).map(|_| 0.005 * r()).collect(),
+    }
+}
+
+/// [`rig`] with two dynamic controllers: 4 states on all six channels of helper 0 (input
+/// `[theta, dtheta/dt]`), 2 states on `dtx` and `wy` of helper 1 (input `dtheta/dt`).
+pub fn rig_with_dynamics() -> Rig {
+    use rig::{ChannelRef, DynamicInput};
+    let mut r = rig();
+    let d = r.skeleton.dof_count();
+    let ch = |helper, channel| ChannelRef { helper, channel };
+    r.dynamics = vec![
+        dynamic_controller(7, 4, DynamicInput::PoseVelocity, (0..6).map(|c| ch(0, c)).collect(), d),
+        dynamic_controller(11, 2, DynamicInput::Velocity, vec![ch(1, 0), ch(1, 4)], d),
+    ];
+    r.validate().expect("the dynamic test rig is valid");
+    r
+}
+
+/// A motion of `frames` frames at 30 fps within the DOF limits: each DOF a sum of two sines
+/// around the middle of its range (fast enough that the velocities excite the dynamics), and a
+/// held pose for the last quarter (the jiggle settles).
+pub fn motion(skeleton: &rig::Skeleton, frames: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(frames * skeleton.dof_count());
+    let hold = frames * 3 / 4;
+    for f in 0..frames {
+        let t = f.min(hold) as f64 / 30.0;
+        for (d, dof) in skeleton.dofs.iter().enumerate() {
+            let mid = 0.5 * (dof.lower + dof.upper);
+            let half = 0.5 * (dof.upper - dof.lower);
+            let k = d as f64;
+            let s = 0.6 * (t * (3.0 + k)).sin() + 0.3 * (t * (7.0 + 2.0 * k) + k).sin();
+            out.push(mid + half * s);
+        }
+    }
+    out
+}
+
+/// A dataset of motion clips on the test rig's skeleton: clip 0 train (40 frames), clip 1
+/// validation (10), clip 2 and 3 test (`frames` and 20), at 30 fps; zero offsets. Returns clip
+/// 2's poses, shape `(frames, D)`.
+pub fn clip_dataset(r: &Rig, dir: &std::path::Path, frames: usize) -> Vec<f64> {
+    let d = r.skeleton.dof_count();
+    let lens = [(0u32, rig::Role::Train, 40usize), (1, rig::Role::Validation, 10), (2, rig::Role::Test, frames), (3, rig::Role::Test, 20)];
+    let (mut poses, mut roles, mut frames) = (Vec::new(), Vec::new(), Vec::new());
+    let mut test2 = Vec::new();
+    for (clip, role, n) in lens {
+        let m = motion(&r.skeleton, n + clip as usize);
+        let m = &m[clip as usize * d..];
+        if clip == 2 {
+            test2 = m.to_vec();
+        }
+        poses.extend_from_slice(m);
+        for f in 0..n {
+            roles.push(role);
+            frames.push(rig::dataset::ClipRef { clip, frame: f as u32 });
+        }
+    }
+    let k = roles.len();
+    let ds = rig::Dataset {
+        bind: r.bind.clone(),
+        skeleton: r.skeleton.clone(),
+        poses,
+        offsets: vec![0.0; k * r.bind.vertex_count() * 3],
+        roles,
+        status: vec![rig::dataset::ExampleStatus { converged: true, residual: 0.0, iterations: 1, inverted: 0 }; k],
+        provenance: Default::default(),
+        sequence: Some(rig::dataset::Sequence { fps: 30.0, frames }),
+    };
+    rig::io::dataset_dir::write_dataset(dir, &ds).unwrap();
+    test2
+}

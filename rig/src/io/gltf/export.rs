@@ -39,14 +39,29 @@
 //!   controller with a log-scale channel) also has a `scale` track `[s, s, s]`, `s = exp(ls)`:
 //!   glTF's node transform `T R S` is then exactly `L_h(theta) S(s)` of [`crate::runtime`].
 //!   `animations[0].extras.helperbones = {"dof_names": [...], "poses": [[...], ...]}` holds the
-//!   pose (radians) of every frame.
+//!   pose (radians) of every frame. This clip is the static rig's (the polynomial controllers
+//!   alone) even when the rig has dynamic controllers: it is a sweep of the DOF space, not a
+//!   motion at the dynamic model's frame rate.
+//! - A baked motion ([`BakedMotion`], [`export_glb_with`]; `helperbones export --bake-clip`):
+//!   one more animation, after `range_of_motion` (or the only one when `clip_frames = 0`),
+//!   named [`BakedMotion::name`], one key per frame at [`BakedMotion::fps`], LINEAR, with the
+//!   same tracks as `range_of_motion`. For a rig with dynamic controllers ([`crate::dynamic`])
+//!   the helpers' keys are [`Rig::step`]'s, one model step per frame from rest (the clip's
+//!   first frame has velocity 0 and state 0): `L_h = T(t_h + dt) R_h exp([w]_x)` with the
+//!   channels `poly_h(theta[t]) + y[t]` (a scaling helper's `scale` stays the static one: the
+//!   dynamic outputs are the six rigid channels). So any glTF player shows the jiggle without
+//!   the runtime. The frame rate must then be the models' (`fps * dt = 1`, else an error).
+//!   Its `extras.helperbones = {"dof_names", "fps", "poses", "source", "dynamic"}` (`dynamic`:
+//!   whether the helper keys include the dynamic controllers).
 use super::container::{parse_glb, AccessorType, Container, GlbBuilder, Target};
 pub use super::weights::gltf_weights;
 use crate::dress::{map_to_bind, Dressing};
 use crate::error::FormatError;
 use crate::io::controller_json::{self, ControllerDoc, ParsedControllers};
+use crate::dynamic::DynamicState;
+use crate::error::ModelError;
 use crate::model::{Rig, SparseWeights};
-use crate::runtime::helper_local;
+use crate::runtime::{helper_local, RigWorkspace};
 use crate::skeleton::Skeleton;
 use nalgebra::{Isometry3, Matrix4, UnitQuaternion};
 use serde_json::{json, Value};
@@ -77,6 +92,67 @@ impl Default for GltfExportConfig {
 
 /// The name of the baked clip.
 pub const CLIP_NAME: &str = "range_of_motion";
+
+/// A motion to bake into the GLB as one more animation (see the module doc).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BakedMotion {
+    /// The animation's name (not [`CLIP_NAME`]).
+    pub name: String,
+    /// Poses (radians) of every frame, shape `(F, D)`, `F >= 1`.
+    pub poses: Vec<f64>,
+    /// Frames per second; for a rig with dynamic controllers it must be `1 / dt`.
+    pub fps: f64,
+    /// Where the motion came from (informative, written to the extras).
+    pub source: String,
+}
+
+/// How far `fps * dt` may be from 1 for a motion baked with a dynamic controller of step `dt`.
+pub const FPS_TOLERANCE: f64 = 1e-6;
+
+impl BakedMotion {
+    /// `F`.
+    pub fn frame_count(&self, dofs: usize) -> usize {
+        self.poses.len().checked_div(dofs).unwrap_or(0)
+    }
+
+    /// Checks the motion against `rig`: a name other than [`CLIP_NAME`], at least one frame of
+    /// `D` finite values, a positive fps that is every dynamic controller's `1 / dt`. `path`
+    /// names the output in errors.
+    pub fn check(&self, rig: &Rig, path: &Path) -> Result<(), FormatError> {
+        let d = rig.skeleton.dof_count();
+        let bad = |field: &str, msg: String| FormatError::field(path, format!("bake.{field}"), msg);
+        if self.name.is_empty() || self.name == CLIP_NAME {
+            return Err(bad("name", format!("{:?} is empty or the range-of-motion clip's", self.name)));
+        }
+        if d == 0 || self.poses.is_empty() || self.poses.len() % d != 0 {
+            return Err(bad(
+                "poses",
+                format!("{} values are not whole frames of {d} DOFs (at least one)", self.poses.len()),
+            ));
+        }
+        if let Some(i) = self.poses.iter().position(|x| !x.is_finite()) {
+            return Err(bad("poses", format!("frame {} DOF {} is not finite", i / d, i % d)));
+        }
+        if !(self.fps.is_finite() && self.fps > 0.0) {
+            return Err(bad("fps", format!("must be finite and > 0, found {}", self.fps)));
+        }
+        for (g, c) in rig.dynamics.iter().enumerate() {
+            if (self.fps * c.dt - 1.0).abs() > FPS_TOLERANCE {
+                return Err(bad(
+                    "fps",
+                    format!(
+                        "{} fps, but dynamic controller {g} steps every {} s ({} fps): a dynamic \
+                         rig is baked at its models' frame rate (resample the motion)",
+                        self.fps,
+                        c.dt,
+                        1.0 / c.dt
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
 /// The name of the extra common root added when the skeleton has several roots.
 pub const EXTRA_ROOT_NAME: &str = "helperbones_root";
 
@@ -157,7 +233,20 @@ pub fn export_glb(
     config: &GltfExportConfig,
     path: &Path,
 ) -> Result<Vec<u8>, FormatError> {
+    export_glb_with(rig, config, None, path)
+}
+
+/// [`export_glb`] with a baked motion (one more animation, see the module doc).
+pub fn export_glb_with(
+    rig: &Rig,
+    config: &GltfExportConfig,
+    bake: Option<&BakedMotion>,
+    path: &Path,
+) -> Result<Vec<u8>, FormatError> {
     rig.validate().map_err(|e| FormatError::model(path, e))?;
+    if let Some(m) = bake {
+        m.check(rig, path)?;
+    }
     if !(config.fps.is_finite() && config.fps > 0.0) {
         return Err(FormatError::field(
             path,
@@ -330,27 +419,111 @@ pub fn export_glb(
 
     // The clip.
     if config.clip_frames > 0 && sk.dof_count() > 0 {
-        add_clip(&mut b, rig, config, &rest_local);
+        let poses = range_of_motion(sk, config.clip_frames);
+        let extras = json!({"dof_names": sk.dof_names(), "fps": config.fps, "poses": pose_rows(&poses, sk.dof_count())});
+        add_clip(&mut b, rig, &rest_local, CLIP_NAME, &poses, config.fps, None, extras)
+            .map_err(|e| FormatError::model(path, e))?;
+    }
+    if let Some(m) = bake {
+        let dynamic = !rig.dynamics.is_empty();
+        let extras = json!({
+            "dof_names": sk.dof_names(),
+            "fps": m.fps,
+            "poses": pose_rows(&m.poses, sk.dof_count()),
+            "source": m.source,
+            "dynamic": dynamic,
+        });
+        let mut state = dynamic.then(|| DynamicRun::new(rig));
+        add_clip(&mut b, rig, &rest_local, &m.name, &m.poses, m.fps, state.as_mut(), extras)
+            .map_err(|e| FormatError::model(path, e))?;
     }
     b.to_bytes(path)
 }
 
+fn pose_rows(poses: &[f64], d: usize) -> Vec<Vec<f64>> {
+    poses.chunks(d.max(1)).map(|c| c.to_vec()).collect()
+}
+
+/// What [`Rig::step`] needs, made once per baked clip.
+struct DynamicRun {
+    state: DynamicState,
+    ws: RigWorkspace,
+    transforms: Vec<Isometry3<f64>>,
+}
+
+impl DynamicRun {
+    fn new(rig: &Rig) -> Self {
+        DynamicRun {
+            state: DynamicState::new(rig),
+            ws: RigWorkspace::new(rig),
+            transforms: vec![Isometry3::identity(); rig.helpers.len()],
+        }
+    }
+}
+
+/// The helpers' channels of every frame of `poses` (shape `(F, D)`), shape `(F, H)`: the static
+/// polynomial's, plus, for a rig with dynamic controllers, their outputs as [`Rig::step`] adds
+/// them (one step per frame at `fps`, from rest). The static and the dynamic rig's keys of the
+/// baked clip are made from these.
+pub fn baked_channels(rig: &Rig, poses: &[f64], fps: f64) -> Result<Vec<[f64; 6]>, ModelError> {
+    let mut run = (!rig.dynamics.is_empty()).then(|| DynamicRun::new(rig));
+    clip_channels(rig, poses, fps, run.as_mut())
+}
+
+fn clip_channels(
+    rig: &Rig,
+    poses: &[f64],
+    fps: f64,
+    mut run: Option<&mut DynamicRun>,
+) -> Result<Vec<[f64; 6]>, ModelError> {
+    let d = rig.skeleton.dof_count();
+    let h_count = rig.helpers.len();
+    let frames = poses.len().checked_div(d).unwrap_or(0);
+    let mut out = Vec::with_capacity(frames * h_count);
+    if let Some(r) = run.as_deref_mut() {
+        r.state.reset();
+    }
+    for f in 0..frames {
+        let pose = &poses[f * d..(f + 1) * d];
+        if let Some(r) = run.as_deref_mut() {
+            rig.step(pose, 1.0 / fps, &mut r.state, &mut r.ws, &mut r.transforms)?;
+        }
+        for h in 0..h_count {
+            let mut c = rig.controllers.get(h).map_or([0.0; 6], |ctl| ctl.channels(pose));
+            if let Some(r) = run.as_deref() {
+                for (a, o) in c.iter_mut().zip(&r.state.channel_offsets()[h]) {
+                    *a += o;
+                }
+            }
+            out.push(c);
+        }
+    }
+    Ok(out)
+}
+
+#[allow(clippy::too_many_arguments)]
 fn add_clip(
     b: &mut GlbBuilder,
     rig: &Rig,
-    config: &GltfExportConfig,
     rest_local: &[Isometry3<f64>],
-) {
+    name: &str,
+    poses: &[f64],
+    fps: f64,
+    run: Option<&mut DynamicRun>,
+    extras: Value,
+) -> Result<(), ModelError> {
     let sk = &rig.skeleton;
-    let frames = config.clip_frames;
     let d_count = sk.dof_count();
+    let frames = poses.len() / d_count;
     let j_count = sk.joint_count();
-    let poses = range_of_motion(sk, frames);
-    let times: Vec<f32> = (0..frames).map(|f| (f as f64 / config.fps) as f32).collect();
+    let dynamic = run.is_some();
+    let channels_of = clip_channels(rig, poses, fps, run)?;
+    let h_count = rig.helpers.len();
+    let times: Vec<f32> = (0..frames).map(|f| (f as f64 / fps) as f32).collect();
     let time_acc = b.push_f32(&times, AccessorType::Scalar, None, true);
     let animated: Vec<usize> =
         (0..j_count).filter(|&j| sk.dofs.iter().any(|d| d.joint == j)).collect();
-    let with_ctl = !rig.controllers.is_empty();
+    let with_ctl = !rig.controllers.is_empty() || dynamic;
     let mut joint_rot: Vec<Vec<f32>> = vec![Vec::with_capacity(frames * 4); animated.len()];
     let mut helper_t: Vec<Vec<f32>> = vec![Vec::with_capacity(frames * 3); rig.helpers.len()];
     let mut helper_r: Vec<Vec<f32>> = vec![Vec::with_capacity(frames * 4); rig.helpers.len()];
@@ -367,13 +540,13 @@ fn add_clip(
             joint_rot[a].extend(q.map(|x| x as f32));
         }
         if with_ctl {
-            for (h, ctl) in rig.controllers.iter().enumerate() {
-                let l = helper_local(&rest_local[h], &ctl.channels(pose));
+            for h in 0..h_count {
+                let l = helper_local(&rest_local[h], &channels_of[f * h_count + h]);
                 helper_t[h].extend(l.translation.vector.iter().map(|&x| x as f32));
                 let q = same_hemisphere(prev_h[h], quat_xyzw(&l.rotation));
                 prev_h[h] = Some(q);
                 helper_r[h].extend(q.map(|x| x as f32));
-                if ctl.scales() {
+                if let Some(ctl) = rig.controllers.get(h).filter(|c| c.scales()) {
                     let s = ctl.log_scale_at(pose).exp() as f32;
                     helper_s[h].extend([s, s, s]);
                 }
@@ -392,29 +565,39 @@ fn add_clip(
         add(b, &joint_rot[a], AccessorType::Vec4, j, "rotation");
     }
     if with_ctl {
-        for h in 0..rig.helpers.len() {
+        for h in 0..h_count {
             add(b, &helper_t[h], AccessorType::Vec3, j_count + h, "translation");
             add(b, &helper_r[h], AccessorType::Vec4, j_count + h, "rotation");
-            if rig.controllers[h].scales() {
+            if rig.controllers.get(h).is_some_and(|c| c.scales()) {
                 add(b, &helper_s[h], AccessorType::Vec3, j_count + h, "scale");
             }
         }
     }
-    let pose_rows: Vec<Vec<f64>> = poses.chunks(d_count.max(1)).map(|c| c.to_vec()).collect();
     b.push(
         "animations",
         json!({
-            "name": CLIP_NAME,
+            "name": name,
             "samplers": samplers,
             "channels": channels,
-            "extras": {"helperbones": {"dof_names": sk.dof_names(), "fps": config.fps, "poses": pose_rows}},
+            "extras": {"helperbones": extras},
         }),
     );
+    Ok(())
 }
 
 /// Writes the GLB of `rig` to `path` atomically.
 pub fn write_glb(path: &Path, rig: &Rig, config: &GltfExportConfig) -> Result<(), FormatError> {
-    let bytes = export_glb(rig, config, path)?;
+    write_glb_with(path, rig, config, None)
+}
+
+/// [`write_glb`] with a baked motion.
+pub fn write_glb_with(
+    path: &Path,
+    rig: &Rig,
+    config: &GltfExportConfig,
+    bake: Option<&BakedMotion>,
+) -> Result<(), FormatError> {
+    let bytes = export_glb_with(rig, config, bake, path)?;
     crate::io::atomic::write_atomic(path, &bytes)
 }
 
@@ -437,6 +620,25 @@ pub struct ExportedGlb {
     pub clip_poses: Vec<f64>,
     /// Frame times of the clip (seconds), shape `(F,)`.
     pub clip_times: Vec<f32>,
+    /// The baked motion's animation (the first animation other than [`CLIP_NAME`] with
+    /// `extras.helperbones.poses`), if any.
+    pub baked: Option<BakedClip>,
+}
+
+/// A baked motion read back from a GLB.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BakedClip {
+    /// Index in `animations`.
+    pub animation: usize,
+    pub name: String,
+    /// Poses (radians), shape `(F, D)`.
+    pub poses: Vec<f64>,
+    /// Frame times (seconds), shape `(F,)`.
+    pub times: Vec<f32>,
+    /// Whether the helper keys include the dynamic controllers.
+    pub dynamic: bool,
+    /// `extras.helperbones.source`.
+    pub source: String,
 }
 
 impl ExportedGlb {
@@ -481,6 +683,17 @@ impl ExportedGlb {
                 let _ = writeln!(s, "  {m}: {co:?}");
             }
         }
+        for (g, c) in self.controllers.dynamics.iter().enumerate() {
+            let _ = writeln!(
+                s,
+                "dynamic controller {g}: {} states, input {:?}, {} outputs, dt {} s, spectral radius {:.4}",
+                c.states,
+                c.input,
+                c.outputs.len(),
+                c.dt,
+                crate::dynamic::spectral_radius(c.states, &c.a)
+            );
+        }
         match (self.clip_times.first(), self.clip_times.last()) {
             (Some(a), Some(b)) => {
                 let _ = writeln!(
@@ -492,6 +705,17 @@ impl ExportedGlb {
             _ => {
                 let _ = writeln!(s, "no clip");
             }
+        }
+        if let Some(c) = &self.baked {
+            let _ = writeln!(
+                s,
+                "baked clip {:?} ({}): {} frames, to {} s, helpers {}",
+                c.name,
+                c.source,
+                c.times.len(),
+                c.times.last().copied().unwrap_or(0.0),
+                if c.dynamic { "with the dynamic controllers" } else { "static" }
+            );
         }
         s
     }
@@ -617,33 +841,37 @@ pub fn parse_exported_glb(path: &Path, bytes: &[u8]) -> Result<ExportedGlb, Form
     }
     let weights =
         SparseWeights { influences: 4, bones: j4, weights: w4.iter().map(|&w| w as f64).collect() };
-    let mut clip_poses = Vec::new();
-    let mut clip_times = Vec::new();
-    if let Some(anim) = root.pointer("/animations/0") {
-        if let Some(rows) = anim.pointer("/extras/helperbones/poses").and_then(Value::as_array) {
-            let d = controllers.dof_names.len();
-            for (f, r) in rows.iter().enumerate() {
-                let r = r.as_array().filter(|r| r.len() == d).ok_or_else(|| {
-                    FormatError::field(
-                        path,
-                        format!("animations[0].extras.helperbones.poses[{f}]"),
-                        format!("expected {d} numbers"),
-                    )
-                })?;
-                for v in r {
-                    clip_poses.push(v.as_f64().ok_or_else(|| {
-                        FormatError::field(
-                            path,
-                            format!("animations[0].extras.helperbones.poses[{f}]"),
-                            "not a number",
-                        )
-                    })?);
-                }
-            }
+    let d = controllers.dof_names.len();
+    let anims: &[Value] = root.get("animations").and_then(Value::as_array).map_or(&[][..], |v| v.as_slice());
+    // The range-of-motion clip: the animation of that name, else (files of before the baked
+    // clips) the first one.
+    let clip_index = anims
+        .iter()
+        .position(|a| a.get("name").and_then(Value::as_str) == Some(CLIP_NAME))
+        .or_else(|| {
+            (anims.len() == 1 && anims[0].pointer("/extras/helperbones/source").is_none())
+                .then_some(0)
+        });
+    let (mut clip_poses, mut clip_times) = (Vec::new(), Vec::new());
+    if let Some(a) = clip_index {
+        (clip_poses, clip_times) = animation_frames(&glb, &anims[a], a, d, path)?;
+    }
+    let mut baked = None;
+    for (a, anim) in anims.iter().enumerate() {
+        if Some(a) == clip_index || anim.pointer("/extras/helperbones/poses").is_none() {
+            continue;
         }
-        if let Some(input) = anim.pointer("/samplers/0/input").and_then(Value::as_u64) {
-            clip_times = glb.accessor_f32(input as usize)?.1;
-        }
+        let (poses, times) = animation_frames(&glb, anim, a, d, path)?;
+        let x = anim.pointer("/extras/helperbones").unwrap_or(&Value::Null);
+        baked = Some(BakedClip {
+            animation: a,
+            name: anim.get("name").and_then(Value::as_str).unwrap_or_default().to_string(),
+            poses,
+            times,
+            dynamic: x.get("dynamic").and_then(Value::as_bool).unwrap_or(false),
+            source: x.get("source").and_then(Value::as_str).unwrap_or_default().to_string(),
+        });
+        break;
     }
     Ok(ExportedGlb {
         bone_names,
@@ -654,7 +882,39 @@ pub fn parse_exported_glb(path: &Path, bytes: &[u8]) -> Result<ExportedGlb, Form
         controllers,
         clip_poses,
         clip_times,
+        baked,
     })
+}
+
+/// The poses (`extras.helperbones.poses`, shape `(F, D)`) and the key times (the first
+/// sampler's input) of animation `a`.
+fn animation_frames(
+    glb: &Container,
+    anim: &Value,
+    a: usize,
+    d: usize,
+    path: &Path,
+) -> Result<(Vec<f64>, Vec<f32>), FormatError> {
+    let mut poses = Vec::new();
+    let mut times = Vec::new();
+    if let Some(rows) = anim.pointer("/extras/helperbones/poses").and_then(Value::as_array) {
+        for (f, r) in rows.iter().enumerate() {
+            let field = || format!("animations[{a}].extras.helperbones.poses[{f}]");
+            let r = r
+                .as_array()
+                .filter(|r| r.len() == d)
+                .ok_or_else(|| FormatError::field(path, field(), format!("expected {d} numbers")))?;
+            for v in r {
+                poses.push(
+                    v.as_f64().ok_or_else(|| FormatError::field(path, field(), "not a number"))?,
+                );
+            }
+        }
+    }
+    if let Some(input) = anim.pointer("/samplers/0/input").and_then(Value::as_u64) {
+        times = glb.accessor_f32(input as usize)?.1;
+    }
+    Ok((poses, times))
 }
 
 /// Reads an exported GLB file back.
