@@ -153,6 +153,7 @@ impl BakedMotion {
         Ok(())
     }
 }
+
 /// The name of the extra common root added when the skeleton has several roots.
 pub const EXTRA_ROOT_NAME: &str = "helperbones_root";
 
