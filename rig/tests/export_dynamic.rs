@@ -303,7 +303,7 @@ fn a_dataset_clip_is_found_and_baked() {
     let g = rig::io::gltf::export::read_exported_glb(&out.join(BAKED_FILE)).unwrap();
     assert!(g.clip_times.is_empty());
     let b = g.baked.unwrap();
-    assert_eq!((b.name.as_str(), b.dynamic, b.poses.clone()), ("clip_2", true, want));
+    assert_eq!((b.name.as_str(), b.dynamic, b.poses.clone()), ("clip_2", true, want.clone()));
     // A static rig: nothing written.
     let mut st = r.clone();
     st.dynamics.clear();

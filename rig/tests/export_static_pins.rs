@@ -24,10 +24,10 @@ fn hashes() -> [(&'static str, String); 4] {
 }
 
 const PINS: [(&str, &str); 4] = [
-    ("sidecar", "PIN"),
-    ("glb", "PIN"),
-    ("mel", "PIN"),
-    ("py", "PIN"),
+    ("sidecar", "c20c55f3ab732eca1df4ed9423b07221c3a4aeb05e7e228058494bb4f2e737a3"),
+    ("glb", "488fdbf8adeb6539198b8131229e4ef97772c360d509c2a7cd96c4f536811781"),
+    ("mel", "5ac70de6a14f77f79b3c4015593bb90ed8f179867e322b571d267db7a4a3ca03"),
+    ("py", "ee26698a04f2238a9b28eecfabafa3cdb6082ef5abe15eb2751ca821f201ddf9"),
 ];
 
 #[test]
