@@ -256,3 +256,54 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// One output file's content.
+enum Output {
+    Bytes(Vec<u8>),
+    Png(rig::render::Image),
+}
+
+/// Renders the preview picture; returns the frame shown and the picture.
+fn preview(rig: &rig::Rig, frames: usize) -> anyhow::Result<(usize, rig::render::Image)> {
+    use rig::render::{render, Camera, RenderConfig};
+    let d = rig.skeleton.dof_count();
+    let poses = gltf_export::range_of_motion(&rig.skeleton, frames);
+    let mut ws = rig::runtime::RigWorkspace::new(rig);
+    let mut pos = vec![nalgebra::Vector3::zeros(); rig.bind.vertex_count()];
+    let (mut best, mut best_move) = (0, -1.0);
+    for f in 0..frames {
+        rig.deform(&poses[f * d..(f + 1) * d], &mut ws, &mut pos)?;
+        let m =
+            pos.iter().zip(&rig.bind.positions).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+        if m > best_move {
+            (best, best_move) = (f, m);
+        }
+    }
+    rig.deform(&poses[best * d..(best + 1) * d], &mut ws, &mut pos)?;
+    let j = rig.skeleton.joint_count() as u32;
+    let share: Vec<f64> = (0..rig.bind.vertex_count())
+        .map(|i| rig.weights.vertex(i).filter(|s| s.0 >= j).map(|s| s.1).sum())
+        .collect();
+    let top = share.iter().cloned().fold(0.0, f64::max);
+    let colours = rig::render::heat_colours(&share, top);
+    // One scale for both pictures (framing both shapes), each centred on its own shape.
+    let mut both = rig.bind.positions.clone();
+    both.extend_from_slice(&pos);
+    let cam = Camera::framing(&both, nalgebra::Vector3::new(0.6, 0.25, 1.0), false);
+    let centred = |p: &[nalgebra::Vector3<f64>]| {
+        let (lo, hi) = rig::mesh::bounds_of(p.iter().copied());
+        let shift = (lo + hi) * 0.5 - cam.target;
+        Camera { eye: cam.eye + shift, target: cam.target + shift, ..cam }
+    };
+    let cfg = RenderConfig::default();
+    let a = render(
+        &rig.bind.positions,
+        &rig.bind.triangles,
+        &colours,
+        &centred(&rig.bind.positions),
+        &cfg,
+    )?;
+    let b = render(&pos, &rig.bind.triangles, &colours, &centred(&pos), &cfg)?;
+    let img = rig::render::Image::hconcat(&[a, b], cfg.background);
+    Ok((best, img))
+}
