@@ -39,7 +39,10 @@ fn export_bakes_a_test_clip_and_warns_for_the_scripts() {
     assert!(o.status.success());
     assert!(out.contains("baked clip \"clip_2\"") && out.contains("60 frames at 30 fps"), "{out}");
     assert!(out.contains("from Rig::step"), "{out}");
-    assert!(out.contains("schema helperbones.controllers v3") && out.contains("2 dynamic controllers"), "{out}");
+    assert!(
+        out.contains("schema helperbones.controllers v3") && out.contains("2 dynamic controllers"),
+        "{out}"
+    );
     assert_eq!(err.matches("warning: ").count(), 2, "{err}");
     assert!(err.contains("rig.mel drives the helpers with the static controllers only"), "{err}");
     assert!(err.contains("rig.py drives the helpers"), "{err}");

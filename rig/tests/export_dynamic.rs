@@ -33,7 +33,10 @@ fn walk(r: &Rig) -> BakedMotion {
 
 /// `Rig::step` over `poses` from rest: per frame the helpers' skinning transforms and the
 /// channel offsets.
-fn step_all(r: &Rig, poses: &[f64]) -> (Vec<Vec<Isometry3<f64>>>, Vec<Vec<[f64; 6]>>, Vec<Vec<f64>>) {
+fn step_all(
+    r: &Rig,
+    poses: &[f64],
+) -> (Vec<Vec<Isometry3<f64>>>, Vec<Vec<[f64; 6]>>, Vec<Vec<f64>>) {
     let d = r.skeleton.dof_count();
     let mut st = DynamicState::new(r);
     let mut ws = RigWorkspace::new(r);
@@ -82,7 +85,11 @@ fn sidecar_and_glb_carry_the_dynamics_and_read_back_equal() {
     let g = parse_exported_glb(Path::new("t.glb"), &glb).unwrap();
     assert_eq!(g.doc, doc);
     assert_eq!(g.controllers.dynamics, r.dynamics);
-    assert!(g.summary().contains("dynamic controller 1: 2 states, input Velocity"), "{}", g.summary());
+    assert!(
+        g.summary().contains("dynamic controller 1: 2 states, input Velocity"),
+        "{}",
+        g.summary()
+    );
     // A scaling rig with dynamics keeps its "ls" channel and log-scale terms in v3.
     let mut sc = r.clone();
     let n = sc.controllers[1].terms.len();
@@ -98,9 +105,8 @@ fn sidecar_and_glb_carry_the_dynamics_and_read_back_equal() {
 fn bad_dynamic_documents_name_the_field() {
     let r = rig_with_dynamics();
     let p = Path::new("c.json");
-    let err = |doc: &rig::io::controller_json::ControllerDoc| {
-        parse_doc(doc, p).unwrap_err().to_string()
-    };
+    let err =
+        |doc: &rig::io::controller_json::ControllerDoc| parse_doc(doc, p).unwrap_err().to_string();
     let mut doc = controller_doc(&r);
     let n = doc.dynamics[0].states;
     doc.dynamics[0].a = (0..n * n).map(|i| if i % (n + 1) == 0 { 1.01 } else { 0.0 }).collect();
@@ -138,7 +144,8 @@ fn bad_dynamic_documents_name_the_field() {
     doc.helpers[0].terms[0].log_scale = Some(0.5);
     assert!(err(&doc).contains("helpers[0].terms[0].log_scale"), "{}", err(&doc));
     // Unknown keys in a dynamics entry.
-    let text = to_json_string(&controller_doc(&r)).replacen("\"states\":", "\"rank\": 4, \"states\":", 1);
+    let text =
+        to_json_string(&controller_doc(&r)).replacen("\"states\":", "\"rank\": 4, \"states\":", 1);
     assert!(parse_sidecar_str(&text, p).is_err());
     // Version 4 is refused.
     let mut doc = controller_doc(&r);
@@ -147,7 +154,13 @@ fn bad_dynamic_documents_name_the_field() {
 }
 
 /// Skinning transform of helper `h` from a GLB key: `W_p(theta) T(t) R(q) B_h^-1`.
-fn key_transform(r: &Rig, world: &[Isometry3<f64>], h: usize, t: &[f64], q: &[f64]) -> Isometry3<f64> {
+fn key_transform(
+    r: &Rig,
+    world: &[Isometry3<f64>],
+    h: usize,
+    t: &[f64],
+    q: &[f64],
+) -> Isometry3<f64> {
     let l = Isometry3::from_parts(
         Translation3::new(t[0], t[1], t[2]),
         UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2])),
@@ -163,7 +176,8 @@ fn iso_dev(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
 fn baked_clip_keys_are_rig_step_and_differ_from_the_static_rig() {
     let r = rig_with_dynamics();
     let m = walk(&r);
-    let glb = export_glb_with(&r, &GltfExportConfig::default(), Some(&m), Path::new("t.glb")).unwrap();
+    let glb =
+        export_glb_with(&r, &GltfExportConfig::default(), Some(&m), Path::new("t.glb")).unwrap();
     let c = parse_glb(Path::new("t.glb"), &glb).unwrap();
     let anims = read_animations(&c).unwrap();
     assert_eq!(anims.len(), 2);
@@ -186,13 +200,21 @@ fn baked_clip_keys_are_rig_step_and_differ_from_the_static_rig() {
     let (mut worst_t, mut worst_r, mut jiggle) = (0.0f64, 0.0f64, 0.0f64);
     let a = &anims[1];
     for h in 0..r.helpers.len() {
-        let tr = a.tracks.iter().find(|t| t.node == j + h && t.path == TrackPath::Translation).unwrap();
-        let ro = a.tracks.iter().find(|t| t.node == j + h && t.path == TrackPath::Rotation).unwrap();
+        let tr =
+            a.tracks.iter().find(|t| t.node == j + h && t.path == TrackPath::Translation).unwrap();
+        let ro =
+            a.tracks.iter().find(|t| t.node == j + h && t.path == TrackPath::Rotation).unwrap();
         assert_eq!(tr.times.len(), FRAMES);
         for f in 0..FRAMES {
             assert!((tr.times[f] - f as f64 / 30.0).abs() < 1e-6);
             r.skeleton.world_transforms(&m.poses[f * d..(f + 1) * d], &mut world).unwrap();
-            let k = key_transform(&r, &world, h, &tr.values[3 * f..3 * f + 3], &ro.values[4 * f..4 * f + 4]);
+            let k = key_transform(
+                &r,
+                &world,
+                h,
+                &tr.values[3 * f..3 * f + 3],
+                &ro.values[4 * f..4 * f + 4],
+            );
             let (dt, dr) = iso_dev(&k, &steps[f][h]);
             worst_t = worst_t.max(dt);
             worst_r = worst_r.max(dr);
@@ -228,7 +250,13 @@ fn baked_clip_keys_are_rig_step_and_differ_from_the_static_rig() {
     let sa = read_animations(&parse_glb(Path::new("s.glb"), &sglb).unwrap()).unwrap();
     assert_eq!(sa[0].tracks, anims[0].tracks);
     // The static rig baked: its keys are the static channels (no dynamic part).
-    let sb = export_glb_with(&st, &GltfExportConfig { clip_frames: 0, ..Default::default() }, Some(&m), Path::new("s.glb")).unwrap();
+    let sb = export_glb_with(
+        &st,
+        &GltfExportConfig { clip_frames: 0, ..Default::default() },
+        Some(&m),
+        Path::new("s.glb"),
+    )
+    .unwrap();
     let sback = parse_exported_glb(Path::new("s.glb"), &sb).unwrap();
     assert!(sback.clip_times.is_empty());
     assert!(!sback.baked.as_ref().unwrap().dynamic);
@@ -239,9 +267,13 @@ fn bad_bakes_are_errors_naming_the_field() {
     let r = rig_with_dynamics();
     let cfg = GltfExportConfig::default();
     let p = Path::new("b.glb");
-    let e = export_glb_with(&r, &cfg, Some(&BakedMotion { fps: 24.0, ..walk(&r) }), p).unwrap_err().to_string();
+    let e = export_glb_with(&r, &cfg, Some(&BakedMotion { fps: 24.0, ..walk(&r) }), p)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("bake.fps") && e.contains("dynamic controller 0"), "{e}");
-    let e = export_glb_with(&r, &cfg, Some(&BakedMotion { name: CLIP_NAME.into(), ..walk(&r) }), p).unwrap_err().to_string();
+    let e = export_glb_with(&r, &cfg, Some(&BakedMotion { name: CLIP_NAME.into(), ..walk(&r) }), p)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("bake.name"), "{e}");
     let mut m = walk(&r);
     m.poses.pop();
@@ -263,8 +295,14 @@ fn maya_and_blender_scripts_warn_about_the_dynamics() {
     let w = rig::io::maya::dynamics_warning(&r, "x.mel").unwrap();
     assert!(w.contains("2 dynamic") && w.contains("--bake-clip"), "{w}");
     let mel = rig::io::maya::mel_script(&r, &Default::default()).unwrap();
-    assert!(mel.contains("// WARNING: this script drives the helpers with the static controllers only"));
-    assert!(mel.trim_end().ends_with("--bake-clip DATASET[:CLIP] or POSES.csv) and import its keys\";"), "{}", &mel[mel.len() - 300..]);
+    assert!(
+        mel.contains("// WARNING: this script drives the helpers with the static controllers only")
+    );
+    assert!(
+        mel.trim_end().ends_with("--bake-clip DATASET[:CLIP] or POSES.csv) and import its keys\";"),
+        "{}",
+        &mel[mel.len() - 300..]
+    );
     let py = rig::io::blender::blender_script(&r, &Default::default()).unwrap();
     assert!(py.contains("# WARNING: this script drives the helpers"));
     assert!(py.contains("print(\"helperbones: warning: \" + \"this script drives"));
@@ -274,7 +312,12 @@ fn maya_and_blender_scripts_warn_about_the_dynamics() {
     assert!(!rig::io::maya::mel_script(&st, &Default::default()).unwrap().contains("WARNING"));
     // Otherwise the scripts are the static rig's (the same expressions).
     let smel = rig::io::maya::mel_script(&st, &Default::default()).unwrap();
-    let strip = |s: &str| s.lines().filter(|l| !l.contains("WARNING") && !l.starts_with("warning ")).collect::<Vec<_>>().join("\n");
+    let strip = |s: &str| {
+        s.lines()
+            .filter(|l| !l.contains("WARNING") && !l.starts_with("warning "))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
     assert_eq!(strip(&mel), strip(&smel));
 }
 
@@ -299,7 +342,10 @@ fn a_dataset_clip_is_found_and_baked() {
     // The pipeline's export stage: the first test clip, baked by Rig::step, no range of motion.
     let out = dir.path().join("export");
     std::fs::create_dir(&out).unwrap();
-    assert_eq!(write_baked_test_clip(&r, &ds, &GltfExportConfig::default(), &out).unwrap(), Some(BAKED_FILE));
+    assert_eq!(
+        write_baked_test_clip(&r, &ds, &GltfExportConfig::default(), &out).unwrap(),
+        Some(BAKED_FILE)
+    );
     let g = rig::io::gltf::export::read_exported_glb(&out.join(BAKED_FILE)).unwrap();
     assert!(g.clip_times.is_empty());
     let b = g.baked.unwrap();
@@ -334,7 +380,8 @@ fn khronos_validator_accepts_the_baked_glb_and_js_step_equals_rust_step() {
     let m = walk(&r);
     let dir = tempfile::tempdir().unwrap();
     let glb = dir.path().join("rig.glb");
-    write_glb_with(&glb, &r, &GltfExportConfig { clip_frames: 21, ..Default::default() }, Some(&m)).unwrap();
+    write_glb_with(&glb, &r, &GltfExportConfig { clip_frames: 21, ..Default::default() }, Some(&m))
+        .unwrap();
     let out = check_gltf(&["validate", glb.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&out.stdout);
     eprintln!("{text}{}", String::from_utf8_lossy(&out.stderr));
@@ -363,8 +410,11 @@ fn khronos_validator_accepts_the_baked_glb_and_js_step_equals_rust_step() {
     assert_eq!(frames.len(), FRAMES);
     let (_, offsets, ys) = step_all(&r, &m.poses);
     let ws = RigWorkspace::new(&r);
-    let nums = |x: &Value| -> Vec<f64> { x.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect() };
-    let (mut worst_y, mut worst_o, mut worst_t, mut worst_q, mut peak) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let nums = |x: &Value| -> Vec<f64> {
+        x.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()
+    };
+    let (mut worst_y, mut worst_o, mut worst_t, mut worst_q, mut peak) =
+        (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for (f, fr) in frames.iter().enumerate() {
         let (jo, jy) = (nums(&fr["offsets"]), nums(&fr["y"]));
         assert_eq!(jy.len(), ys[f].len());
@@ -385,8 +435,16 @@ fn khronos_validator_accepts_the_baked_glb_and_js_step_equals_rust_step() {
             worst_t = worst_t.max((t - l.translation.vector).norm());
             let q = &jq[4 * h..4 * h + 4];
             let lq = l.rotation;
-            let minus = ((q[0] - lq.i).powi(2) + (q[1] - lq.j).powi(2) + (q[2] - lq.k).powi(2) + (q[3] - lq.w).powi(2)).sqrt();
-            let plus = ((q[0] + lq.i).powi(2) + (q[1] + lq.j).powi(2) + (q[2] + lq.k).powi(2) + (q[3] + lq.w).powi(2)).sqrt();
+            let minus = ((q[0] - lq.i).powi(2)
+                + (q[1] - lq.j).powi(2)
+                + (q[2] - lq.k).powi(2)
+                + (q[3] - lq.w).powi(2))
+            .sqrt();
+            let plus = ((q[0] + lq.i).powi(2)
+                + (q[1] + lq.j).powi(2)
+                + (q[2] + lq.k).powi(2)
+                + (q[3] + lq.w).powi(2))
+            .sqrt();
             worst_q = worst_q.max(minus.min(plus));
         }
     }

@@ -5,8 +5,8 @@
 use crate::dataset::Role;
 use crate::error::FormatError;
 use crate::io::atomic::sha256_file;
-use crate::io::manifest::{read_manifest, MANIFEST, POSES_FILE};
 use crate::io::gltf::export::{write_glb_with, BakedMotion, GltfExportConfig};
+use crate::io::manifest::{read_manifest, MANIFEST, POSES_FILE};
 use crate::io::poses_csv::{parse_poses_csv, read_poses_csv};
 use crate::model::Rig;
 use std::path::{Path, PathBuf};
@@ -76,7 +76,10 @@ pub fn read_dataset_clip(dir: &Path, clip: Option<u32>) -> Result<ClipPoses, For
             return Err(FormatError::field(
                 &ppath,
                 "sha256",
-                format!("{h} does not match dataset.json's {} (the file was altered)", entry.sha256),
+                format!(
+                    "{h} does not match dataset.json's {} (the file was altered)",
+                    entry.sha256
+                ),
             ));
         }
     } else {

@@ -241,7 +241,12 @@ pub fn motion(skeleton: &rig::Skeleton, frames: usize) -> Vec<f64> {
 /// 2's poses, shape `(frames, D)`.
 pub fn clip_dataset(r: &Rig, dir: &std::path::Path, frames: usize) -> Vec<f64> {
     let d = r.skeleton.dof_count();
-    let lens = [(0u32, rig::Role::Train, 40usize), (1, rig::Role::Validation, 10), (2, rig::Role::Test, frames), (3, rig::Role::Test, 20)];
+    let lens = [
+        (0u32, rig::Role::Train, 40usize),
+        (1, rig::Role::Validation, 10),
+        (2, rig::Role::Test, frames),
+        (3, rig::Role::Test, 20),
+    ];
     let (mut poses, mut roles, mut frames) = (Vec::new(), Vec::new(), Vec::new());
     let mut test2 = Vec::new();
     for (clip, role, n) in lens {
@@ -263,7 +268,15 @@ pub fn clip_dataset(r: &Rig, dir: &std::path::Path, frames: usize) -> Vec<f64> {
         poses,
         offsets: vec![0.0; k * r.bind.vertex_count() * 3],
         roles,
-        status: vec![rig::dataset::ExampleStatus { converged: true, residual: 0.0, iterations: 1, inverted: 0 }; k],
+        status: vec![
+            rig::dataset::ExampleStatus {
+                converged: true,
+                residual: 0.0,
+                iterations: 1,
+                inverted: 0
+            };
+            k
+        ],
         provenance: Default::default(),
         sequence: Some(rig::dataset::Sequence { fps: 30.0, frames }),
     };

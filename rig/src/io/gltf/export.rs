@@ -56,10 +56,10 @@
 use super::container::{parse_glb, AccessorType, Container, GlbBuilder, Target};
 pub use super::weights::gltf_weights;
 use crate::dress::{map_to_bind, Dressing};
-use crate::error::FormatError;
-use crate::io::controller_json::{self, ControllerDoc, ParsedControllers};
 use crate::dynamic::DynamicState;
+use crate::error::FormatError;
 use crate::error::ModelError;
+use crate::io::controller_json::{self, ControllerDoc, ParsedControllers};
 use crate::model::{Rig, SparseWeights};
 use crate::runtime::{helper_local, RigWorkspace};
 use crate::skeleton::Skeleton;
@@ -122,12 +122,18 @@ impl BakedMotion {
         let d = rig.skeleton.dof_count();
         let bad = |field: &str, msg: String| FormatError::field(path, format!("bake.{field}"), msg);
         if self.name.is_empty() || self.name == CLIP_NAME {
-            return Err(bad("name", format!("{:?} is empty or the range-of-motion clip's", self.name)));
+            return Err(bad(
+                "name",
+                format!("{:?} is empty or the range-of-motion clip's", self.name),
+            ));
         }
         if d == 0 || self.poses.is_empty() || self.poses.len() % d != 0 {
             return Err(bad(
                 "poses",
-                format!("{} values are not whole frames of {d} DOFs (at least one)", self.poses.len()),
+                format!(
+                    "{} values are not whole frames of {d} DOFs (at least one)",
+                    self.poses.len()
+                ),
             ));
         }
         if let Some(i) = self.poses.iter().position(|x| !x.is_finite()) {
@@ -843,7 +849,8 @@ pub fn parse_exported_glb(path: &Path, bytes: &[u8]) -> Result<ExportedGlb, Form
     let weights =
         SparseWeights { influences: 4, bones: j4, weights: w4.iter().map(|&w| w as f64).collect() };
     let d = controllers.dof_names.len();
-    let anims: &[Value] = root.get("animations").and_then(Value::as_array).map_or(&[][..], |v| v.as_slice());
+    let anims: &[Value] =
+        root.get("animations").and_then(Value::as_array).map_or(&[][..], |v| v.as_slice());
     // The range-of-motion clip: the animation of that name, else (files of before the baked
     // clips) the first one.
     let clip_index = anims
@@ -901,10 +908,9 @@ fn animation_frames(
     if let Some(rows) = anim.pointer("/extras/helperbones/poses").and_then(Value::as_array) {
         for (f, r) in rows.iter().enumerate() {
             let field = || format!("animations[{a}].extras.helperbones.poses[{f}]");
-            let r = r
-                .as_array()
-                .filter(|r| r.len() == d)
-                .ok_or_else(|| FormatError::field(path, field(), format!("expected {d} numbers")))?;
+            let r = r.as_array().filter(|r| r.len() == d).ok_or_else(|| {
+                FormatError::field(path, field(), format!("expected {d} numbers"))
+            })?;
             for v in r {
                 poses.push(
                     v.as_f64().ok_or_else(|| FormatError::field(path, field(), "not a number"))?,
