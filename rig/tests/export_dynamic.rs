@@ -31,12 +31,19 @@ fn walk(r: &Rig) -> BakedMotion {
     }
 }
 
-/// `Rig::step` over `poses` from rest: per frame the helpers' skinning transforms and the
-/// channel offsets.
-fn step_all(
-    r: &Rig,
-    poses: &[f64],
-) -> (Vec<Vec<Isometry3<f64>>>, Vec<Vec<[f64; 6]>>, Vec<Vec<f64>>) {
+/// What [`step_all`] records per frame.
+struct Stepped {
+    /// The helpers' skinning transforms.
+    transforms: Vec<Vec<Isometry3<f64>>>,
+    /// The channel offsets.
+    offsets: Vec<Vec<[f64; 6]>>,
+    /// The models' outputs `y`.
+    outputs: Vec<Vec<f64>>,
+}
+
+/// `Rig::step` over `poses` from rest: per frame the helpers' skinning transforms, the
+/// channel offsets and the models' outputs.
+fn step_all(r: &Rig, poses: &[f64]) -> Stepped {
     let d = r.skeleton.dof_count();
     let mut st = DynamicState::new(r);
     let mut ws = RigWorkspace::new(r);
@@ -48,7 +55,7 @@ fn step_all(
         o.push(st.channel_offsets().to_vec());
         y.push(st.outputs().to_vec());
     }
-    (s, o, y)
+    Stepped { transforms: s, offsets: o, outputs: y }
 }
 
 #[test]
@@ -189,10 +196,10 @@ fn baked_clip_keys_are_rig_step_and_differ_from_the_static_rig() {
     assert_eq!(baked.poses, m.poses, "the poses are in the extras exactly");
     assert_eq!(baked.times.len(), FRAMES);
     assert_eq!(back.clip_times.len(), 121, "the range-of-motion clip is still there");
-    let (steps, offsets, _) = step_all(&r, &m.poses);
+    let Stepped { transforms: steps, offsets, .. } = step_all(&r, &m.poses);
     let mut st = r.clone();
     st.dynamics.clear();
-    let (static_steps, _, _) = step_all(&st, &m.poses);
+    let static_steps = step_all(&st, &m.poses).transforms;
     let j = r.skeleton.joint_count();
     let d = r.skeleton.dof_count();
     let h_height = r.bind.height();
@@ -408,7 +415,7 @@ fn khronos_validator_accepts_the_baked_glb_and_js_step_equals_rust_step() {
     assert_eq!(v["reset_repeats"], true, "resetState then step differs from the first step");
     let frames = v["frames"].as_array().unwrap();
     assert_eq!(frames.len(), FRAMES);
-    let (_, offsets, ys) = step_all(&r, &m.poses);
+    let Stepped { offsets, outputs: ys, .. } = step_all(&r, &m.poses);
     let ws = RigWorkspace::new(&r);
     let nums = |x: &Value| -> Vec<f64> {
         x.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()

@@ -698,7 +698,7 @@ pub fn plot(rows: &[StudyRow], png: &Path, svg: &Path, height: f64) -> anyhow::R
 const DASH: (i32, i32) = (9, 6);
 
 /// One line of [`line_chart_svg`]: `(label, points (x, y), dashed)`.
-pub type LineSeries = (String, Vec<(f64, f64)>, bool);
+pub type ChartLine = (String, Vec<(f64, f64)>, bool);
 
 /// A plain line chart as SVG, in the study plot's style (bundled font, its colours, dashed lines
 /// as [`DASH`]): `series` as `(label, points, dashed)`, one colour each in order, the legend
@@ -709,7 +709,7 @@ pub fn line_chart_svg(
     caption: &str,
     x_desc: &str,
     y_desc: &str,
-    series: &[LineSeries],
+    series: &[ChartLine],
     mark: Option<f64>,
 ) -> anyhow::Result<()> {
     register_bundled_font()?;
