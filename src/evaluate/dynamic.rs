@@ -86,7 +86,7 @@ pub struct DynamicEval {
     pub rmse_static_after_stop: Option<f64>,
     pub rmse_dynamic_after_stop: Option<f64>,
     /// The floor of any controller of the rig's helpers and weights: the helpers' free
-    /// transforms fitted to each test frame (see [`free_helper_errors`]), overall and after the
+    /// transforms fitted to each test frame (see `free_helper_errors`), overall and after the
     /// stops (null for a rig without helpers).
     pub rmse_free_helpers: Option<f64>,
     pub rmse_free_helpers_after_stop: Option<f64>,

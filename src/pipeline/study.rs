@@ -701,7 +701,7 @@ const DASH: (i32, i32) = (9, 6);
 pub type ChartLine = (String, Vec<(f64, f64)>, bool);
 
 /// A plain line chart as SVG, in the study plot's style (bundled font, its colours, dashed lines
-/// as [`DASH`]): `series` as `(label, points, dashed)`, one colour each in order, the legend
+/// as `DASH`): `series` as `(label, points, dashed)`, one colour each in order, the legend
 /// beside the chart; axes span the data with a margin of 5 % of the y span. With `mark`, a grey
 /// vertical line at that x. Used by the eval of clip datasets (`crate::evaluate::dynamic`).
 pub fn line_chart_svg(
