@@ -63,9 +63,11 @@ pub struct DynamicConfig {
     /// Identify a dynamic controller after the static one (needs training clips: sequences, not
     /// static examples). Default false.
     pub enabled: bool,
-    /// What drives the model: `"pose_velocity"` (`u = [theta, dtheta/dt]`, `m = 2D`) or
-    /// `"velocity"` (`u = dtheta/dt`, `m = D`: no dynamic offset at a held pose). Default
-    /// "pose_velocity".
+    /// What drives the model: `"pose_velocity"` (`u = [theta, dtheta/dt]`, `m = 2D`),
+    /// `"velocity"` (`u = dtheta/dt`, `m = D`: no dynamic offset at a held pose),
+    /// `"bone_velocity"` (the angular and linear velocity of every joint with a DOF in its own
+    /// frame, `m = 6K`) or `"pose_bone_velocity"` (`theta` and those, `m = D + 6K`); see
+    /// [`DynamicInput`]. Default "pose_velocity".
     pub input: DynamicInput,
     /// `L`: Markov parameters `Y_1..Y_L` estimated (the Hankel matrix has `L / 2` block rows and
     /// `L - L / 2` block columns). Default 40.
@@ -515,6 +517,14 @@ fn markov_estimate(
 }
 
 /// Step 4: `B` and `D` by least squares given `A` and `C`, on the scaled training clips.
+///
+/// The unknowns are `vec(B)` (column `i * m + j`, `nb = n m` of them) and `vec(D)` (column
+/// `nb + o * m + j`). Output `o` at frame `t` has the regressor row `[Z[o, :], e_o (x) u[t]]`
+/// with `Z = C W[t]` (`W[t]`, `(n, nb)`: column `i * m + j` is the state of `(A, e_i)` driven by
+/// `u_j`). The normal equations are assembled blockwise rather than from the `p` rows:
+/// `G_BB += Z^T Z`, block `o` of `G_BD += Z[o, :]^T u^T`, every diagonal block of `G_DD += u u^T`
+/// (the same for all `o`), `r_B += Z^T y[t]`, `r_D[o] += y_o[t] u`: the same matrix as summing
+/// the rows' outer products, at `p nb^2` per frame instead of `p (nb + p m)^2`.
 fn refit_input_weights(
     clips: &[Clip],
     a: &DMatrix<f64>,
@@ -525,37 +535,58 @@ fn refit_input_weights(
     let (n, p) = (a.nrows(), c.nrows());
     let nb = n * m;
     let cols = nb + p * m;
-    let mut g = DMatrix::<f64>::zeros(cols, cols);
-    let mut r = DMatrix::<f64>::zeros(cols, 1);
+    let mut gbb = DMatrix::<f64>::zeros(nb, nb);
+    let mut gbd = DMatrix::<f64>::zeros(nb, p * m);
+    let mut uu = DMatrix::<f64>::zeros(m, m);
+    let mut rb = DMatrix::<f64>::zeros(nb, 1);
+    let mut rd = DMatrix::<f64>::zeros(p * m, 1);
+    // Frames gathered per block update: `zs` stacks `Z` of `rows_per` frames, `(rows_per p, nb)`.
     let rows_per = CHUNK.div_ceil(p).max(1);
-    let mut phi = DMatrix::<f64>::zeros(rows_per * p, cols);
-    let mut target = DMatrix::<f64>::zeros(rows_per * p, 1);
+    let mut zs = DMatrix::<f64>::zeros(rows_per * p, nb);
+    let mut ys = DMatrix::<f64>::zeros(rows_per * p, 1);
+    let mut us = DMatrix::<f64>::zeros(rows_per, m);
     for clip in clips {
         let frames = clip.u.len() / m;
-        // Column i * m + j: the state of (A, e_i) driven by u_j.
         let mut w = DMatrix::<f64>::zeros(n, nb);
         let mut fill = 0;
         for t in 0..frames {
             let ut = &clip.u[t * m..(t + 1) * m];
-            let z = c * &w;
+            let yt = &clip.y[t * p..(t + 1) * p];
+            if nb > 0 {
+                let z = c * &w;
+                zs.rows_mut(fill * p, p).copy_from(&z);
+                for o in 0..p {
+                    ys[(fill * p + o, 0)] = yt[o];
+                    // Block o of G_BD: Z[o, :]^T u^T.
+                    let mut blk = gbd.columns_mut(o * m, m);
+                    for (j, &uj) in ut.iter().enumerate() {
+                        if uj != 0.0 {
+                            let zo = z.row(o);
+                            let mut col = blk.column_mut(j);
+                            for (g, &zv) in col.iter_mut().zip(zo.iter()) {
+                                *g += zv * uj;
+                            }
+                        }
+                    }
+                }
+            }
+            for (j, &uj) in ut.iter().enumerate() {
+                us[(fill, j)] = uj;
+            }
             for o in 0..p {
-                let row = fill * p + o;
-                for col in 0..nb {
-                    phi[(row, col)] = z[(o, col)];
-                }
-                for col in nb..cols {
-                    phi[(row, col)] = 0.0;
-                }
                 for j in 0..m {
-                    phi[(row, nb + o * m + j)] = ut[j];
+                    rd[(o * m + j, 0)] += yt[o] * ut[j];
                 }
-                target[(row, 0)] = clip.y[t * p + o];
             }
             fill += 1;
             if fill == rows_per || t + 1 == frames {
-                let ph = phi.rows(0, fill * p);
-                g.gemm_tr(1.0, &ph, &ph, 1.0);
-                r.gemm_tr(1.0, &ph, &target.rows(0, fill * p), 1.0);
+                if nb > 0 {
+                    let z = zs.rows(0, fill * p);
+                    gbb.gemm_tr(1.0, &z, &z, 1.0);
+                    rb.gemm_tr(1.0, &z, &ys.rows(0, fill * p), 1.0);
+                }
+                let u = us.rows(0, fill);
+                uu.gemm_tr(1.0, &u, &u, 1.0);
                 fill = 0;
             }
             if n > 0 {
@@ -568,6 +599,16 @@ fn refit_input_weights(
             }
         }
     }
+    let mut g = DMatrix::<f64>::zeros(cols, cols);
+    g.view_mut((0, 0), (nb, nb)).copy_from(&gbb);
+    g.view_mut((0, nb), (nb, p * m)).copy_from(&gbd);
+    g.view_mut((nb, 0), (p * m, nb)).copy_from(&gbd.transpose());
+    for o in 0..p {
+        g.view_mut((nb + o * m, nb + o * m), (m, m)).copy_from(&uu);
+    }
+    let mut r = DMatrix::<f64>::zeros(cols, 1);
+    r.view_mut((0, 0), (nb, 1)).copy_from(&rb);
+    r.view_mut((nb, 0), (p * m, 1)).copy_from(&rd);
     let theta = ridge_solve(g, &r, ridge, "dynamic identification: refit of B and D")?;
     let b = DMatrix::from_fn(n, m, |i, j| theta[(i * m + j, 0)]);
     let d = DMatrix::from_fn(p, m, |o, j| theta[(nb + o * m + j, 0)]);
@@ -923,7 +964,12 @@ mod tests {
         let (dofs, dt) = (2, 1.0 / 30.0);
         let limits = [(-1.0, 1.5), (0.0, 2.0)];
         let input = DynamicInput::PoseVelocity;
-        let m = input.width(dofs);
+        let dof = |joint, (lower, upper)| rig::Dof { joint, channel: rig::Channel::RotateX, lower, upper };
+        let skeleton = rig::Skeleton::chain(
+            &[("a", [0.0; 3]), ("b", [1.0, 0.0, 0.0])],
+            vec![dof(0, limits[0]), dof(1, limits[1])],
+        );
+        let m = input.width(&skeleton);
         let sys = system(13, &[(0.97, 0.3), (0.9, 1.0)], &[], m, 2);
         let mut rng = ChaCha8Rng::seed_from_u64(17);
         let make = |rng: &mut ChaCha8Rng| {
@@ -936,7 +982,7 @@ mod tests {
                     0.5 * (lo + hi) + 0.5 * (hi - lo) * v
                 })
                 .collect();
-            clip(&sys, input.clip_inputs(&poses, dofs, dt), 0.05, rng)
+            clip(&sys, input.clip_inputs(&skeleton, &poses, dt).unwrap(), 0.05, rng)
         };
         let train: Vec<Clip> = (0..5).map(|_| make(&mut rng)).collect();
         let val = vec![make(&mut rng)];
@@ -966,7 +1012,7 @@ mod tests {
                 for t in 0..frames {
                     poses[t * dofs + d] = shape(t);
                 }
-                let u = input.clip_inputs(&poses, dofs, dt);
+                let u = input.clip_inputs(&skeleton, &poses, dt).unwrap();
                 let umax = u.iter().fold(0.0f64, |a, v| a.max(v.abs()));
                 let y = model.simulate(&u);
                 assert!(y.iter().all(|v| v.is_finite()), "DOF {d} input {which}: not finite");

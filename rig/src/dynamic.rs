@@ -16,8 +16,12 @@
 //! The input `u[t]` ([`DynamicInput`]) is made from the pose `theta[t]` (radians, `(D,)`) and the
 //! previous frame's pose: [`DynamicInput::PoseVelocity`] is `u = [theta[t], (theta[t] -
 //! theta[t-1]) / dt]` (`m = 2D`), [`DynamicInput::Velocity`] is `u = (theta[t] - theta[t-1]) / dt`
-//! (`m = D`; the dynamic part then vanishes at any held pose). At the first frame of a clip
-//! (and of a [`DynamicState`]) the velocity is 0 and the state `x` is 0: clips start at rest.
+//! (`m = D`; the dynamic part then vanishes at any held pose). [`DynamicInput::BoneVelocity`]
+//! is the angular velocity and the velocity of the origin of every joint with a DOF, each in
+//! the joint's own current frame, from the world transforms of the two frames (`m = 6K` for `K`
+//! such joints), and [`DynamicInput::PoseBoneVelocity`] prepends `theta[t]` (`m = D + 6K`). At
+//! the first frame of a clip (and of a [`DynamicState`]) the velocity is 0 and the state `x` is
+//! 0: clips start at rest.
 //!
 //! The model is identified for frames `dt` seconds apart (`fitter::dynamic`); [`Rig::step`]
 //! takes one model step per call whatever its `dt` (used for the velocity only), so call it at
@@ -26,7 +30,8 @@
 use crate::error::ModelError;
 use crate::model::Rig;
 use crate::runtime::{helper_local, RigWorkspace};
-use nalgebra::{DMatrix, Isometry3};
+use crate::skeleton::Skeleton;
+use nalgebra::{DMatrix, Isometry3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// What drives a [`DynamicController`]: the input vector `u[t]` made from the pose.
@@ -38,24 +43,111 @@ pub enum DynamicInput {
     PoseVelocity,
     /// `u = (theta[t] - theta[t-1]) / dt`, `m = D`.
     Velocity,
+    /// The motion of the bones in their own frames: for every joint `j` with a DOF
+    /// ([`moving_joints`], `K` joints, ascending), `[omega_j, v_j]`: the angular velocity
+    /// `omega_j = log(R_j[t-1]^-1 R_j[t]) / dt` (the body angular velocity, exact for a constant
+    /// one) and the velocity of the joint's origin `v_j = R_j[t]^-1 (p_j[t] - p_j[t-1]) / dt`,
+    /// both in the joint's current frame, from the world transforms `W_j = (R_j, p_j)`.
+    /// `m = 6K`. The flesh on a bone is driven by the fictitious forces of the bone's moving
+    /// frame, which are linear in these (and their rates); in theta-space that map depends on
+    /// the pose.
+    BoneVelocity,
+    /// `u = [theta[t], omega_j, v_j ...]` (see [`DynamicInput::BoneVelocity`]), `m = D + 6K`.
+    PoseBoneVelocity,
+}
+
+/// The joints whose bone motion [`DynamicInput::BoneVelocity`] feeds: every joint driven by at
+/// least one DOF, ascending. (A joint without a DOF moves rigidly with its parent: its body
+/// velocity is a constant linear map of the parent's.)
+pub fn moving_joints(skeleton: &Skeleton) -> impl Iterator<Item = usize> + '_ {
+    (0..skeleton.joint_count()).filter(move |&j| skeleton.dofs.iter().any(|d| d.joint == j))
+}
+
+/// `log(q)` as a rotation vector (angle times unit axis, `|angle| <= pi`), accurate for small
+/// angles (`2 atan2(|v|, w)` rather than `acos(w)`).
+#[inline]
+fn rotation_vector(q: &UnitQuaternion<f64>) -> Vector3<f64> {
+    let q = q.quaternion();
+    let (mut v, mut w) = (q.imag(), q.w);
+    if w < 0.0 {
+        v = -v;
+        w = -w;
+    }
+    let s = v.norm();
+    if s == 0.0 {
+        return Vector3::zeros();
+    }
+    v * (2.0 * s.atan2(w) / s)
 }
 
 impl DynamicInput {
-    /// `m`, the input width, for `dofs` DOFs.
-    pub fn width(self, dofs: usize) -> usize {
+    /// `m`, the input width, for `skeleton`.
+    pub fn width(self, skeleton: &Skeleton) -> usize {
+        let dofs = skeleton.dof_count();
         match self {
             DynamicInput::PoseVelocity => 2 * dofs,
             DynamicInput::Velocity => dofs,
+            DynamicInput::BoneVelocity => 6 * moving_joints(skeleton).count(),
+            DynamicInput::PoseBoneVelocity => dofs + 6 * moving_joints(skeleton).count(),
         }
     }
 
+    /// `m` from the DOF count and the number of distinct joints the DOFs drive (what a
+    /// document without the skeleton knows).
+    pub fn width_from_counts(self, dofs: usize, moving_joints: usize) -> usize {
+        match self {
+            DynamicInput::PoseVelocity => 2 * dofs,
+            DynamicInput::Velocity => dofs,
+            DynamicInput::BoneVelocity => 6 * moving_joints,
+            DynamicInput::PoseBoneVelocity => dofs + 6 * moving_joints,
+        }
+    }
+
+    /// The name in configs and documents: `"pose_velocity"`, `"velocity"`, `"bone_velocity"`,
+    /// `"pose_bone_velocity"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            DynamicInput::PoseVelocity => "pose_velocity",
+            DynamicInput::Velocity => "velocity",
+            DynamicInput::BoneVelocity => "bone_velocity",
+            DynamicInput::PoseBoneVelocity => "pose_bone_velocity",
+        }
+    }
+
+    /// True when `u` needs the world transforms of the joints (the bone inputs).
+    pub fn needs_world(self) -> bool {
+        matches!(self, DynamicInput::BoneVelocity | DynamicInput::PoseBoneVelocity)
+    }
+
     /// `u[t]` into `out` (shape `(m,)`) from `prev = theta[t-1]` and `pose = theta[t]` (both
-    /// `(D,)`) and the frame time `dt` (s); pass `prev = pose` at the first frame. Allocates
-    /// nothing.
+    /// `(D,)`), their world transforms `prev_world` and `world` (both `(J,)`, from
+    /// [`Skeleton::world_transforms`]; only read by the bone inputs) and the frame time `dt`
+    /// (s); pass `prev = pose` and `prev_world = world` at the first frame. Allocates nothing.
+    #[allow(clippy::too_many_arguments)]
     #[inline]
-    pub fn write(self, prev: &[f64], pose: &[f64], dt: f64, out: &mut [f64]) {
+    pub fn write(
+        self,
+        skeleton: &Skeleton,
+        prev: &[f64],
+        pose: &[f64],
+        prev_world: &[Isometry3<f64>],
+        world: &[Isometry3<f64>],
+        dt: f64,
+        out: &mut [f64],
+    ) {
         let inv = 1.0 / dt;
         let d = pose.len();
+        let bones = |out: &mut [f64]| {
+            for (k, j) in moving_joints(skeleton).enumerate() {
+                let (a, b) = (&prev_world[j], &world[j]);
+                let w = rotation_vector(&(a.rotation.inverse() * b.rotation)) * inv;
+                let v = b.rotation.inverse_transform_vector(
+                    &(b.translation.vector - a.translation.vector),
+                ) * inv;
+                out[6 * k..6 * k + 3].copy_from_slice(w.as_slice());
+                out[6 * k + 3..6 * k + 6].copy_from_slice(v.as_slice());
+            }
+        };
         match self {
             DynamicInput::PoseVelocity => {
                 out[..d].copy_from_slice(pose);
@@ -68,21 +160,43 @@ impl DynamicInput {
                     *o = (a - b) * inv;
                 }
             }
+            DynamicInput::BoneVelocity => bones(out),
+            DynamicInput::PoseBoneVelocity => {
+                out[..d].copy_from_slice(pose);
+                bones(&mut out[d..]);
+            }
         }
     }
 
     /// The inputs of a whole clip, shape `(T, m)`, from its poses, shape `(T, D)`, `dt` apart
-    /// (the first frame at rest: velocity 0), exactly as [`Rig::step`] makes them.
-    pub fn clip_inputs(self, poses: &[f64], dofs: usize, dt: f64) -> Vec<f64> {
-        let m = self.width(dofs);
+    /// (the first frame at rest: velocity 0), exactly as [`Rig::step`] makes them (the same
+    /// [`Skeleton::world_transforms`] and [`DynamicInput::write`]).
+    pub fn clip_inputs(
+        self,
+        skeleton: &Skeleton,
+        poses: &[f64],
+        dt: f64,
+    ) -> Result<Vec<f64>, ModelError> {
+        let dofs = skeleton.dof_count();
+        let m = self.width(skeleton);
         let frames = poses.len().checked_div(dofs).unwrap_or(0);
         let mut u = vec![0.0; frames * m];
+        let jn = skeleton.joint_count();
+        let (mut prev_world, mut world) =
+            (vec![Isometry3::identity(); jn], vec![Isometry3::identity(); jn]);
         for t in 0..frames {
             let pose = &poses[t * dofs..(t + 1) * dofs];
             let prev = if t == 0 { pose } else { &poses[(t - 1) * dofs..t * dofs] };
-            self.write(prev, pose, dt, &mut u[t * m..(t + 1) * m]);
+            if self.needs_world() {
+                std::mem::swap(&mut prev_world, &mut world);
+                skeleton.world_transforms(pose, &mut world)?;
+                if t == 0 {
+                    prev_world.copy_from_slice(&world);
+                }
+            }
+            self.write(skeleton, prev, pose, &prev_world, &world, dt, &mut u[t * m..(t + 1) * m]);
         }
-        u
+        Ok(u)
     }
 }
 
@@ -120,15 +234,16 @@ pub struct DynamicController {
 }
 
 impl DynamicController {
-    /// `m` for a skeleton of `dofs` DOFs.
-    pub fn input_width(&self, dofs: usize) -> usize {
-        self.input.width(dofs)
+    /// `m` for `skeleton`.
+    pub fn input_width(&self, skeleton: &Skeleton) -> usize {
+        self.input.width(skeleton)
     }
 
     /// Checks the shapes, the output channels, finiteness and stability (spectral radius of
-    /// `A` below 1) for a rig of `helpers` helpers and `dofs` DOFs; errors name controller `g`.
-    pub fn validate(&self, g: usize, helpers: usize, dofs: usize) -> Result<(), ModelError> {
-        let (n, m, p) = (self.states, self.input_width(dofs), self.outputs.len());
+    /// `A` below 1) for a rig of `helpers` helpers whose skeleton gives `m` inputs
+    /// ([`DynamicController::input_width`]); errors name controller `g`.
+    pub fn validate(&self, g: usize, helpers: usize, m: usize) -> Result<(), ModelError> {
+        let (n, p) = (self.states, self.outputs.len());
         if !(self.dt.is_finite() && self.dt > 0.0) {
             return Err(ModelError::Invalid(format!(
                 "dynamic controller {g}: dt {} must be finite and > 0",
@@ -204,6 +319,8 @@ pub struct DynamicState {
     offsets: Vec<[f64; 6]>,
     /// `theta[t-1]`, shape `(D,)`.
     prev: Vec<f64>,
+    /// `W_j(theta[t-1])`, shape `(J,)` when a controller has a bone input, else empty.
+    prev_world: Vec<Isometry3<f64>>,
     /// False until the first step.
     started: bool,
 }
@@ -215,7 +332,8 @@ impl DynamicState {
         let n: usize = rig.dynamics.iter().map(|g| g.states).sum();
         let p: usize = rig.dynamics.iter().map(|g| g.outputs.len()).sum();
         let max_n = rig.dynamics.iter().map(|g| g.states).max().unwrap_or(0);
-        let max_m = rig.dynamics.iter().map(|g| g.input_width(dofs)).max().unwrap_or(0);
+        let max_m = rig.dynamics.iter().map(|g| g.input_width(&rig.skeleton)).max().unwrap_or(0);
+        let bones = rig.dynamics.iter().any(|g| g.input.needs_world());
         DynamicState {
             x: vec![0.0; n],
             next: vec![0.0; max_n],
@@ -223,6 +341,11 @@ impl DynamicState {
             y: vec![0.0; p],
             offsets: vec![[0.0; 6]; rig.helpers.len()],
             prev: vec![0.0; dofs],
+            prev_world: if bones {
+                vec![Isometry3::identity(); rig.skeleton.joint_count()]
+            } else {
+                Vec::new()
+            },
             started: false,
         }
     }
@@ -255,8 +378,10 @@ impl DynamicState {
         let p: usize = rig.dynamics.iter().map(|g| g.outputs.len()).sum();
         let dofs = rig.skeleton.dof_count();
         let max_n = rig.dynamics.iter().map(|g| g.states).max().unwrap_or(0);
-        let max_m = rig.dynamics.iter().map(|g| g.input_width(dofs)).max().unwrap_or(0);
+        let max_m = rig.dynamics.iter().map(|g| g.input_width(&rig.skeleton)).max().unwrap_or(0);
+        let bones = rig.dynamics.iter().any(|g| g.input.needs_world());
         if self.x.len() != n
+            || (bones && self.prev_world.len() != rig.skeleton.joint_count())
             || self.y.len() != p
             || self.prev.len() != dofs
             || self.offsets.len() != rig.helpers.len()
@@ -344,17 +469,21 @@ impl Rig {
             });
         }
         self.skeleton.world_transforms(pose, world)?;
+        let bones = !state.prev_world.is_empty();
         if !state.started {
             state.prev.copy_from_slice(pose);
+            if bones {
+                state.prev_world.copy_from_slice(world);
+            }
         }
         for o in state.offsets.iter_mut() {
             *o = [0.0; 6];
         }
         let (mut xs, mut ys) = (0, 0);
         for g in &self.dynamics {
-            let (n, m, p) = (g.states, g.input_width(dofs), g.outputs.len());
+            let (n, m, p) = (g.states, g.input_width(&self.skeleton), g.outputs.len());
             let u = &mut state.u[..m];
-            g.input.write(&state.prev, pose, dt, u);
+            g.input.write(&self.skeleton, &state.prev, pose, &state.prev_world, world, dt, u);
             let x = &mut state.x[xs..xs + n];
             let y = &mut state.y[ys..ys + p];
             y.fill(0.0);
@@ -372,6 +501,9 @@ impl Rig {
             ys += p;
         }
         state.prev.copy_from_slice(pose);
+        if bones {
+            state.prev_world.copy_from_slice(world);
+        }
         state.started = true;
         for (h, out) in helper_transforms.iter_mut().enumerate() {
             let mut c = match self.controllers.get(h) {

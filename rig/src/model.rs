@@ -271,7 +271,7 @@ impl Rig {
             }
         }
         for (g, dynamic) in self.dynamics.iter().enumerate() {
-            dynamic.validate(g, self.helpers.len(), d)?;
+            dynamic.validate(g, self.helpers.len(), dynamic.input_width(&self.skeleton))?;
         }
         Ok(())
     }

@@ -45,10 +45,10 @@ fn controller(
     n: usize,
     input: DynamicInput,
     outputs: Vec<ChannelRef>,
-    dofs: usize,
+    m: usize,
 ) -> DynamicController {
     let mut r = lcg(seed);
-    let (m, p) = (input.width(dofs), outputs.len());
+    let p = outputs.len();
     // Entries of at most 0.3 / n: row sums below 0.3, so the spectral radius is below 1.
     let a = (0..n * n).map(|_| 0.3 / n as f64 * r()).collect();
     DynamicController {
@@ -77,7 +77,7 @@ fn rig(dynamic: bool) -> Rig {
     let ch = |helper, channel| ChannelRef { helper, channel };
     let dynamics = if dynamic {
         vec![
-            controller(1, 3, DynamicInput::PoseVelocity, (0..6).map(|c| ch(0, c)).collect(), 2),
+            controller(1, 3, DynamicInput::PoseVelocity, (0..6).map(|c| ch(0, c)).collect(), 4),
             controller(2, 2, DynamicInput::Velocity, vec![ch(1, 0), ch(1, 4), ch(0, 2)], 2),
         ]
     } else {
@@ -142,6 +142,7 @@ fn reference(rig: &Rig, frames: usize, dt: f64) -> Vec<f64> {
             let u: Vec<f64> = match g.input {
                 DynamicInput::PoseVelocity => now.iter().chain(&vel).copied().collect(),
                 DynamicInput::Velocity => vel.clone(),
+                _ => unreachable!("the reference covers the theta inputs"),
             };
             let (n, m) = (g.states, u.len());
             for o in 0..g.outputs.len() {
@@ -307,6 +308,15 @@ fn rig_json_round_trips() {
     // serde_json's map is sorted: these are today's five keys, no `dynamics`.
     assert_eq!(keys, ["bind", "controllers", "helpers", "skeleton", "weights"]);
 
+    let mut bones = rig(true);
+    bones.dynamics[1].input = DynamicInput::BoneVelocity;
+    bones.dynamics[1].b = (0..2 * 12).map(|i| 0.01 * i as f64).collect();
+    bones.dynamics[1].d = (0..3 * 12).map(|i| -0.001 * i as f64).collect();
+    bones.validate().unwrap();
+    write_rig(&p, &bones).unwrap();
+    assert!(std::fs::read_to_string(&p).unwrap().contains("\"bone_velocity\""));
+    assert_eq!(read_rig(&p).unwrap(), bones);
+
     write_rig(&p, &rig(true)).unwrap();
     let text = std::fs::read_to_string(&p).unwrap();
     assert!(text.contains("\"dynamics\"") && text.contains("\"pose_velocity\""));
@@ -316,4 +326,102 @@ fn rig_json_round_trips() {
     std::fs::write(&p, serde_json::to_vec(&doc).unwrap()).unwrap();
     let e = rig::error_chain(&read_rig(&p).unwrap_err());
     assert!(e.contains("rig.json") && e.contains("dynamic controller 0"), "{e}");
+}
+
+/// A controller with no state that copies inputs `first..first + p` to its `p` outputs
+/// (`D` one-hot rows of 1.0), so `state.outputs()` is those inputs bit for bit.
+fn copier(input: DynamicInput, m: usize, first: usize, outputs: Vec<ChannelRef>) -> DynamicController {
+    let p = outputs.len();
+    let mut d = vec![0.0; p * m];
+    for o in 0..p {
+        d[o * m + first + o] = 1.0;
+    }
+    DynamicController { dt: 1.0 / 30.0, input, outputs, states: 0, a: vec![], b: vec![], c: vec![], d }
+}
+
+/// The bone inputs: `Rig::step` makes exactly (bit for bit) the `u` of
+/// `DynamicInput::clip_inputs` on the same poses, allocates nothing, and starts at rest again
+/// after `reset`.
+#[test]
+fn bone_inputs_of_step_and_clip_inputs_agree_bit_for_bit() {
+    let mut r = rig(false);
+    let all: Vec<ChannelRef> =
+        (0..2).flat_map(|h| (0..6).map(move |c| ChannelRef { helper: h, channel: c })).collect();
+    assert_eq!(DynamicInput::BoneVelocity.width(&r.skeleton), 12);
+    assert_eq!(DynamicInput::PoseBoneVelocity.width(&r.skeleton), 14);
+    r.dynamics = vec![
+        copier(DynamicInput::BoneVelocity, 12, 0, all.clone()),
+        copier(DynamicInput::PoseBoneVelocity, 14, 0, all.clone()),
+        copier(DynamicInput::PoseBoneVelocity, 14, 2, all),
+    ];
+    r.validate().unwrap();
+    let (frames, dt) = (120, 1.0 / 30.0);
+    let poses: Vec<f64> = (0..frames).flat_map(pose).collect();
+    let u1 = DynamicInput::BoneVelocity.clip_inputs(&r.skeleton, &poses, dt).unwrap();
+    let u2 = DynamicInput::PoseBoneVelocity.clip_inputs(&r.skeleton, &poses, dt).unwrap();
+    assert_eq!((u1.len(), u2.len()), (frames * 12, frames * 14));
+    assert!(u1[..12].iter().all(|&v| v == 0.0), "the first frame is at rest");
+    assert!(u1.iter().any(|&v| v.abs() > 0.1), "the bones move");
+    let mut ws = RigWorkspace::new(&r);
+    let mut state = DynamicState::new(&r);
+    let mut hs = vec![Isometry3::identity(); 2];
+    let mut got = vec![0.0; frames * 36];
+    let before = allocs();
+    for t in 0..frames {
+        r.step(&pose(t), dt, &mut state, &mut ws, &mut hs).unwrap();
+        got[t * 36..(t + 1) * 36].copy_from_slice(state.outputs());
+    }
+    assert_eq!(allocs() - before, 0, "allocations during step");
+    for t in 0..frames {
+        let y = &got[t * 36..(t + 1) * 36];
+        assert_eq!(&y[..12], &u1[t * 12..(t + 1) * 12], "frame {t}: bone_velocity");
+        assert_eq!(&y[12..24], &u2[t * 14..t * 14 + 12], "frame {t}: pose_bone_velocity");
+        assert_eq!(&y[24..36], &u2[t * 14 + 2..(t + 1) * 14], "frame {t}: pose_bone_velocity");
+    }
+    state.reset();
+    r.step(&pose(5), dt, &mut state, &mut ws, &mut hs).unwrap();
+    assert!(state.outputs()[..12].iter().all(|&v| v == 0.0), "reset: at rest again");
+}
+
+/// A joint turning at a constant rate `w` about its own z axis gives exactly that angular
+/// velocity; its child (held at a fixed angle about x, at distance `l` along x) gets the same
+/// rotation expressed in its own frame, and the velocity of its origin is the chord of the
+/// circle it moves on per frame, in the child's frame.
+#[test]
+fn bone_velocity_of_a_constant_rotation_is_exact() {
+    let orient = UnitQuaternion::from_euler_angles(0.3, -0.2, 0.7);
+    let (w, l, phi, dt) = (2.5, 0.4, 0.6, 1.0 / 60.0);
+    let skeleton = Skeleton {
+        joints: vec![
+            Joint { name: "root".into(), parent: None, translation: Vector3::new(0.1, 0.2, 0.3), orient },
+            Joint {
+                name: "child".into(),
+                parent: Some(0),
+                translation: Vector3::new(l, 0.0, 0.0),
+                orient: UnitQuaternion::identity(),
+            },
+        ],
+        dofs: vec![
+            Dof { joint: 0, channel: Channel::RotateZ, lower: -10.0, upper: 10.0 },
+            Dof { joint: 1, channel: Channel::RotateX, lower: -1.0, upper: 1.0 },
+        ],
+    };
+    let frames = 50;
+    let poses: Vec<f64> = (0..frames).flat_map(|t| [w * dt * t as f64 - 1.0, phi]).collect();
+    let u = DynamicInput::BoneVelocity.clip_inputs(&skeleton, &poses, dt).unwrap();
+    let a = w * dt;
+    let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), phi);
+    let omega_child = rx.inverse_transform_vector(&Vector3::new(0.0, 0.0, w));
+    let chord = rx.inverse_transform_vector(&Vector3::new(l * (1.0 - a.cos()), l * a.sin(), 0.0)) / dt;
+    for t in 1..frames {
+        let row = &u[t * 12..(t + 1) * 12];
+        let want = [0.0, 0.0, w, 0.0, 0.0, 0.0];
+        for k in 0..6 {
+            assert!((row[k] - want[k]).abs() < 1e-12, "frame {t} root {k}: {} vs {}", row[k], want[k]);
+        }
+        for k in 0..3 {
+            assert!((row[6 + k] - omega_child[k]).abs() < 1e-12, "frame {t} child omega {k}");
+            assert!((row[9 + k] - chord[k]).abs() < 1e-12, "frame {t} child v {k}: {} vs {}", row[9 + k], chord[k]);
+        }
+    }
 }

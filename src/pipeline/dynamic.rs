@@ -51,7 +51,7 @@ pub fn clips_of(ds: &Dataset, role: Role) -> Vec<(u32, Vec<usize>)> {
 /// `controller.json`'s `dynamic`: what the identification chose.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct DynamicReport {
-    /// `"pose_velocity"` or `"velocity"`.
+    /// `"pose_velocity"`, `"velocity"`, `"bone_velocity"` or `"pose_bone_velocity"`.
     pub input: rig::DynamicInput,
     /// `m`, `p` (`6H`).
     pub inputs: usize,
@@ -171,7 +171,7 @@ fn make_clips(
                 }
             }
         }
-        out.push(Clip { u: cfg.input.clip_inputs(&poses, dn, dt), y });
+        out.push(Clip { u: cfg.input.clip_inputs(&rig.skeleton, &poses, dt)?, y });
     }
     Ok((out, solved))
 }
@@ -218,7 +218,7 @@ pub fn add_dynamics(
     }
     let (train_c, s1) = make_clips(ds, fit, rig, &train, cfg, dt)?;
     let (val_c, s2) = make_clips(ds, fit, rig, &val, cfg, dt)?;
-    let (m, p) = (cfg.input.width(rig.skeleton.dof_count()), 6 * rig.helpers.len());
+    let (m, p) = (cfg.input.width(&rig.skeleton), 6 * rig.helpers.len());
     let model: DynamicModel = identify(&train_c, &val_c, m, p, cfg)
         .with_context(|| format!("controller.dynamic: identifying on {}", dataset.display()))?;
     let outputs: Vec<ChannelRef> = (0..rig.helpers.len())

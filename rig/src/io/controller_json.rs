@@ -166,12 +166,17 @@ pub fn input_vector(input: DynamicInput) -> &'static str {
         DynamicInput::Velocity => {
             "u = (theta[t] - theta[t-1]) / dt; first frame: theta[-1] = theta[0], x[0] = 0"
         }
+        DynamicInput::BoneVelocity => {
+            "u = [omega_j, v_j] for every joint j with a DOF (joint order): omega_j = log(R_j[t-1]^-1 R_j[t]) / dt, v_j = R_j[t]^-1 (p_j[t] - p_j[t-1]) / dt, W_j = (R_j, p_j) world transforms; first frame: W_j[-1] = W_j[0], x[0] = 0"
+        }
+        DynamicInput::PoseBoneVelocity => {
+            "u = [theta[t], omega_j, v_j] for every joint j with a DOF (joint order): omega_j = log(R_j[t-1]^-1 R_j[t]) / dt, v_j = R_j[t]^-1 (p_j[t] - p_j[t-1]) / dt, W_j = (R_j, p_j) world transforms; first frame: W_j[-1] = W_j[0], x[0] = 0"
+        }
     }
 }
 
 /// The `"dynamics"` entries of `rig`.
 pub fn dynamics_doc(rig: &Rig) -> Vec<DynamicDoc> {
-    let dofs = rig.skeleton.dof_count();
     rig.dynamics
         .iter()
         .enumerate()
@@ -181,7 +186,7 @@ pub fn dynamics_doc(rig: &Rig) -> Vec<DynamicDoc> {
             input: c.input,
             input_vector: input_vector(c.input).into(),
             states: c.states,
-            inputs: c.input_width(dofs),
+            inputs: c.input_width(&rig.skeleton),
             outputs: c
                 .outputs
                 .iter()
@@ -452,6 +457,9 @@ pub fn parse_doc(doc: &ControllerDoc, path: &Path) -> Result<ParsedControllers, 
         dof_names.push(dof.name.clone());
     }
     let dcount = dof_names.len();
+    let mut moving: Vec<&str> = doc.dofs.iter().map(|d| d.joint.as_str()).collect();
+    moving.sort_unstable();
+    moving.dedup();
     let mut controllers = Vec::with_capacity(doc.helpers.len());
     let mut helper_names = Vec::with_capacity(doc.helpers.len());
     let mut helper_parents = Vec::with_capacity(doc.helpers.len());
@@ -522,7 +530,7 @@ pub fn parse_doc(doc: &ControllerDoc, path: &Path) -> Result<ParsedControllers, 
         helper_names.push(hd.name.clone());
         helper_parents.push(hd.parent.clone());
     }
-    let dynamics = parse_dynamics(doc, dcount, path)?;
+    let dynamics = parse_dynamics(doc, dcount, moving.len(), path)?;
     Ok(ParsedControllers { dof_names, helper_names, helper_parents, controllers, dynamics })
 }
 
@@ -532,6 +540,7 @@ pub fn parse_doc(doc: &ControllerDoc, path: &Path) -> Result<ParsedControllers, 
 fn parse_dynamics(
     doc: &ControllerDoc,
     dcount: usize,
+    moving: usize,
     path: &Path,
 ) -> Result<Vec<DynamicController>, FormatError> {
     let bad = |field: String, msg: String| FormatError::field(path, field, msg);
@@ -563,11 +572,14 @@ fn parse_dynamics(
                 format!("{:?} does not describe input {:?}", dd.input_vector, dd.input),
             ));
         }
-        let m = dd.input.width(dcount);
+        let m = dd.input.width_from_counts(dcount, moving);
         if dd.inputs != m {
             return Err(bad(
                 format!("{field}.inputs"),
-                format!("{} inputs, but {:?} over {dcount} DOFs has {m}", dd.inputs, dd.input),
+                format!(
+                    "{} inputs, but {:?} over {dcount} DOFs of {moving} joints has {m}",
+                    dd.inputs, dd.input
+                ),
             ));
         }
         let mut outputs = Vec::with_capacity(dd.outputs.len());
@@ -596,7 +608,7 @@ fn parse_dynamics(
             c: dd.c.clone(),
             d: dd.d.clone(),
         };
-        c.validate(g, helpers, dcount).map_err(|e| bad(field.clone(), e.to_string()))?;
+        c.validate(g, helpers, m).map_err(|e| bad(field.clone(), e.to_string()))?;
         out.push(c);
     }
     Ok(out)
@@ -707,6 +719,40 @@ mod tests {
         assert_eq!(p.dof_names, vec!["hip.rotateX", "knee.rotateX"]);
         check_against(&p, &r.skeleton, Path::new("x.json")).unwrap();
         assert!(text.contains("\"monomial\": \"hip.rotateX * knee.rotateX\""));
+    }
+
+    /// Every input kind round-trips through the document, `inputs` checked against the DOF
+    /// table (the bone inputs count the joints the DOFs drive).
+    #[test]
+    fn every_dynamic_input_round_trips() {
+        use crate::dynamic::ChannelRef;
+        for (input, m) in [
+            (DynamicInput::PoseVelocity, 4),
+            (DynamicInput::Velocity, 2),
+            (DynamicInput::BoneVelocity, 12),
+            (DynamicInput::PoseBoneVelocity, 14),
+        ] {
+            let mut r = rig();
+            assert_eq!(input.width(&r.skeleton), m);
+            r.dynamics = vec![DynamicController {
+                dt: 1.0 / 60.0,
+                input,
+                outputs: vec![ChannelRef { helper: 0, channel: 1 }],
+                states: 1,
+                a: vec![0.5],
+                b: (0..m).map(|j| 0.1 * j as f64).collect(),
+                c: vec![0.25],
+                d: (0..m).map(|j| -0.01 * j as f64).collect(),
+            }];
+            r.validate().unwrap();
+            let text = to_json_string(&controller_doc(&r));
+            let (_, p) = parse_sidecar_str(&text, Path::new("x.json")).unwrap();
+            assert_eq!(p.dynamics, r.dynamics, "{input:?}");
+            let bad = text.replace(&format!("\"inputs\": {m},"), &format!("\"inputs\": {},", m + 1));
+            assert_ne!(bad, text);
+            let e = parse_sidecar_str(&bad, Path::new("x.json")).unwrap_err().to_string();
+            assert!(e.contains("inputs"), "{e}");
+        }
     }
 
     #[test]

@@ -186,10 +186,10 @@ pub fn dynamic_controller(
     n: usize,
     input: rig::DynamicInput,
     outputs: Vec<rig::ChannelRef>,
-    dofs: usize,
+    skeleton: &rig::Skeleton,
 ) -> rig::DynamicController {
     let mut r = lcg(seed);
-    let (m, p) = (input.width(dofs), outputs.len());
+    let (m, p) = (input.width(skeleton), outputs.len());
     rig::DynamicController {
         dt: 1.0 / 30.0,
         input,
@@ -207,7 +207,7 @@ pub fn dynamic_controller(
 pub fn rig_with_dynamics() -> Rig {
     use rig::{ChannelRef, DynamicInput};
     let mut r = rig();
-    let d = r.skeleton.dof_count();
+    let d = &r.skeleton;
     let ch = |helper, channel| ChannelRef { helper, channel };
     r.dynamics = vec![
         dynamic_controller(7, 4, DynamicInput::PoseVelocity, (0..6).map(|c| ch(0, c)).collect(), d),
