@@ -86,6 +86,51 @@ pub struct DynamicConfig {
     /// Rank selection keeps the smallest rank whose normalised validation error is within this
     /// of the best. Default 1e-3.
     pub rank_tolerance: f64,
+    /// How the output channels are weighed against each other: `"rms"` (each channel scaled to
+    /// unit RMS over the training clips) or `"vertex"` (the metric `M` of the vertex
+    /// displacement the channels cause, `|y|_M^2 = y^T M y`, from the rig: see
+    /// [`identify_with_metric`]; the identification then minimises an approximation of the
+    /// vertex error, and the ranks are chosen on it). Default "rms"; left out of the JSON at
+    /// the default.
+    #[serde(skip_serializing_if = "OutputWeight::is_rms")]
+    pub output_weight: OutputWeight,
+    /// Rounds of output-error refinement after step 4, at every rank: `C` and `D` by least
+    /// squares given `A` and `B` (the states simulated from rest), then `B` and `D` again given
+    /// `A` and `C`. Each round lowers the training clips' simulation error (both solves are
+    /// exact least squares of it, up to the ridge), which ERA's Markov fit does not minimise.
+    /// Default 0; left out of the JSON at the default.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub refine: usize,
+    /// Weight of the frames after a stop (the skeleton still after it moved, as eval counts
+    /// them) against the others in every fit and in the rank choice: the bar of issue #18 is on
+    /// those frames. Default 1; left out of the JSON at the default.
+    #[serde(skip_serializing_if = "is_one")]
+    pub after_stop_weight: f64,
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
+}
+
+fn is_zero(x: &usize) -> bool {
+    *x == 0
+}
+
+/// [`DynamicConfig::output_weight`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputWeight {
+    /// Every channel scaled to unit RMS.
+    #[default]
+    Rms,
+    /// The vertex-displacement metric of the channels.
+    Vertex,
+}
+
+impl OutputWeight {
+    fn is_rms(&self) -> bool {
+        *self == OutputWeight::Rms
+    }
 }
 
 impl Default for DynamicConfig {
@@ -99,6 +144,9 @@ impl Default for DynamicConfig {
             rho_max: 0.995,
             ridge: 1e-9,
             rank_tolerance: 1e-3,
+            output_weight: OutputWeight::Rms,
+            refine: 0,
+            after_stop_weight: 1.0,
         }
     }
 }
@@ -134,6 +182,12 @@ impl DynamicConfig {
                 format!("must be finite and > 0, found {}", self.ridge),
             ));
         }
+        if !(self.after_stop_weight.is_finite() && self.after_stop_weight > 0.0) {
+            return Err(FitError::config(
+                key("after_stop_weight"),
+                format!("must be finite and > 0, found {}", self.after_stop_weight),
+            ));
+        }
         if !(self.rank_tolerance.is_finite() && self.rank_tolerance >= 0.0) {
             return Err(FitError::config(
                 key("rank_tolerance"),
@@ -151,6 +205,16 @@ pub struct Clip {
     pub u: Vec<f64>,
     /// `y[t]`, shape `(T, p)`.
     pub y: Vec<f64>,
+    /// Weight of each frame in every least-squares fit and error, shape `(T,)`; empty: all 1.
+    pub w: Vec<f64>,
+}
+
+impl Clip {
+    /// Weight of frame `t`.
+    #[inline]
+    fn weight(&self, t: usize) -> f64 {
+        self.w.get(t).copied().unwrap_or(1.0)
+    }
 }
 
 /// The validation error of one candidate rank.
@@ -425,7 +489,7 @@ fn scaled(clips: &[Clip], su: &[f64], sy: &[f64]) -> Vec<Clip> {
     let scale = |v: &[f64], s: &[f64]| -> Vec<f64> {
         v.chunks_exact(s.len()).flat_map(|row| row.iter().zip(s).map(|(x, s)| x / s)).collect()
     };
-    clips.iter().map(|c| Clip { u: scale(&c.u, su), y: scale(&c.y, sy) }).collect()
+    clips.iter().map(|c| Clip { u: scale(&c.u, su), y: scale(&c.y, sy), w: c.w.clone() }).collect()
 }
 
 /// Solves `(G + ridge * tr(G) / N * I) X = R` by Cholesky; `what` names the system in errors.
@@ -484,23 +548,24 @@ fn markov_estimate(
     for clip in clips {
         let frames = clip.u.len() / m;
         for t in (l + q)..frames {
+            let sw = clip.weight(t).sqrt();
             for k in 0..=l {
                 for j in 0..m {
-                    phi[(fill, k * m + j)] = clip.u[(t - k) * m + j];
+                    phi[(fill, k * m + j)] = sw * clip.u[(t - k) * m + j];
                 }
             }
             for i in 1..=q {
                 let s = t - l - i;
                 let base = m * (l + 1) + (i - 1) * (m + p);
                 for j in 0..m {
-                    phi[(fill, base + j)] = clip.u[s * m + j];
+                    phi[(fill, base + j)] = sw * clip.u[s * m + j];
                 }
                 for o in 0..p {
-                    phi[(fill, base + m + o)] = clip.y[s * p + o];
+                    phi[(fill, base + m + o)] = sw * clip.y[s * p + o];
                 }
             }
             for o in 0..p {
-                target[(fill, o)] = clip.y[t * p + o];
+                target[(fill, o)] = sw * clip.y[t * p + o];
             }
             fill += 1;
             if fill == CHUNK {
@@ -552,30 +617,32 @@ fn refit_input_weights(
         for t in 0..frames {
             let ut = &clip.u[t * m..(t + 1) * m];
             let yt = &clip.y[t * p..(t + 1) * p];
+            let (wt, sw) = (clip.weight(t), clip.weight(t).sqrt());
             if nb > 0 {
                 let z = c * &w;
-                zs.rows_mut(fill * p, p).copy_from(&z);
+                zs.rows_mut(fill * p, p).copy_from(&(&z * sw));
                 for o in 0..p {
-                    ys[(fill * p + o, 0)] = yt[o];
+                    ys[(fill * p + o, 0)] = sw * yt[o];
                     // Block o of G_BD: Z[o, :]^T u^T.
                     let mut blk = gbd.columns_mut(o * m, m);
                     for (j, &uj) in ut.iter().enumerate() {
                         if uj != 0.0 {
                             let zo = z.row(o);
                             let mut col = blk.column_mut(j);
+                            let uw = uj * wt;
                             for (g, &zv) in col.iter_mut().zip(zo.iter()) {
-                                *g += zv * uj;
+                                *g += zv * uw;
                             }
                         }
                     }
                 }
             }
             for (j, &uj) in ut.iter().enumerate() {
-                us[(fill, j)] = uj;
+                us[(fill, j)] = sw * uj;
             }
             for o in 0..p {
                 for j in 0..m {
-                    rd[(o * m + j, 0)] += yt[o] * ut[j];
+                    rd[(o * m + j, 0)] += wt * yt[o] * ut[j];
                 }
             }
             fill += 1;
@@ -615,6 +682,55 @@ fn refit_input_weights(
     Ok((b, d))
 }
 
+/// Refinement: `C` and `D` by least squares given `A` and `B`, on the scaled training clips
+/// (`y[t] = [C D] [x[t]; u[t]]`, the states `x` simulated from rest).
+fn refit_output_weights(
+    clips: &[Clip],
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    p: usize,
+    ridge: f64,
+) -> Result<(DMatrix<f64>, DMatrix<f64>), FitError> {
+    let (n, m) = (a.nrows(), b.ncols());
+    let cols = n + m;
+    let mut g = DMatrix::<f64>::zeros(cols, cols);
+    let mut r = DMatrix::<f64>::zeros(cols, p);
+    let mut phi = DMatrix::<f64>::zeros(CHUNK, cols);
+    let mut target = DMatrix::<f64>::zeros(CHUNK, p);
+    for clip in clips {
+        let frames = clip.u.len() / m;
+        let mut x = nalgebra::DVector::<f64>::zeros(n);
+        let mut fill = 0;
+        for t in 0..frames {
+            let ut = &clip.u[t * m..(t + 1) * m];
+            let sw = clip.weight(t).sqrt();
+            for i in 0..n {
+                phi[(fill, i)] = sw * x[i];
+            }
+            for j in 0..m {
+                phi[(fill, n + j)] = sw * ut[j];
+            }
+            for o in 0..p {
+                target[(fill, o)] = sw * clip.y[t * p + o];
+            }
+            fill += 1;
+            if fill == CHUNK || t + 1 == frames {
+                let ph = phi.rows(0, fill);
+                g.gemm_tr(1.0, &ph, &ph, 1.0);
+                r.gemm_tr(1.0, &ph, &target.rows(0, fill), 1.0);
+                fill = 0;
+            }
+            if n > 0 {
+                x = a * &x + b * nalgebra::DVector::from_column_slice(ut);
+            }
+        }
+    }
+    let theta = ridge_solve(g, &r, ridge, "dynamic identification: refit of C and D")?;
+    let c = DMatrix::from_fn(p, n, |o, i| theta[(i, o)]);
+    let d = DMatrix::from_fn(p, m, |o, j| theta[(n + j, o)]);
+    Ok((c, d))
+}
+
 /// `sum |y - y_hat|^2 / sum |y|^2` over `clips`, simulated from rest.
 fn normalised_error(
     clips: &[Clip],
@@ -626,9 +742,11 @@ fn normalised_error(
     let (mut err, mut energy) = (0.0, 0.0);
     for clip in clips {
         let yh = simulate(a, b, c, d, &clip.u);
-        for (y, h) in clip.y.iter().zip(&yh) {
-            err += (y - h) * (y - h);
-            energy += y * y;
+        let p = c.nrows();
+        for (i, (y, h)) in clip.y.iter().zip(&yh).enumerate() {
+            let w = clip.weight(i / p.max(1));
+            err += w * (y - h) * (y - h);
+            energy += w * y * y;
         }
     }
     let e = err / energy.max(f64::MIN_POSITIVE);
@@ -649,6 +767,22 @@ pub fn identify(
     p: usize,
     cfg: &DynamicConfig,
 ) -> Result<DynamicModel, FitError> {
+    identify_with_metric(train, validation, m, p, cfg, None)
+}
+
+/// [`identify`] with the outputs weighed by the metric `metric` (`(p, p)`, symmetric positive
+/// semi-definite) instead of per-channel RMS: with `M + eps I = R^T R` (Cholesky, `eps = 1e-3
+/// tr(M) / p` so that channels without effect keep a small weight), the model is identified on
+/// `y' = R y / s` (`s` one scale for all, the RMS of `R y`), every error then being
+/// `|y - y_hat|_M`, and mapped back (`C = s R^-1 C'`, `D = s R^-1 D'`).
+pub fn identify_with_metric(
+    train: &[Clip],
+    validation: &[Clip],
+    m: usize,
+    p: usize,
+    cfg: &DynamicConfig,
+    metric: Option<&DMatrix<f64>>,
+) -> Result<DynamicModel, FitError> {
     cfg.validate()?;
     if m == 0 || p == 0 {
         return Err(FitError::Shape {
@@ -666,8 +800,56 @@ pub fn identify(
     }
     check_clips(train, m, p, "dynamic training clip")?;
     check_clips(validation, m, p, "dynamic validation clip")?;
+    // The output map `R` (identity without a metric) and its inverse.
+    let (r_out, r_inv) = match metric {
+        None => (None, None),
+        Some(mm) => {
+            if mm.nrows() != p || mm.ncols() != p || mm.iter().any(|v| !v.is_finite()) {
+                return Err(FitError::Shape {
+                    what: "dynamic identification: output metric (p x p, finite)".into(),
+                    expected: p * p,
+                    found: mm.len(),
+                });
+            }
+            let mut g = (mm + mm.transpose()) * 0.5;
+            let eps = 1e-3 * (g.trace() / p as f64).max(f64::MIN_POSITIVE);
+            for i in 0..p {
+                g[(i, i)] += eps;
+            }
+            let Some(ch) = g.cholesky() else {
+                return Err(FitError::Diverged("dynamic identification: output metric".into()));
+            };
+            let r = ch.l().transpose();
+            let Some(ri) = r.clone().try_inverse() else {
+                return Err(FitError::Diverged("dynamic identification: output metric".into()));
+            };
+            (Some(r), Some(ri))
+        }
+    };
+    let mapped = |clips: &[Clip]| -> Vec<Clip> {
+        match &r_out {
+            None => clips.to_vec(),
+            Some(r) => clips
+                .iter()
+                .map(|c| {
+                    let frames = c.y.len() / p;
+                    let y = DMatrix::from_column_slice(p, frames, &c.y);
+                    Clip { u: c.u.clone(), y: (r * y).as_slice().to_vec(), w: c.w.clone() }
+                })
+                .collect(),
+        }
+    };
+    let (train_m, val_m) = (mapped(train), mapped(validation));
+    let (train, validation) = (&train_m[..], &val_m[..]);
     let su = column_rms(train, m, |c| &c.u);
-    let sy = column_rms(train, p, |c| &c.y);
+    let sy = if r_out.is_some() {
+        // One scale for every output: keeps the metric.
+        let rms = column_rms(train, p, |c| &c.y);
+        let all = (rms.iter().map(|x| x * x).sum::<f64>() / p as f64).sqrt();
+        vec![if all > 0.0 && all.is_finite() { all } else { 1.0 }; p]
+    } else {
+        column_rms(train, p, |c| &c.y)
+    };
     let train_s = scaled(train, &su, &sy);
     let validated_on_training = validation.is_empty();
     let val_s = if validated_on_training { train_s.clone() } else { scaled(validation, &su, &sy) };
@@ -707,7 +889,14 @@ pub fn identify(
         let radius_before = spectral_radius(n, a0.transpose().as_slice());
         let (a, moved) = stabilise(&a0, cfg.rho_max);
         let radius = spectral_radius(n, a.transpose().as_slice());
-        let (b, d) = refit_input_weights(&train_s, &a, &c, m, cfg.ridge)?;
+        let (mut b, mut d) = refit_input_weights(&train_s, &a, &c, m, cfg.ridge)?;
+        let mut c = c;
+        if n > 0 {
+            for _ in 0..cfg.refine {
+                (c, _) = refit_output_weights(&train_s, &a, &b, p, cfg.ridge)?;
+                (b, d) = refit_input_weights(&train_s, &a, &c, m, cfg.ridge)?;
+            }
+        }
         let validation_error = normalised_error(&val_s, &a, &b, &c, &d);
         scores.push(RankScore { rank: n, validation_error, radius_before, radius, moved });
         candidates.push(Candidate { a, b, c, d });
@@ -725,12 +914,13 @@ pub fn identify(
         .into_iter()
         .map(|Candidate { a, b, c, d }| {
             let n = a.nrows();
-            StateSpace {
-                b: DMatrix::from_fn(n, m, |i, j| b[(i, j)] / su[j]),
-                c: DMatrix::from_fn(p, n, |o, i| c[(o, i)] * sy[o]),
-                d: DMatrix::from_fn(p, m, |o, j| d[(o, j)] * sy[o] / su[j]),
-                a,
+            let mut c = DMatrix::from_fn(p, n, |o, i| c[(o, i)] * sy[o]);
+            let mut d = DMatrix::from_fn(p, m, |o, j| d[(o, j)] * sy[o] / su[j]);
+            if let Some(ri) = &r_inv {
+                c = ri * c;
+                d = ri * d;
             }
+            StateSpace { b: DMatrix::from_fn(n, m, |i, j| b[(i, j)] / su[j]), c, d, a }
         })
         .collect();
     let StateSpace { a, b, c, d } = ranks[rank].clone();
@@ -831,7 +1021,7 @@ mod tests {
         for v in &mut y {
             *v += noise * rms * uniform(rng);
         }
-        Clip { u, y }
+        Clip { u, y, w: Vec::new() }
     }
 
     /// White-noise and smooth training clips, and one of each for validation.
@@ -857,6 +1047,42 @@ mod tests {
         let mut v: Vec<f64> = a.complex_eigenvalues().iter().map(|z| z.norm()).collect();
         v.sort_by(|x, y| y.total_cmp(x));
         v
+    }
+
+    /// The vertex metric, frame weights and output-error refinement keep an exact
+    /// identification exact: the same known system as (a), identified with a dense output
+    /// metric, random frame weights in [1, 10] and 3 refinement rounds, has the true rank and
+    /// its Markov parameters to 1e-6 relative.
+    #[test]
+    fn metric_weights_and_refinement_identify_a_known_system() {
+        let sys = system(7, &[(0.7, 0.8)], &[0.9, -0.5], 2, 3);
+        let (mut train, mut val) = clips(&sys, 11, 400, 0.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for c in train.iter_mut().chain(val.iter_mut()) {
+            c.w = (0..c.u.len() / 2).map(|_| rng.random_range(1.0..10.0)).collect();
+        }
+        let l = DMatrix::from_fn(3, 3, |i, j| if i >= j { 1.0 + (i + 2 * j) as f64 * 0.3 } else { 0.0 });
+        let metric = &l * l.transpose();
+        let cfg = DynamicConfig {
+            output_weight: OutputWeight::Vertex,
+            refine: 3,
+            after_stop_weight: 4.0,
+            ..DynamicConfig::default()
+        };
+        let model = identify_with_metric(&train, &val, 2, 3, &cfg, Some(&metric)).unwrap();
+        assert_eq!(model.rank, 4, "scores {:?}", model.scores);
+        let scale = (0..60).map(|k| sys.markov(k).norm()).fold(0.0, f64::max);
+        for k in 0..60 {
+            let err = (model.markov(k) - sys.markov(k)).norm() / scale;
+            assert!(err < 1e-6, "Markov parameter {k}: relative error {err}");
+        }
+        // The new keys stay out of a default config's JSON, and are written when set.
+        let text = serde_json::to_string(&DynamicConfig::default()).unwrap();
+        assert!(!text.contains("output_weight") && !text.contains("refine") && !text.contains("after_stop"));
+        let text = serde_json::to_string(&cfg).unwrap();
+        assert!(text.contains("\"output_weight\":\"vertex\"") && text.contains("\"refine\":3"));
+        let bad = DynamicConfig { after_stop_weight: 0.0, ..DynamicConfig::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("controller.dynamic.after_stop_weight"));
     }
 
     /// (a) A known stable system (spectral radius 0.9, n = 4, m = 2, p = 3), noise-free white
@@ -1083,8 +1309,8 @@ mod tests {
     #[test]
     fn bad_clips_are_named() {
         let cfg = DynamicConfig::default();
-        let good = Clip { u: vec![0.0; 200], y: vec![0.0; 200] };
-        let short_y = Clip { u: vec![0.0; 200], y: vec![0.0; 199] };
+        let good = Clip { u: vec![0.0; 200], y: vec![0.0; 200], w: Vec::new() };
+        let short_y = Clip { u: vec![0.0; 200], y: vec![0.0; 199], w: Vec::new() };
         match identify(&[good.clone(), short_y], &[], 2, 2, &cfg) {
             Err(FitError::Shape { what, .. }) => {
                 assert!(what.contains("training clip 1"), "{what}")

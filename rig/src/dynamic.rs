@@ -54,6 +54,15 @@ pub enum DynamicInput {
     BoneVelocity,
     /// `u = [theta[t], omega_j, v_j ...]` (see [`DynamicInput::BoneVelocity`]), `m = D + 6K`.
     PoseBoneVelocity,
+    /// `u = [theta[t], (theta[t] - theta[t-1]) / dt, theta_a[t] theta_b[t] (a <= b, row by
+    /// row)]`, `m = 2D + D(D+1)/2`: [`DynamicInput::PoseVelocity`] with the quadratic pose
+    /// monomials, so that the model's steady state at a held pose can be quadratic in the pose
+    /// like the static polynomials.
+    Pose2Velocity,
+    /// `u = [theta[t], (theta[t] - theta[t-1]) / dt, (theta[t] - 2 theta[t-1] + theta[t-2]) /
+    /// dt^2]`, `m = 3D` (before the clip the pose is held: `theta[-2] = theta[-1] = theta[0]`):
+    /// the acceleration lets `D u` answer a sudden stop in the frame it happens.
+    PoseVelocityAcceleration,
 }
 
 /// The joints whose bone motion [`DynamicInput::BoneVelocity`] feeds: every joint driven by at
@@ -89,6 +98,8 @@ impl DynamicInput {
             DynamicInput::Velocity => dofs,
             DynamicInput::BoneVelocity => 6 * moving_joints(skeleton).count(),
             DynamicInput::PoseBoneVelocity => dofs + 6 * moving_joints(skeleton).count(),
+            DynamicInput::Pose2Velocity => 2 * dofs + dofs * (dofs + 1) / 2,
+            DynamicInput::PoseVelocityAcceleration => 3 * dofs,
         }
     }
 
@@ -100,6 +111,8 @@ impl DynamicInput {
             DynamicInput::Velocity => dofs,
             DynamicInput::BoneVelocity => 6 * moving_joints,
             DynamicInput::PoseBoneVelocity => dofs + 6 * moving_joints,
+            DynamicInput::Pose2Velocity => 2 * dofs + dofs * (dofs + 1) / 2,
+            DynamicInput::PoseVelocityAcceleration => 3 * dofs,
         }
     }
 
@@ -111,7 +124,15 @@ impl DynamicInput {
             DynamicInput::Velocity => "velocity",
             DynamicInput::BoneVelocity => "bone_velocity",
             DynamicInput::PoseBoneVelocity => "pose_bone_velocity",
+            DynamicInput::Pose2Velocity => "pose2_velocity",
+            DynamicInput::PoseVelocityAcceleration => "pose_velocity_acceleration",
         }
+    }
+
+    /// True for the inputs the browser runtime (`web/helperbones.js`) computes:
+    /// `"pose_velocity"` and `"velocity"`.
+    pub fn in_browser(self) -> bool {
+        matches!(self, DynamicInput::PoseVelocity | DynamicInput::Velocity)
     }
 
     /// True when `u` needs the world transforms of the joints (the bone inputs).
@@ -119,15 +140,17 @@ impl DynamicInput {
         matches!(self, DynamicInput::BoneVelocity | DynamicInput::PoseBoneVelocity)
     }
 
-    /// `u[t]` into `out` (shape `(m,)`) from `prev = theta[t-1]` and `pose = theta[t]` (both
-    /// `(D,)`), their world transforms `prev_world` and `world` (both `(J,)`, from
-    /// [`Skeleton::world_transforms`]; only read by the bone inputs) and the frame time `dt`
-    /// (s); pass `prev = pose` and `prev_world = world` at the first frame. Allocates nothing.
+    /// `u[t]` into `out` (shape `(m,)`) from `prev2 = theta[t-2]`, `prev = theta[t-1]` and
+    /// `pose = theta[t]` (each `(D,)`), the world transforms `prev_world` and `world` of `prev`
+    /// and `pose` (both `(J,)`, from [`Skeleton::world_transforms`]; only read by the bone
+    /// inputs) and the frame time `dt` (s); pass `prev2 = prev = pose` and `prev_world = world`
+    /// at the first frame, `prev2 = prev` at the second. Allocates nothing.
     #[allow(clippy::too_many_arguments)]
     #[inline]
     pub fn write(
         self,
         skeleton: &Skeleton,
+        prev2: &[f64],
         prev: &[f64],
         pose: &[f64],
         prev_world: &[Isometry3<f64>],
@@ -153,6 +176,28 @@ impl DynamicInput {
                 out[..d].copy_from_slice(pose);
                 for ((o, &a), &b) in out[d..2 * d].iter_mut().zip(pose).zip(prev) {
                     *o = (a - b) * inv;
+                }
+            }
+            DynamicInput::PoseVelocityAcceleration => {
+                out[..d].copy_from_slice(pose);
+                for ((o, &a), &b) in out[d..2 * d].iter_mut().zip(pose).zip(prev) {
+                    *o = (a - b) * inv;
+                }
+                for (i, o) in out[2 * d..3 * d].iter_mut().enumerate() {
+                    *o = ((pose[i] - prev[i]) - (prev[i] - prev2[i])) * inv * inv;
+                }
+            }
+            DynamicInput::Pose2Velocity => {
+                out[..d].copy_from_slice(pose);
+                for ((o, &a), &b) in out[d..2 * d].iter_mut().zip(pose).zip(prev) {
+                    *o = (a - b) * inv;
+                }
+                let mut k = 2 * d;
+                for a in 0..d {
+                    for b in a..d {
+                        out[k] = pose[a] * pose[b];
+                        k += 1;
+                    }
                 }
             }
             DynamicInput::Velocity => {
@@ -187,6 +232,7 @@ impl DynamicInput {
         for t in 0..frames {
             let pose = &poses[t * dofs..(t + 1) * dofs];
             let prev = if t == 0 { pose } else { &poses[(t - 1) * dofs..t * dofs] };
+            let prev2 = if t < 2 { prev } else { &poses[(t - 2) * dofs..(t - 1) * dofs] };
             if self.needs_world() {
                 std::mem::swap(&mut prev_world, &mut world);
                 skeleton.world_transforms(pose, &mut world)?;
@@ -194,7 +240,8 @@ impl DynamicInput {
                     prev_world.copy_from_slice(&world);
                 }
             }
-            self.write(skeleton, prev, pose, &prev_world, &world, dt, &mut u[t * m..(t + 1) * m]);
+            let out = &mut u[t * m..(t + 1) * m];
+            self.write(skeleton, prev2, prev, pose, &prev_world, &world, dt, out);
         }
         Ok(u)
     }
@@ -317,8 +364,9 @@ pub struct DynamicState {
     y: Vec<f64>,
     /// The channel offsets of the last step, shape `(H,)`.
     offsets: Vec<[f64; 6]>,
-    /// `theta[t-1]`, shape `(D,)`.
+    /// `theta[t-1]` and `theta[t-2]`, shape `(D,)` each.
     prev: Vec<f64>,
+    prev2: Vec<f64>,
     /// `W_j(theta[t-1])`, shape `(J,)` when a controller has a bone input, else empty.
     prev_world: Vec<Isometry3<f64>>,
     /// False until the first step.
@@ -341,6 +389,7 @@ impl DynamicState {
             y: vec![0.0; p],
             offsets: vec![[0.0; 6]; rig.helpers.len()],
             prev: vec![0.0; dofs],
+            prev2: vec![0.0; dofs],
             prev_world: if bones {
                 vec![Isometry3::identity(); rig.skeleton.joint_count()]
             } else {
@@ -384,6 +433,7 @@ impl DynamicState {
             || (bones && self.prev_world.len() != rig.skeleton.joint_count())
             || self.y.len() != p
             || self.prev.len() != dofs
+            || self.prev2.len() != dofs
             || self.offsets.len() != rig.helpers.len()
             || self.next.len() < max_n
             || self.u.len() < max_m
@@ -472,6 +522,7 @@ impl Rig {
         let bones = !state.prev_world.is_empty();
         if !state.started {
             state.prev.copy_from_slice(pose);
+            state.prev2.copy_from_slice(pose);
             if bones {
                 state.prev_world.copy_from_slice(world);
             }
@@ -483,7 +534,8 @@ impl Rig {
         for g in &self.dynamics {
             let (n, m, p) = (g.states, g.input_width(&self.skeleton), g.outputs.len());
             let u = &mut state.u[..m];
-            g.input.write(&self.skeleton, &state.prev, pose, &state.prev_world, world, dt, u);
+            let (p2, p1) = (&state.prev2, &state.prev);
+            g.input.write(&self.skeleton, p2, p1, pose, &state.prev_world, world, dt, u);
             let x = &mut state.x[xs..xs + n];
             let y = &mut state.y[ys..ys + p];
             y.fill(0.0);
@@ -500,6 +552,7 @@ impl Rig {
             xs += n;
             ys += p;
         }
+        state.prev2.copy_from_slice(&state.prev);
         state.prev.copy_from_slice(pose);
         if bones {
             state.prev_world.copy_from_slice(world);

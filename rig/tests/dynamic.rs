@@ -339,11 +339,11 @@ fn copier(input: DynamicInput, m: usize, first: usize, outputs: Vec<ChannelRef>)
     DynamicController { dt: 1.0 / 30.0, input, outputs, states: 0, a: vec![], b: vec![], c: vec![], d }
 }
 
-/// The bone inputs: `Rig::step` makes exactly (bit for bit) the `u` of
+/// The bone inputs, the acceleration and the quadratic pose inputs: `Rig::step` makes exactly (bit for bit) the `u` of
 /// `DynamicInput::clip_inputs` on the same poses, allocates nothing, and starts at rest again
 /// after `reset`.
 #[test]
-fn bone_inputs_of_step_and_clip_inputs_agree_bit_for_bit() {
+fn new_inputs_of_step_and_clip_inputs_agree_bit_for_bit() {
     let mut r = rig(false);
     let all: Vec<ChannelRef> =
         (0..2).flat_map(|h| (0..6).map(move |c| ChannelRef { helper: h, channel: c })).collect();
@@ -352,28 +352,46 @@ fn bone_inputs_of_step_and_clip_inputs_agree_bit_for_bit() {
     r.dynamics = vec![
         copier(DynamicInput::BoneVelocity, 12, 0, all.clone()),
         copier(DynamicInput::PoseBoneVelocity, 14, 0, all.clone()),
-        copier(DynamicInput::PoseBoneVelocity, 14, 2, all),
+        copier(DynamicInput::PoseBoneVelocity, 14, 2, all.clone()),
+        copier(DynamicInput::PoseVelocityAcceleration, 6, 0, all[..6].to_vec()),
+        copier(DynamicInput::Pose2Velocity, 7, 0, all[..7].to_vec()),
     ];
     r.validate().unwrap();
     let (frames, dt) = (120, 1.0 / 30.0);
     let poses: Vec<f64> = (0..frames).flat_map(pose).collect();
     let u1 = DynamicInput::BoneVelocity.clip_inputs(&r.skeleton, &poses, dt).unwrap();
     let u2 = DynamicInput::PoseBoneVelocity.clip_inputs(&r.skeleton, &poses, dt).unwrap();
+    let u3 = DynamicInput::PoseVelocityAcceleration.clip_inputs(&r.skeleton, &poses, dt).unwrap();
+    let u4 = DynamicInput::Pose2Velocity.clip_inputs(&r.skeleton, &poses, dt).unwrap();
     assert_eq!((u1.len(), u2.len()), (frames * 12, frames * 14));
+    assert_eq!((u3.len(), u4.len()), (frames * 6, frames * 7));
+    // The acceleration by hand at frames 0, 1 (the pose held before the clip) and 7.
+    let at = |t: usize| pose(t.min(frames));
+    for t in [0usize, 1, 7] {
+        let (a, b, c) = (at(t), at(t.saturating_sub(1)), at(t.saturating_sub(2)));
+        for d in 0..2 {
+            let want = ((a[d] - b[d]) - (b[d] - c[d])) / dt / dt;
+            assert!((u3[t * 6 + 4 + d] - want).abs() <= 1e-9 * want.abs().max(1.0), "frame {t}");
+        }
+        assert_eq!(&u4[t * 7 + 4..t * 7 + 7], &[a[0] * a[0], a[0] * a[1], a[1] * a[1]]);
+    }
     assert!(u1[..12].iter().all(|&v| v == 0.0), "the first frame is at rest");
     assert!(u1.iter().any(|&v| v.abs() > 0.1), "the bones move");
     let mut ws = RigWorkspace::new(&r);
     let mut state = DynamicState::new(&r);
     let mut hs = vec![Isometry3::identity(); 2];
-    let mut got = vec![0.0; frames * 36];
+    let q = 36 + 6 + 7;
+    let mut got = vec![0.0; frames * q];
     let before = allocs();
     for t in 0..frames {
         r.step(&pose(t), dt, &mut state, &mut ws, &mut hs).unwrap();
-        got[t * 36..(t + 1) * 36].copy_from_slice(state.outputs());
+        got[t * q..(t + 1) * q].copy_from_slice(state.outputs());
     }
     assert_eq!(allocs() - before, 0, "allocations during step");
     for t in 0..frames {
-        let y = &got[t * 36..(t + 1) * 36];
+        let y = &got[t * q..(t + 1) * q];
+        assert_eq!(&y[36..42], &u3[t * 6..(t + 1) * 6], "frame {t}: pose_velocity_acceleration");
+        assert_eq!(&y[42..49], &u4[t * 7..(t + 1) * 7], "frame {t}: pose2_velocity");
         assert_eq!(&y[..12], &u1[t * 12..(t + 1) * 12], "frame {t}: bone_velocity");
         assert_eq!(&y[12..24], &u2[t * 14..t * 14 + 12], "frame {t}: pose_bone_velocity");
         assert_eq!(&y[24..36], &u2[t * 14 + 2..(t + 1) * 14], "frame {t}: pose_bone_velocity");

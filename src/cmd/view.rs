@@ -184,11 +184,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Checked before any work: only an earlier viewer folder (or a new or empty one) is replaced.
     let staged = StagedDir::new(&args.out, Some("view"), args.force)?;
     let rig = rig::io::rig_file::read_rig(&rig_path)?;
-    if let Some((g, c)) = rig.dynamics.iter().enumerate().find(|(_, c)| c.input.needs_world()) {
+    if let Some((g, c)) = rig.dynamics.iter().enumerate().find(|(_, c)| !c.input.in_browser()) {
         bail!(
             "{}: dynamic controller {g} has input {:?}, which the browser runtime \
-             (web/helperbones.js) does not compute (it needs the joints' world transforms from \
-             frame to frame); it runs \"pose_velocity\" and \"velocity\" only: identify with \
+             (web/helperbones.js) does not compute; it runs \"pose_velocity\" and \"velocity\" only: identify with \
              [controller.dynamic] input = \"pose_velocity\", or bake a clip into a GLB \
              (helperbones export --gltf OUT.glb --bake-clip ...)",
             rig_path.display(),

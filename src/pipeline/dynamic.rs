@@ -21,11 +21,11 @@
 //! states for the same modes), and the rank is chosen once on the whole rig's validation error.
 use anyhow::{bail, Context};
 use fitter::affine::{from34, to34, T34};
-use fitter::dynamic::{identify, Clip, DynamicConfig, DynamicModel, RankScore};
+use fitter::dynamic::{identify_with_metric, Clip, DynamicConfig, DynamicModel, OutputWeight, RankScore};
 use fitter::{FitData, HelperFit};
-use nalgebra::Isometry3;
+use nalgebra::{DMatrix, Isometry3};
 use rig::dynamic::ChannelRef;
-use rig::runtime::{helper_channels, RigWorkspace};
+use rig::runtime::{helper_channels, helper_local, RigWorkspace};
 use rig::{Dataset, Rig, Role};
 use serde::Serialize;
 use std::path::Path;
@@ -171,9 +171,77 @@ fn make_clips(
                 }
             }
         }
-        out.push(Clip { u: cfg.input.clip_inputs(&rig.skeleton, &poses, dt)?, y });
+        let w = if cfg.after_stop_weight == 1.0 {
+            Vec::new()
+        } else {
+            crate::evaluate::dynamic::after_stop(ds, examples)
+                .into_iter()
+                .map(|a| if a { cfg.after_stop_weight } else { 1.0 })
+                .collect()
+        };
+        out.push(Clip { u: cfg.input.clip_inputs(&rig.skeleton, &poses, dt)?, y, w });
     }
     Ok((out, solved))
+}
+
+/// The vertex-displacement metric of the helper channels (`[controller.dynamic] output_weight =
+/// "vertex"`): `M = J^T J / I`, shape `(6H, 6H)`, with `J` (`(3I, 6H)`) the derivative of the
+/// skinned vertices `sum_b w_ib S_b u_i` with respect to the channels `[c_h]_h`, at the bind
+/// pose around the static channels `poly_h(0)` (central differences, step 1e-6). `S_h = W_p
+/// L_h(c) B_h^-1` with `W_p` rigid, so `M` is the same at any pose up to the change of the
+/// linearisation point: `y^T M y` is the mean squared vertex displacement that a channel
+/// offset `y` causes.
+pub fn vertex_metric(rig: &Rig) -> DMatrix<f64> {
+    let (hn, jn) = (rig.helpers.len(), rig.skeleton.joint_count());
+    let p = 6 * hn;
+    let rest = rig.skeleton.rest_world_transforms();
+    let zero = vec![0.0; rig.skeleton.dof_count()];
+    let w = &rig.weights;
+    let k = w.influences;
+    let verts = rig.bind.positions.len();
+    let mut m = DMatrix::<f64>::zeros(p, p);
+    let eps = 1e-6;
+    // Per vertex, the (3, 6H) block of J, accumulated into M.
+    let mut jv = DMatrix::<f64>::zeros(3, p);
+    let locals: Vec<(Isometry3<f64>, [f64; 6], Isometry3<f64>)> = rig
+        .helpers
+        .iter()
+        .enumerate()
+        .map(|(h, helper)| {
+            let rest_local = rest[helper.parent].inverse() * helper.rest;
+            let c0 = rig.controllers.get(h).map_or([0.0; 6], |c| c.channels(&zero));
+            (rest_local, c0, helper.rest.inverse())
+        })
+        .collect();
+    for v in 0..verts {
+        jv.fill(0.0);
+        let x = rig.bind.positions[v];
+        let mut any = false;
+        for s in 0..k {
+            let (b, wt) = (w.bones[v * k + s] as usize, w.weights[v * k + s]);
+            if b < jn || wt == 0.0 {
+                continue;
+            }
+            let h = b - jn;
+            let (rest_local, c0, bind_inv) = &locals[h];
+            let q = bind_inv * nalgebra::Point3::from(x);
+            for a in 0..6 {
+                let (mut cp, mut cm) = (*c0, *c0);
+                cp[a] += eps;
+                cm[a] -= eps;
+                let d = (helper_local(rest_local, &cp) * q - helper_local(rest_local, &cm) * q)
+                    / (2.0 * eps);
+                for r in 0..3 {
+                    jv[(r, 6 * h + a)] += wt * d[r];
+                }
+            }
+            any = true;
+        }
+        if any {
+            m.gemm_tr(1.0, &jv, &jv, 1.0);
+        }
+    }
+    m / verts.max(1) as f64
 }
 
 /// File of the controller stage (beside `rig.json`) holding the dynamic model identified at
@@ -219,7 +287,11 @@ pub fn add_dynamics(
     let (train_c, s1) = make_clips(ds, fit, rig, &train, cfg, dt)?;
     let (val_c, s2) = make_clips(ds, fit, rig, &val, cfg, dt)?;
     let (m, p) = (cfg.input.width(&rig.skeleton), 6 * rig.helpers.len());
-    let model: DynamicModel = identify(&train_c, &val_c, m, p, cfg)
+    let metric = match cfg.output_weight {
+        OutputWeight::Rms => None,
+        OutputWeight::Vertex => Some(vertex_metric(rig)),
+    };
+    let model: DynamicModel = identify_with_metric(&train_c, &val_c, m, p, cfg, metric.as_ref())
         .with_context(|| format!("controller.dynamic: identifying on {}", dataset.display()))?;
     let outputs: Vec<ChannelRef> = (0..rig.helpers.len())
         .flat_map(|h| (0..6).map(move |a| ChannelRef { helper: h as u32, channel: a as u8 }))

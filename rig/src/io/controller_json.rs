@@ -169,6 +169,12 @@ pub fn input_vector(input: DynamicInput) -> &'static str {
         DynamicInput::BoneVelocity => {
             "u = [omega_j, v_j] for every joint j with a DOF (joint order): omega_j = log(R_j[t-1]^-1 R_j[t]) / dt, v_j = R_j[t]^-1 (p_j[t] - p_j[t-1]) / dt, W_j = (R_j, p_j) world transforms; first frame: W_j[-1] = W_j[0], x[0] = 0"
         }
+        DynamicInput::PoseVelocityAcceleration => {
+            "u = [theta[t], (theta[t] - theta[t-1]) / dt, (theta[t] - 2 theta[t-1] + theta[t-2]) / dt^2]; first frame: theta[-2] = theta[-1] = theta[0], x[0] = 0"
+        }
+        DynamicInput::Pose2Velocity => {
+            "u = [theta[t], (theta[t] - theta[t-1]) / dt, theta_a[t] theta_b[t] for a <= b (a-major)]; first frame: theta[-1] = theta[0], x[0] = 0"
+        }
         DynamicInput::PoseBoneVelocity => {
             "u = [theta[t], omega_j, v_j] for every joint j with a DOF (joint order): omega_j = log(R_j[t-1]^-1 R_j[t]) / dt, v_j = R_j[t]^-1 (p_j[t] - p_j[t-1]) / dt, W_j = (R_j, p_j) world transforms; first frame: W_j[-1] = W_j[0], x[0] = 0"
         }
@@ -731,6 +737,8 @@ mod tests {
             (DynamicInput::Velocity, 2),
             (DynamicInput::BoneVelocity, 12),
             (DynamicInput::PoseBoneVelocity, 14),
+            (DynamicInput::Pose2Velocity, 7),
+            (DynamicInput::PoseVelocityAcceleration, 6),
         ] {
             let mut r = rig();
             assert_eq!(input.width(&r.skeleton), m);
