@@ -47,4 +47,6 @@ pub use error::FitError;
 pub use keep_skin::{map_artist_skin, ArtistSkin, KeepSkinReport, VertexMapping};
 pub use report::{CandidateReport, FitReport, IterationReport, StageReport, StopReason};
 pub use select::{select_examples, ExampleFilter, Selection};
-pub use ssdr::{fit_helpers, fit_helpers_keep_skin, fit_helpers_validated, HelperFit, ValidationSet};
+pub use ssdr::{
+    fit_helpers, fit_helpers_keep_skin, fit_helpers_validated, HelperFit, ValidationSet,
+};

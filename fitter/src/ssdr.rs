@@ -203,19 +203,18 @@ fn fit_impl<S: Sample>(
 ) -> Result<(HelperFit, Option<KeepSkinReport>), FitError> {
     let start = Instant::now();
     cfg.validate()?;
-    let judge = match (cfg.insertion_choice, cfg.insertion_candidates > 1) {
-        (InsertionChoice::Validation, true) => match validation {
-            Some(v) if v.data.example_count() > 0 => Some(v),
-            _ => {
-                return Err(FitError::config(
+    let judge =
+        match (cfg.insertion_choice, cfg.insertion_candidates > 1) {
+            (InsertionChoice::Validation, true) => match validation {
+                Some(v) if v.data.example_count() > 0 => Some(v),
+                _ => return Err(FitError::config(
                     "fitter.insertion_choice",
                     "\"validation\" needs validation examples and the dataset has none (give it \
                      some, or choose \"train\")",
-                ))
-            }
-        },
-        _ => None,
-    };
+                )),
+            },
+            _ => None,
+        };
     check_common(data, cfg.weights.influences)?;
     let skeleton = data.skeleton.ok_or(FitError::NoJoint)?;
     if skeleton.joint_count() == 0 {

@@ -270,8 +270,8 @@ fn a_refit_to_fewer_influences_than_the_previous_skin_stays_a_partition_of_unity
     };
     for k in [1, 2] {
         let cfg = fitter::WeightConfig { influences: k, ..fitter::WeightConfig::default() };
-        let sol = fitter::weights::solve_weights(&data, &data.primary, 3, &cfg, Some(&previous))
-            .unwrap();
+        let sol =
+            fitter::weights::solve_weights(&data, &data.primary, 3, &cfg, Some(&previous)).unwrap();
         check_weights(&sol.weights, iv, 3, k);
     }
 }
@@ -295,7 +295,8 @@ fn insertion_chosen_on_validation_keeps_the_candidate_of_lowest_validation_error
         insertion_choice: fitter::InsertionChoice::Validation,
         ..FitConfig::default()
     };
-    let (fit, _) = fitter::fit_helpers_validated(&train, Some(v), &cfg, None, &mut quiet()).unwrap();
+    let (fit, _) =
+        fitter::fit_helpers_validated(&train, Some(v), &cfg, None, &mut quiet()).unwrap();
     assert_eq!(fit.report.stages.len(), 2);
     for st in &fit.report.stages {
         assert_eq!(st.candidates.len(), 3, "{st:?}");

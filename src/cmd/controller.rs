@@ -55,8 +55,9 @@ fn run_in_pool(args: &Args) -> anyhow::Result<()> {
     let mut cfg: ControllerConfig = match &args.config {
         Some(p) => {
             let text = rig::io::input::read_input_text(p)?;
-            let table: toml::Table = toml::from_str(&text)
-                .map_err(|e| anyhow::anyhow!(crate::cmd::generate::toml_error_line(p, &text, &e)))?;
+            let table: toml::Table = toml::from_str(&text).map_err(|e| {
+                anyhow::anyhow!(crate::cmd::generate::toml_error_line(p, &text, &e))
+            })?;
             weights_given = table.contains_key("weights");
             toml::from_str(&text)
                 .map_err(|e| anyhow::anyhow!(crate::cmd::generate::toml_error_line(p, &text, &e)))?
