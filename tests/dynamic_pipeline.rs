@@ -180,7 +180,15 @@ fn dynamic_manifest_loads() {
     let o = common::bin().args(["run", "--print-config"]).arg(&m).output().unwrap();
     let o = common::succeeded(o, &["run", "--print-config", "pipelines/dragonleg-dynamic.toml"]);
     let text = String::from_utf8_lossy(&o.stdout);
-    for want in ["mode = \"clips\"", "[controller.dynamic]", "enabled = true", "helpers = 4"] {
+    for want in [
+        "mode = \"clips\"",
+        "[controller.dynamic]",
+        "enabled = true",
+        "helpers = 12",
+        "output_weight = \"vertex\"",
+        "refine = 3",
+        "after_stop_weight = 10.0",
+    ] {
         assert!(text.contains(want), "{want} not in the printed configuration:\n{text}");
     }
 }

@@ -106,6 +106,10 @@ pub struct DynamicConfig {
     /// those frames. Default 1; left out of the JSON at the default.
     #[serde(skip_serializing_if = "is_one")]
     pub after_stop_weight: f64,
+    /// One model per helper (its six channels, its own rank) instead of one of all helpers
+    /// (used by the controller stage). Default false; left out of the JSON at the default.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub per_helper: bool,
 }
 
 fn is_one(x: &f64) -> bool {
@@ -147,6 +151,7 @@ impl Default for DynamicConfig {
             output_weight: OutputWeight::Rms,
             refine: 0,
             after_stop_weight: 1.0,
+            per_helper: false,
         }
     }
 }
@@ -1061,7 +1066,11 @@ mod tests {
         for c in train.iter_mut().chain(val.iter_mut()) {
             c.w = (0..c.u.len() / 2).map(|_| rng.random_range(1.0..10.0)).collect();
         }
-        let l = DMatrix::from_fn(3, 3, |i, j| if i >= j { 1.0 + (i + 2 * j) as f64 * 0.3 } else { 0.0 });
+        let l = DMatrix::from_fn(
+            3,
+            3,
+            |i, j| if i >= j { 1.0 + (i + 2 * j) as f64 * 0.3 } else { 0.0 },
+        );
         let metric = &l * l.transpose();
         let cfg = DynamicConfig {
             output_weight: OutputWeight::Vertex,
@@ -1078,11 +1087,19 @@ mod tests {
         }
         // The new keys stay out of a default config's JSON, and are written when set.
         let text = serde_json::to_string(&DynamicConfig::default()).unwrap();
-        assert!(!text.contains("output_weight") && !text.contains("refine") && !text.contains("after_stop"));
+        assert!(
+            !text.contains("output_weight")
+                && !text.contains("refine")
+                && !text.contains("after_stop")
+        );
         let text = serde_json::to_string(&cfg).unwrap();
         assert!(text.contains("\"output_weight\":\"vertex\"") && text.contains("\"refine\":3"));
         let bad = DynamicConfig { after_stop_weight: 0.0, ..DynamicConfig::default() };
-        assert!(bad.validate().unwrap_err().to_string().contains("controller.dynamic.after_stop_weight"));
+        assert!(bad
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("controller.dynamic.after_stop_weight"));
     }
 
     /// (a) A known stable system (spectral radius 0.9, n = 4, m = 2, p = 3), noise-free white
@@ -1190,7 +1207,12 @@ mod tests {
         let (dofs, dt) = (2, 1.0 / 30.0);
         let limits = [(-1.0, 1.5), (0.0, 2.0)];
         let input = DynamicInput::PoseVelocity;
-        let dof = |joint, (lower, upper)| rig::Dof { joint, channel: rig::Channel::RotateX, lower, upper };
+        let dof = |joint, (lower, upper)| rig::Dof {
+            joint,
+            channel: rig::Channel::RotateX,
+            lower,
+            upper,
+        };
         let skeleton = rig::Skeleton::chain(
             &[("a", [0.0; 3]), ("b", [1.0, 0.0, 0.0])],
             vec![dof(0, limits[0]), dof(1, limits[1])],

@@ -164,9 +164,10 @@ impl DynamicInput {
             for (k, j) in moving_joints(skeleton).enumerate() {
                 let (a, b) = (&prev_world[j], &world[j]);
                 let w = rotation_vector(&(a.rotation.inverse() * b.rotation)) * inv;
-                let v = b.rotation.inverse_transform_vector(
-                    &(b.translation.vector - a.translation.vector),
-                ) * inv;
+                let v = b
+                    .rotation
+                    .inverse_transform_vector(&(b.translation.vector - a.translation.vector))
+                    * inv;
                 out[6 * k..6 * k + 3].copy_from_slice(w.as_slice());
                 out[6 * k + 3..6 * k + 6].copy_from_slice(v.as_slice());
             }

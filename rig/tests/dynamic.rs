@@ -330,13 +330,27 @@ fn rig_json_round_trips() {
 
 /// A controller with no state that copies inputs `first..first + p` to its `p` outputs
 /// (`D` one-hot rows of 1.0), so `state.outputs()` is those inputs bit for bit.
-fn copier(input: DynamicInput, m: usize, first: usize, outputs: Vec<ChannelRef>) -> DynamicController {
+fn copier(
+    input: DynamicInput,
+    m: usize,
+    first: usize,
+    outputs: Vec<ChannelRef>,
+) -> DynamicController {
     let p = outputs.len();
     let mut d = vec![0.0; p * m];
     for o in 0..p {
         d[o * m + first + o] = 1.0;
     }
-    DynamicController { dt: 1.0 / 30.0, input, outputs, states: 0, a: vec![], b: vec![], c: vec![], d }
+    DynamicController {
+        dt: 1.0 / 30.0,
+        input,
+        outputs,
+        states: 0,
+        a: vec![],
+        b: vec![],
+        c: vec![],
+        d,
+    }
 }
 
 /// The bone inputs, the acceleration and the quadratic pose inputs: `Rig::step` makes exactly (bit for bit) the `u` of
@@ -411,7 +425,12 @@ fn bone_velocity_of_a_constant_rotation_is_exact() {
     let (w, l, phi, dt) = (2.5, 0.4, 0.6, 1.0 / 60.0);
     let skeleton = Skeleton {
         joints: vec![
-            Joint { name: "root".into(), parent: None, translation: Vector3::new(0.1, 0.2, 0.3), orient },
+            Joint {
+                name: "root".into(),
+                parent: None,
+                translation: Vector3::new(0.1, 0.2, 0.3),
+                orient,
+            },
             Joint {
                 name: "child".into(),
                 parent: Some(0),
@@ -430,16 +449,27 @@ fn bone_velocity_of_a_constant_rotation_is_exact() {
     let a = w * dt;
     let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), phi);
     let omega_child = rx.inverse_transform_vector(&Vector3::new(0.0, 0.0, w));
-    let chord = rx.inverse_transform_vector(&Vector3::new(l * (1.0 - a.cos()), l * a.sin(), 0.0)) / dt;
+    let chord =
+        rx.inverse_transform_vector(&Vector3::new(l * (1.0 - a.cos()), l * a.sin(), 0.0)) / dt;
     for t in 1..frames {
         let row = &u[t * 12..(t + 1) * 12];
         let want = [0.0, 0.0, w, 0.0, 0.0, 0.0];
         for k in 0..6 {
-            assert!((row[k] - want[k]).abs() < 1e-12, "frame {t} root {k}: {} vs {}", row[k], want[k]);
+            assert!(
+                (row[k] - want[k]).abs() < 1e-12,
+                "frame {t} root {k}: {} vs {}",
+                row[k],
+                want[k]
+            );
         }
         for k in 0..3 {
             assert!((row[6 + k] - omega_child[k]).abs() < 1e-12, "frame {t} child omega {k}");
-            assert!((row[9 + k] - chord[k]).abs() < 1e-12, "frame {t} child v {k}: {} vs {}", row[9 + k], chord[k]);
+            assert!(
+                (row[9 + k] - chord[k]).abs() < 1e-12,
+                "frame {t} child v {k}: {} vs {}",
+                row[9 + k],
+                chord[k]
+            );
         }
     }
 }

@@ -21,7 +21,9 @@
 //! states for the same modes), and the rank is chosen once on the whole rig's validation error.
 use anyhow::{bail, Context};
 use fitter::affine::{from34, to34, T34};
-use fitter::dynamic::{identify_with_metric, Clip, DynamicConfig, DynamicModel, OutputWeight, RankScore};
+use fitter::dynamic::{
+    identify_with_metric, Clip, DynamicConfig, DynamicModel, OutputWeight, RankScore,
+};
 use fitter::{FitData, HelperFit};
 use nalgebra::{DMatrix, Isometry3};
 use rig::dynamic::ChannelRef;
@@ -244,6 +246,55 @@ pub fn vertex_metric(rig: &Rig) -> DMatrix<f64> {
     m / verts.max(1) as f64
 }
 
+/// `[controller.dynamic] per_helper = true`: one model per helper (`p = 6`, its own rank
+/// chosen on its validation error, the metric's diagonal block). Returns the total states, the
+/// largest spectral radius, every helper's rank scores (concatenated, helper by helper), the
+/// normalised training error of all outputs together and the controllers.
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
+fn per_helper(
+    cfg: &DynamicConfig,
+    rig: &Rig,
+    dataset: &Path,
+    dt: f64,
+    (train, val): (&[Clip], &[Clip]),
+    m: usize,
+    metric: Option<&DMatrix<f64>>,
+    outputs: Vec<ChannelRef>,
+) -> anyhow::Result<(usize, f64, Vec<RankScore>, f64, Vec<rig::DynamicController>)> {
+    let p = 6 * rig.helpers.len();
+    let slice = |clips: &[Clip], h: usize| -> Vec<Clip> {
+        clips
+            .iter()
+            .map(|c| Clip {
+                u: c.u.clone(),
+                y: c.y.chunks_exact(p).flat_map(|row| row[6 * h..6 * h + 6].to_vec()).collect(),
+                w: c.w.clone(),
+            })
+            .collect()
+    };
+    let (mut states, mut radius, mut scores, mut ctrls) = (0, 0.0f64, Vec::new(), Vec::new());
+    let (mut err, mut energy) = (0.0, 0.0);
+    for h in 0..rig.helpers.len() {
+        let (tr, va) = (slice(train, h), slice(val, h));
+        let mh = metric.map(|mm| mm.view((6 * h, 6 * h), (6, 6)).into_owned());
+        let model = identify_with_metric(&tr, &va, m, 6, cfg, mh.as_ref()).with_context(|| {
+            format!("controller.dynamic: identifying helper {h} on {}", dataset.display())
+        })?;
+        for c in &tr {
+            let yh = model.simulate(&c.u);
+            for (a, b) in c.y.iter().zip(&yh) {
+                err += (a - b) * (a - b);
+                energy += a * a;
+            }
+        }
+        states += model.rank;
+        radius = radius.max(model.spectral_radius);
+        scores.extend(model.scores.iter().cloned());
+        ctrls.push(model.to_controller(dt, cfg.input, outputs[6 * h..6 * h + 6].to_vec())?);
+    }
+    Ok((states, radius, scores, err / energy.max(f64::MIN_POSITIVE), ctrls))
+}
+
 /// File of the controller stage (beside `rig.json`) holding the dynamic model identified at
 /// every rank scored (a JSON array of [`rig::DynamicController`], index = rank), which eval's
 /// level-of-detail curve plays.
@@ -291,11 +342,40 @@ pub fn add_dynamics(
         OutputWeight::Rms => None,
         OutputWeight::Vertex => Some(vertex_metric(rig)),
     };
-    let model: DynamicModel = identify_with_metric(&train_c, &val_c, m, p, cfg, metric.as_ref())
-        .with_context(|| format!("controller.dynamic: identifying on {}", dataset.display()))?;
     let outputs: Vec<ChannelRef> = (0..rig.helpers.len())
         .flat_map(|h| (0..6).map(move |a| ChannelRef { helper: h as u32, channel: a as u8 }))
         .collect();
+    if cfg.per_helper {
+        return per_helper(cfg, rig, dataset, dt, (&train_c, &val_c), m, metric.as_ref(), outputs)
+            .map(|(model_rank, radius, scores, train_error, ctrls)| {
+                rig.dynamics = ctrls;
+                let frames = |c: &[(u32, Vec<usize>)]| c.iter().map(|x| x.1.len()).sum::<usize>();
+                let report = DynamicReport {
+                    input: cfg.input,
+                    inputs: m,
+                    outputs: p,
+                    rank: model_rank,
+                    spectral_radius: radius,
+                    hankel_singular_values: Vec::new(),
+                    scores,
+                    validated_on_training: val_c.is_empty(),
+                    train_clips: train.len(),
+                    train_frames: frames(&train),
+                    validation_clips: val.len(),
+                    validation_frames: frames(&val),
+                    frames_solved: s1 + s2,
+                    residual_rms: Vec::new(),
+                    train_error,
+                };
+                (report, Vec::new())
+            })
+            .and_then(|r| {
+                rig.validate().map_err(|e| anyhow::anyhow!("the dynamic rig: {e}"))?;
+                Ok(r)
+            });
+    }
+    let model: DynamicModel = identify_with_metric(&train_c, &val_c, m, p, cfg, metric.as_ref())
+        .with_context(|| format!("controller.dynamic: identifying on {}", dataset.display()))?;
     let ctrl = model.to_controller(dt, cfg.input, outputs.clone())?;
     let ranks = model
         .ranks

@@ -756,7 +756,8 @@ mod tests {
             let text = to_json_string(&controller_doc(&r));
             let (_, p) = parse_sidecar_str(&text, Path::new("x.json")).unwrap();
             assert_eq!(p.dynamics, r.dynamics, "{input:?}");
-            let bad = text.replace(&format!("\"inputs\": {m},"), &format!("\"inputs\": {},", m + 1));
+            let bad =
+                text.replace(&format!("\"inputs\": {m},"), &format!("\"inputs\": {},", m + 1));
             assert_ne!(bad, text);
             let e = parse_sidecar_str(&bad, Path::new("x.json")).unwrap_err().to_string();
             assert!(e.contains("inputs"), "{e}");
