@@ -33,6 +33,7 @@ fn walk(r: &Rig) -> BakedMotion {
 
 /// `Rig::step` over `poses` from rest: per frame the helpers' skinning transforms and the
 /// channel offsets.
+#[allow(clippy::type_complexity)]
 fn step_all(
     r: &Rig,
     poses: &[f64],

@@ -701,6 +701,7 @@ const DASH: (i32, i32) = (9, 6);
 /// as [`DASH`]): `series` as `(label, points, dashed)`, one colour each in order, the legend
 /// beside the chart; axes span the data with a margin of 5 % of the y span. With `mark`, a grey
 /// vertical line at that x. Used by the eval of clip datasets (`crate::evaluate::dynamic`).
+#[allow(clippy::type_complexity)]
 pub fn line_chart_svg(
     svg: &Path,
     caption: &str,
