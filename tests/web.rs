@@ -346,4 +346,22 @@ fn view_of_a_rig_alone_and_bad_input() {
     std::fs::write(dir.path().join("notes.txt"), "mine").unwrap();
     bad(&["view", r, "--out", dir.path().to_str().unwrap()], "not written by helperbones");
     assert!(!Path::new(o2).exists());
+    // A dynamic controller whose input the browser runtime does not compute is refused,
+    // naming the input.
+    let mut bones = export_support::rig_with_dynamics();
+    let ch = |helper, channel| rig::ChannelRef { helper, channel };
+    bones.dynamics[1] = export_support::dynamic_controller(
+        3,
+        2,
+        rig::DynamicInput::BoneVelocity,
+        vec![ch(1, 0), ch(1, 4)],
+        &bones.skeleton,
+    );
+    bones.validate().unwrap();
+    let bones_path = dir.path().join("bones.json");
+    rig::io::rig_file::write_rig(&bones_path, &bones).unwrap();
+    let o3 = dir.path().join("v3");
+    let o3 = o3.to_str().unwrap();
+    bad(&["view", bones_path.to_str().unwrap(), "--out", o3], "\"bone_velocity\"");
+    assert!(!Path::new(o3).exists());
 }

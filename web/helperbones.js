@@ -156,7 +156,7 @@ export class HelperBoneRig {
     this.dynamics = (doc.dynamics || []).map((g, gi) => {
       const where = `helperbones: dynamics[${gi}]`;
       const velocityOnly = g.input === 'velocity';
-      if (!velocityOnly && g.input !== 'pose_velocity') throw new Error(`${where}.input: ${g.input} is not supported by this runtime (pose_velocity or velocity only; the bone inputs need the joints' world transforms, which it does not compute: bake a clip into a GLB instead)`);
+      if (!velocityOnly && g.input !== 'pose_velocity') throw new Error(`${where}.input: ${g.input} is not supported by this runtime (it computes pose_velocity and velocity only; bake a clip into a GLB instead)`);
       const n = g.states, m = velocityOnly ? D : 2 * D, p = g.outputs.length;
       if (!(Number.isInteger(n) && n >= 0)) throw new Error(`${where}.states: ${n}`);
       if (g.inputs !== m) throw new Error(`${where}.inputs: ${g.inputs}, expected ${m} for ${g.input} over ${D} DOFs`);
