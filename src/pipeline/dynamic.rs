@@ -21,11 +21,13 @@
 //! states for the same modes), and the rank is chosen once on the whole rig's validation error.
 use anyhow::{bail, Context};
 use fitter::affine::{from34, to34, T34};
-use fitter::dynamic::{identify, Clip, DynamicConfig, DynamicModel, RankScore};
+use fitter::dynamic::{
+    identify_with_metric, Clip, DynamicConfig, DynamicModel, OutputWeight, RankScore,
+};
 use fitter::{FitData, HelperFit};
-use nalgebra::Isometry3;
+use nalgebra::{DMatrix, Isometry3};
 use rig::dynamic::ChannelRef;
-use rig::runtime::{helper_channels, RigWorkspace};
+use rig::runtime::{helper_channels, helper_local, RigWorkspace};
 use rig::{Dataset, Rig, Role};
 use serde::Serialize;
 use std::path::Path;
@@ -51,7 +53,7 @@ pub fn clips_of(ds: &Dataset, role: Role) -> Vec<(u32, Vec<usize>)> {
 /// `controller.json`'s `dynamic`: what the identification chose.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct DynamicReport {
-    /// `"pose_velocity"` or `"velocity"`.
+    /// `"pose_velocity"`, `"velocity"`, `"bone_velocity"` or `"pose_bone_velocity"`.
     pub input: rig::DynamicInput,
     /// `m`, `p` (`6H`).
     pub inputs: usize,
@@ -171,9 +173,126 @@ fn make_clips(
                 }
             }
         }
-        out.push(Clip { u: cfg.input.clip_inputs(&poses, dn, dt), y });
+        let w = if cfg.after_stop_weight == 1.0 {
+            Vec::new()
+        } else {
+            crate::evaluate::dynamic::after_stop(ds, examples)
+                .into_iter()
+                .map(|a| if a { cfg.after_stop_weight } else { 1.0 })
+                .collect()
+        };
+        out.push(Clip { u: cfg.input.clip_inputs(&rig.skeleton, &poses, dt)?, y, w });
     }
     Ok((out, solved))
+}
+
+/// The vertex-displacement metric of the helper channels (`[controller.dynamic] output_weight =
+/// "vertex"`): `M = J^T J / I`, shape `(6H, 6H)`, with `J` (`(3I, 6H)`) the derivative of the
+/// skinned vertices `sum_b w_ib S_b u_i` with respect to the channels `[c_h]_h`, at the bind
+/// pose around the static channels `poly_h(0)` (central differences, step 1e-6). `S_h = W_p
+/// L_h(c) B_h^-1` with `W_p` rigid, so `M` is the same at any pose up to the change of the
+/// linearisation point: `y^T M y` is the mean squared vertex displacement that a channel
+/// offset `y` causes.
+pub fn vertex_metric(rig: &Rig) -> DMatrix<f64> {
+    let (hn, jn) = (rig.helpers.len(), rig.skeleton.joint_count());
+    let p = 6 * hn;
+    let rest = rig.skeleton.rest_world_transforms();
+    let zero = vec![0.0; rig.skeleton.dof_count()];
+    let w = &rig.weights;
+    let k = w.influences;
+    let verts = rig.bind.positions.len();
+    let mut m = DMatrix::<f64>::zeros(p, p);
+    let eps = 1e-6;
+    // Per vertex, the (3, 6H) block of J, accumulated into M.
+    let mut jv = DMatrix::<f64>::zeros(3, p);
+    let locals: Vec<(Isometry3<f64>, [f64; 6], Isometry3<f64>)> = rig
+        .helpers
+        .iter()
+        .enumerate()
+        .map(|(h, helper)| {
+            let rest_local = rest[helper.parent].inverse() * helper.rest;
+            let c0 = rig.controllers.get(h).map_or([0.0; 6], |c| c.channels(&zero));
+            (rest_local, c0, helper.rest.inverse())
+        })
+        .collect();
+    for v in 0..verts {
+        jv.fill(0.0);
+        let x = rig.bind.positions[v];
+        let mut any = false;
+        for s in 0..k {
+            let (b, wt) = (w.bones[v * k + s] as usize, w.weights[v * k + s]);
+            if b < jn || wt == 0.0 {
+                continue;
+            }
+            let h = b - jn;
+            let (rest_local, c0, bind_inv) = &locals[h];
+            let q = bind_inv * nalgebra::Point3::from(x);
+            for a in 0..6 {
+                let (mut cp, mut cm) = (*c0, *c0);
+                cp[a] += eps;
+                cm[a] -= eps;
+                let d = (helper_local(rest_local, &cp) * q - helper_local(rest_local, &cm) * q)
+                    / (2.0 * eps);
+                for r in 0..3 {
+                    jv[(r, 6 * h + a)] += wt * d[r];
+                }
+            }
+            any = true;
+        }
+        if any {
+            m.gemm_tr(1.0, &jv, &jv, 1.0);
+        }
+    }
+    m / verts.max(1) as f64
+}
+
+/// `[controller.dynamic] per_helper = true`: one model per helper (`p = 6`, its own rank
+/// chosen on its validation error, the metric's diagonal block). Returns the total states, the
+/// largest spectral radius, every helper's rank scores (concatenated, helper by helper), the
+/// normalised training error of all outputs together and the controllers.
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
+fn per_helper(
+    cfg: &DynamicConfig,
+    rig: &Rig,
+    dataset: &Path,
+    dt: f64,
+    (train, val): (&[Clip], &[Clip]),
+    m: usize,
+    metric: Option<&DMatrix<f64>>,
+    outputs: Vec<ChannelRef>,
+) -> anyhow::Result<(usize, f64, Vec<RankScore>, f64, Vec<rig::DynamicController>)> {
+    let p = 6 * rig.helpers.len();
+    let slice = |clips: &[Clip], h: usize| -> Vec<Clip> {
+        clips
+            .iter()
+            .map(|c| Clip {
+                u: c.u.clone(),
+                y: c.y.chunks_exact(p).flat_map(|row| row[6 * h..6 * h + 6].to_vec()).collect(),
+                w: c.w.clone(),
+            })
+            .collect()
+    };
+    let (mut states, mut radius, mut scores, mut ctrls) = (0, 0.0f64, Vec::new(), Vec::new());
+    let (mut err, mut energy) = (0.0, 0.0);
+    for h in 0..rig.helpers.len() {
+        let (tr, va) = (slice(train, h), slice(val, h));
+        let mh = metric.map(|mm| mm.view((6 * h, 6 * h), (6, 6)).into_owned());
+        let model = identify_with_metric(&tr, &va, m, 6, cfg, mh.as_ref()).with_context(|| {
+            format!("controller.dynamic: identifying helper {h} on {}", dataset.display())
+        })?;
+        for c in &tr {
+            let yh = model.simulate(&c.u);
+            for (a, b) in c.y.iter().zip(&yh) {
+                err += (a - b) * (a - b);
+                energy += a * a;
+            }
+        }
+        states += model.rank;
+        radius = radius.max(model.spectral_radius);
+        scores.extend(model.scores.iter().cloned());
+        ctrls.push(model.to_controller(dt, cfg.input, outputs[6 * h..6 * h + 6].to_vec())?);
+    }
+    Ok((states, radius, scores, err / energy.max(f64::MIN_POSITIVE), ctrls))
 }
 
 /// File of the controller stage (beside `rig.json`) holding the dynamic model identified at
@@ -218,12 +337,45 @@ pub fn add_dynamics(
     }
     let (train_c, s1) = make_clips(ds, fit, rig, &train, cfg, dt)?;
     let (val_c, s2) = make_clips(ds, fit, rig, &val, cfg, dt)?;
-    let (m, p) = (cfg.input.width(rig.skeleton.dof_count()), 6 * rig.helpers.len());
-    let model: DynamicModel = identify(&train_c, &val_c, m, p, cfg)
-        .with_context(|| format!("controller.dynamic: identifying on {}", dataset.display()))?;
+    let (m, p) = (cfg.input.width(&rig.skeleton), 6 * rig.helpers.len());
+    let metric = match cfg.output_weight {
+        OutputWeight::Rms => None,
+        OutputWeight::Vertex => Some(vertex_metric(rig)),
+    };
     let outputs: Vec<ChannelRef> = (0..rig.helpers.len())
         .flat_map(|h| (0..6).map(move |a| ChannelRef { helper: h as u32, channel: a as u8 }))
         .collect();
+    if cfg.per_helper {
+        return per_helper(cfg, rig, dataset, dt, (&train_c, &val_c), m, metric.as_ref(), outputs)
+            .map(|(model_rank, radius, scores, train_error, ctrls)| {
+                rig.dynamics = ctrls;
+                let frames = |c: &[(u32, Vec<usize>)]| c.iter().map(|x| x.1.len()).sum::<usize>();
+                let report = DynamicReport {
+                    input: cfg.input,
+                    inputs: m,
+                    outputs: p,
+                    rank: model_rank,
+                    spectral_radius: radius,
+                    hankel_singular_values: Vec::new(),
+                    scores,
+                    validated_on_training: val_c.is_empty(),
+                    train_clips: train.len(),
+                    train_frames: frames(&train),
+                    validation_clips: val.len(),
+                    validation_frames: frames(&val),
+                    frames_solved: s1 + s2,
+                    residual_rms: Vec::new(),
+                    train_error,
+                };
+                (report, Vec::new())
+            })
+            .and_then(|r| {
+                rig.validate().map_err(|e| anyhow::anyhow!("the dynamic rig: {e}"))?;
+                Ok(r)
+            });
+    }
+    let model: DynamicModel = identify_with_metric(&train_c, &val_c, m, p, cfg, metric.as_ref())
+        .with_context(|| format!("controller.dynamic: identifying on {}", dataset.display()))?;
     let ctrl = model.to_controller(dt, cfg.input, outputs.clone())?;
     let ranks = model
         .ranks
