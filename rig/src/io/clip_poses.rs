@@ -4,7 +4,7 @@
 //! and sha256 checked against the manifest); the shapes are not needed to bake a clip.
 use crate::dataset::Role;
 use crate::error::FormatError;
-use crate::io::atomic::sha256_file;
+use crate::io::dataset_dir::check_file_entry;
 use crate::io::gltf::export::{write_glb_with, BakedMotion, GltfExportConfig};
 use crate::io::manifest::{read_manifest, MANIFEST, POSES_FILE};
 use crate::io::poses_csv::{parse_poses_csv, read_poses_csv};
@@ -63,25 +63,7 @@ pub fn read_dataset_clip(dir: &Path, clip: Option<u32>) -> Result<ClipPoses, For
     seq.check(&roles).map_err(|e| FormatError::field(&mpath, "examples", e))?;
     let ppath = dir.join(POSES_FILE);
     if let Some(entry) = m.files.get(POSES_FILE) {
-        let size = std::fs::metadata(&ppath).map_err(|e| FormatError::io(&ppath, e))?.len();
-        if size != entry.bytes {
-            return Err(FormatError::field(
-                &ppath,
-                "bytes",
-                format!("{size} bytes, dataset.json says {} (truncated or replaced)", entry.bytes),
-            ));
-        }
-        let h = sha256_file(&ppath)?;
-        if h != entry.sha256 {
-            return Err(FormatError::field(
-                &ppath,
-                "sha256",
-                format!(
-                    "{h} does not match dataset.json's {} (the file was altered)",
-                    entry.sha256
-                ),
-            ));
-        }
+        check_file_entry(&ppath, entry)?;
     } else {
         return Err(FormatError::field(&mpath, format!("files.{POSES_FILE}"), "missing"));
     }

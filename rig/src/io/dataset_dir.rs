@@ -167,26 +167,29 @@ pub fn verify_files(dir: &Path, m: &Manifest) -> Result<(), FormatError> {
         ));
     }
     for (name, entry) in &m.files {
-        let p = dir.join(name);
-        let size = std::fs::metadata(&p).map_err(|e| FormatError::io(&p, e))?.len();
-        if size != entry.bytes {
-            return Err(FormatError::field(
-                &p,
-                "bytes",
-                format!("{size} bytes, dataset.json says {} (truncated or replaced)", entry.bytes),
-            ));
-        }
-        let h = sha256_file(&p)?;
-        if h != entry.sha256 {
-            return Err(FormatError::field(
-                &p,
-                "sha256",
-                format!(
-                    "{h} does not match dataset.json's {} (the file was altered)",
-                    entry.sha256
-                ),
-            ));
-        }
+        check_file_entry(&dir.join(name), entry)?;
+    }
+    Ok(())
+}
+
+/// The file at `path` has the size and sha256 its `dataset.json` entry records; else an error
+/// naming the file and `bytes` or `sha256`.
+pub(crate) fn check_file_entry(path: &Path, entry: &FileEntry) -> Result<(), FormatError> {
+    let size = std::fs::metadata(path).map_err(|e| FormatError::io(path, e))?.len();
+    if size != entry.bytes {
+        return Err(FormatError::field(
+            path,
+            "bytes",
+            format!("{size} bytes, dataset.json says {} (truncated or replaced)", entry.bytes),
+        ));
+    }
+    let h = sha256_file(path)?;
+    if h != entry.sha256 {
+        return Err(FormatError::field(
+            path,
+            "sha256",
+            format!("{h} does not match dataset.json's {} (the file was altered)", entry.sha256),
+        ));
     }
     Ok(())
 }
