@@ -4,7 +4,8 @@
 //! `[controller.dynamic]`) -> eval: `rig.json` holds a dynamic controller with spectral radius
 //! below 1 driving every helper channel, `controller.json` reports the rank and the validation
 //! scores, `eval.json` has the test-clip fields (LBS, static, dynamic, after-stop frames, the
-//! rank curve) and the trajectory files exist; the same run on 2 threads gives the same bytes.
+//! rank curve) and the trajectory files exist, export bakes a test clip; the same run on 2
+//! threads gives the same bytes, and `verify` redoes it to the same bytes.
 //! A static dataset with `controller.dynamic.enabled` is refused naming the key and the dataset.
 mod common;
 
@@ -45,7 +46,7 @@ fn clip_manifest(dir: &Path) -> std::path::PathBuf {
 
 fn run(manifest: &Path, out: &Path, threads: &str) -> std::process::Output {
     common::bin()
-        .args(["run", "--quiet", "--threads", threads, "--stages", "eval"])
+        .args(["run", "--quiet", "--threads", threads])
         .arg(manifest)
         .arg("--out")
         .arg(out)
@@ -136,12 +137,21 @@ fn clip_run_identifies_a_stable_dynamic_rig_and_scores_the_test_clips() {
         "rig/trajectory.csv",
         "rig/trajectory.svg",
         "rig/rank.svg",
+        "export/rig.glb",
+        "export/rig.controllers.json",
+        "export/rig.test_clip.glb",
     ] {
         assert!(
             std::fs::read(out1.join(f)).unwrap() == std::fs::read(out2.join(f)).unwrap(),
             "{f} differs between 1 and 2 threads"
         );
     }
+    // `verify` redoes the run in a folder of its own and finds the same bytes (the baked clip
+    // once named the run folder's path).
+    let o = common::bin().arg("verify").arg(out1.join("run.json")).output().unwrap();
+    let o = common::succeeded(o, &["verify", "run1/run.json"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(!text.contains("FAILED"), "{text}");
 }
 
 #[test]

@@ -357,6 +357,20 @@ fn a_dataset_clip_is_found_and_baked() {
     assert!(g.clip_times.is_empty());
     let b = g.baked.unwrap();
     assert_eq!((b.name.as_str(), b.dynamic, b.poses.clone()), ("clip_2", true, want.clone()));
+    assert_eq!(b.source, "dataset clip 2 (test)");
+    // The same dataset elsewhere bakes the same bytes (a run folder's outputs do not depend on
+    // where it is: `helperbones verify` redoes a run in another folder).
+    let moved = dir.path().join("elsewhere");
+    std::fs::create_dir(&moved).unwrap();
+    std::fs::rename(&ds, moved.join("dataset")).unwrap();
+    let out3 = dir.path().join("export3");
+    std::fs::create_dir(&out3).unwrap();
+    write_baked_test_clip(&r, &moved.join("dataset"), &GltfExportConfig::default(), &out3).unwrap();
+    assert_eq!(
+        std::fs::read(out.join(BAKED_FILE)).unwrap(),
+        std::fs::read(out3.join(BAKED_FILE)).unwrap()
+    );
+    std::fs::rename(moved.join("dataset"), &ds).unwrap();
     // A static rig: nothing written.
     let mut st = r.clone();
     st.dynamics.clear();

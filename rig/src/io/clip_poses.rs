@@ -165,8 +165,9 @@ pub const BAKED_FILE: &str = "rig.test_clip.glb";
 
 /// The pipeline's export stage: for a rig with dynamic controllers and a dataset of motion
 /// clips with a test clip, writes [`BAKED_FILE`] into `out` (the GLB of `glb`'s settings with
-/// no range-of-motion clip and the first test clip baked by `Rig::step`) and returns its name;
-/// otherwise writes nothing and returns `None`.
+/// no range-of-motion clip and the first test clip baked by `Rig::step`, its source
+/// `"dataset clip N (test)"` whatever the folder) and returns its name; otherwise writes nothing
+/// and returns `None`.
 pub fn write_baked_test_clip(
     rig: &Rig,
     dataset: &Path,
@@ -180,7 +181,16 @@ pub fn write_baked_test_clip(
     if m.sequence.is_none() || !m.examples.iter().any(|e| e.role == Role::Test) {
         return Ok(None);
     }
-    let motion = baked_motion(rig, &dataset.display().to_string(), glb.fps)?;
+    let c = read_dataset_clip(dataset, None)?;
+    c.check_dofs(&rig.skeleton.dof_names(), dataset)?;
+    // The source names the run's own `dataset/`, not where the run folder is, so the file's
+    // bytes are the same in any folder (and `helperbones verify`'s redo matches).
+    let motion = BakedMotion {
+        name: format!("clip_{}", c.clip),
+        fps: c.fps.unwrap_or(glb.fps),
+        source: format!("dataset clip {} (test)", c.clip),
+        poses: c.poses,
+    };
     let config = GltfExportConfig { clip_frames: 0, ..glb.clone() };
     write_glb_with(&out.join(BAKED_FILE), rig, &config, Some(&motion))?;
     Ok(Some(BAKED_FILE))
