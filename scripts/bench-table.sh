@@ -9,7 +9,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --locked --quiet -p helperbones
-hb=target/release/helperbones
+hb="${CARGO_TARGET_DIR:-target}/release/helperbones"
 manifests=("$@")
 if [ ${#manifests[@]} -eq 0 ]; then
   manifests=(pipeline.toml pipelines/stylized-dragonleg.toml pipelines/miranda-arm.toml)
