@@ -189,20 +189,16 @@ fn free_helper_errors(
     clips: &[(u32, Vec<usize>)],
     sweeps: usize,
 ) -> anyhow::Result<Vec<f64>> {
-    use fitter::affine::{from34, to34, T34};
+    use fitter::affine::from34;
     let examples: Vec<usize> = clips.iter().flat_map(|c| c.1.iter().copied()).collect();
     let (jn, hn, iv) = (rig.skeleton.joint_count(), rig.helpers.len(), ds.vertex_count());
-    let data = fitter::FitData::with_examples(ds, examples.clone())?;
-    let mut ws = RigWorkspace::new(rig);
-    let mut pred = vec![Isometry3::identity(); hn];
-    let mut t: Vec<T34> = Vec::with_capacity(examples.len() * (jn + hn));
-    for (kk, &k) in examples.iter().enumerate() {
-        rig.evaluate(ds.pose(k), &mut ws, &mut pred).with_context(|| format!("example {k}"))?;
-        t.extend(data.primary_of(kk).iter().map(to34));
-        t.extend(pred.iter().map(to34));
-    }
-    let free: Vec<bool> = (0..jn + hn).map(|b| b >= jn).collect();
-    fitter::transforms::update_transforms(&data, &rig.weights, &mut t, jn + hn, &free, sweeps);
+    let t = crate::pipeline::dynamic::solve_helper_transforms(
+        ds,
+        rig,
+        &rig.weights,
+        &examples,
+        sweeps,
+    )?;
     let mut out = vec![0.0; examples.len() * iv];
     let mut bones = vec![BoneMatrix::default(); jn + hn];
     let mut pos = vec![Vector3::zeros(); iv];
@@ -278,8 +274,8 @@ pub fn dynamic_eval(
     };
     let states: usize = rig.dynamics.iter().map(|g| g.states).sum();
     let mut rank_curve = Vec::new();
+    let mut at = rig.clone();
     for (r, g) in ranks.unwrap_or(&[]).iter().enumerate() {
-        let mut at = rig.clone();
         at.dynamics = vec![g.clone()];
         at.validate().map_err(|e| anyhow::anyhow!("the dynamic model of rank {r}: {e}"))?;
         let e = clip_errors(&at, ds, &clips, Mode::Dynamic, dt)?;

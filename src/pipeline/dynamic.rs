@@ -102,25 +102,7 @@ fn fitted_transforms(
         }
     }
     if !missing.is_empty() {
-        let data = FitData::with_examples(ds, missing.clone())?;
-        let mut ws = RigWorkspace::new(rig);
-        let mut pred = vec![Isometry3::identity(); hn];
-        let mut t: Vec<T34> = Vec::with_capacity(missing.len() * (jn + hn));
-        for (kk, &k) in missing.iter().enumerate() {
-            rig.evaluate(ds.pose(k), &mut ws, &mut pred)
-                .with_context(|| format!("static rig at example {k}"))?;
-            t.extend(data.primary_of(kk).iter().map(to34));
-            t.extend(pred.iter().map(to34));
-        }
-        let free: Vec<bool> = (0..jn + hn).map(|b| b >= jn).collect();
-        fitter::transforms::update_transforms(
-            &data,
-            &fit.rig.weights,
-            &mut t,
-            jn + hn,
-            &free,
-            TARGET_SWEEPS,
-        );
+        let t = solve_helper_transforms(ds, rig, &fit.rig.weights, &missing, TARGET_SWEEPS)?;
         let solved: std::collections::HashMap<usize, usize> =
             missing.iter().enumerate().map(|(r, &k)| (k, r)).collect();
         for (e, &k) in examples.iter().enumerate() {
@@ -132,6 +114,63 @@ fn fitted_transforms(
         }
     }
     Ok((out, missing.len()))
+}
+
+/// The helpers' transforms of `examples` by the fitter's transform step
+/// ([`fitter::transforms::update_transforms`]: weighted Procrustes per helper, Gauss-Seidel over
+/// the helpers, `sweeps` sweeps) with `weights`, the primaries locked to FK, starting from the
+/// static rig's prediction. Returns every bone's matrix, shape `(len, J + H)`.
+pub fn solve_helper_transforms(
+    ds: &Dataset,
+    rig: &Rig,
+    weights: &rig::SparseWeights,
+    examples: &[usize],
+    sweeps: usize,
+) -> anyhow::Result<Vec<T34>> {
+    let (jn, hn) = (rig.skeleton.joint_count(), rig.helpers.len());
+    let data = FitData::with_examples(ds, examples.to_vec())?;
+    let mut ws = RigWorkspace::new(rig);
+    let mut pred = vec![Isometry3::identity(); hn];
+    let mut t: Vec<T34> = Vec::with_capacity(examples.len() * (jn + hn));
+    for (kk, &k) in examples.iter().enumerate() {
+        rig.evaluate(ds.pose(k), &mut ws, &mut pred)
+            .with_context(|| format!("static rig at example {k}"))?;
+        t.extend(data.primary_of(kk).iter().map(to34));
+        t.extend(pred.iter().map(to34));
+    }
+    let free: Vec<bool> = (0..jn + hn).map(|b| b >= jn).collect();
+    fitter::transforms::update_transforms(&data, weights, &mut t, jn + hn, &free, sweeps);
+    Ok(t)
+}
+
+/// Refuses a static dataset when the dynamic controller is on, naming
+/// `controller.dynamic.enabled` and `dataset`.
+pub fn require_clips<'d>(
+    ds: &'d Dataset,
+    dataset: &Path,
+) -> anyhow::Result<&'d rig::dataset::Sequence> {
+    match &ds.sequence {
+        Some(seq) => Ok(seq),
+        None => bail!(
+            "controller.dynamic.enabled = true, but the dataset {} is static (no motion clips): \
+             generate one with [generator.sampling] mode = \"clips\", or set \
+             controller.dynamic.enabled = false",
+            dataset.display()
+        ),
+    }
+}
+
+/// `sum |y - y_hat|^2` and `sum |y|^2` of `model` simulated from rest on `clips`.
+fn simulation_error(model: &DynamicModel, clips: &[Clip]) -> (f64, f64) {
+    let (mut err, mut energy) = (0.0, 0.0);
+    for c in clips {
+        let yh = model.simulate(&c.u);
+        for (a, b) in c.y.iter().zip(&yh) {
+            err += (a - b) * (a - b);
+            energy += a * a;
+        }
+    }
+    (err, energy)
 }
 
 /// The clips `(u, y)` of `clips` (see the module doc), and the frames solved.
@@ -280,13 +319,8 @@ fn per_helper(
         let model = identify_with_metric(&tr, &va, m, 6, cfg, mh.as_ref()).with_context(|| {
             format!("controller.dynamic: identifying helper {h} on {}", dataset.display())
         })?;
-        for c in &tr {
-            let yh = model.simulate(&c.u);
-            for (a, b) in c.y.iter().zip(&yh) {
-                err += (a - b) * (a - b);
-                energy += a * a;
-            }
-        }
+        let (e, y2) = simulation_error(&model, &tr);
+        (err, energy) = (err + e, energy + y2);
         states += model.rank;
         radius = radius.max(model.spectral_radius);
         scores.extend(model.scores.iter().cloned());
@@ -311,14 +345,7 @@ pub fn add_dynamics(
     rig: &mut Rig,
     dataset: &Path,
 ) -> anyhow::Result<(DynamicReport, Vec<rig::DynamicController>)> {
-    let Some(seq) = &ds.sequence else {
-        bail!(
-            "controller.dynamic.enabled = true, but the dataset {} is static (no motion clips): \
-             generate one with [generator.sampling] mode = \"clips\", or set \
-             controller.dynamic.enabled = false",
-            dataset.display()
-        );
-    };
+    let seq = require_clips(ds, dataset)?;
     if rig.helpers.is_empty() {
         bail!("controller.dynamic.enabled = true, but the rig has no helper to drive");
     }
@@ -395,14 +422,7 @@ pub fn add_dynamics(
     for r in &mut residual_rms {
         *r = (*r / tf.max(1) as f64).sqrt();
     }
-    let (mut err, mut energy) = (0.0, 0.0);
-    for c in &train_c {
-        let yh = model.simulate(&c.u);
-        for (a, b) in c.y.iter().zip(&yh) {
-            err += (a - b) * (a - b);
-            energy += a * a;
-        }
-    }
+    let (err, energy) = simulation_error(&model, &train_c);
     let report = DynamicReport {
         input: cfg.input,
         inputs: m,

@@ -394,14 +394,9 @@ pub fn controller_to_dir(
     fit: &fitter::HelperFit,
     dir: &Path,
 ) -> anyhow::Result<ControllerOutcome> {
-    if cfg.dynamic.enabled && ds.sequence.is_none() {
+    if cfg.dynamic.enabled {
         // Before the static controllers: a refusal should not cost their fit.
-        anyhow::bail!(
-            "controller.dynamic.enabled = true, but the dataset {} is static (no motion clips): \
-             generate one with [generator.sampling] mode = \"clips\", or set \
-             controller.dynamic.enabled = false",
-            dataset.display()
-        );
+        super::dynamic::require_clips(ds, dataset)?;
     }
     let spinner = crate::output::spinner(
         "controller",
