@@ -152,6 +152,34 @@ fn clip_run_identifies_a_stable_dynamic_rig_and_scores_the_test_clips() {
     let o = common::succeeded(o, &["verify", "run1/run.json"]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(!text.contains("FAILED"), "{text}");
+
+    // `helperbones eval` reads the models at every rank only when named: a broken
+    // `dynamic_ranks.json` beside the rig is left alone; named, it is an error naming it.
+    let rc = tmp.path().join("rigcopy");
+    std::fs::create_dir(&rc).unwrap();
+    std::fs::copy(out1.join("rig/rig.json"), rc.join("rig.json")).unwrap();
+    std::fs::write(rc.join("dynamic_ranks.json"), "[{}]").unwrap();
+    let eval = |extra: &[&str], out: &str| {
+        common::bin()
+            .arg("eval")
+            .arg(rc.join("rig.json"))
+            .arg(out1.join("dataset"))
+            .args(["--no-maps", "--no-psd", "--quiet", "--out"])
+            .arg(tmp.path().join(out))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = common::succeeded(eval(&[], "eval-plain"), &["eval", "rigcopy/rig.json"]);
+    drop(o);
+    let plain = json(&tmp.path().join("eval-plain/eval.json"));
+    assert_eq!(plain["dynamic"]["rank_curve"].as_array().map(Vec::len), Some(0));
+    let named = rc.join("dynamic_ranks.json");
+    let o = eval(&["--dynamic-ranks", named.to_str().unwrap()], "eval-named");
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("dynamic_ranks.json"), "{err}");
+    assert!(!tmp.path().join("eval-named/eval.json").exists(), "nothing written");
 }
 
 #[test]

@@ -29,6 +29,11 @@ pub struct Args {
     /// Output folder (created if missing). Default: the rig's folder.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The dynamic model at every rank (`dynamic_ranks.json`, which `controller` writes beside
+    /// `rig.json` on a dataset of clips), for the level-of-detail curve of `eval.json`'s
+    /// `dynamic`. Without it there is no curve (nothing beside the rig is read unasked).
+    #[arg(long, value_name = "FILE")]
+    pub dynamic_ranks: Option<PathBuf>,
     /// Influences per vertex of the LBS baseline's weights.
     #[arg(long, default_value_t = 4)]
     pub influences: usize,
@@ -72,19 +77,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         timing_in_json: true,
         maps: !args.no_maps,
         weights: WeightConfig { influences: args.influences, ..Default::default() },
-        dynamic_ranks: {
-            // The controller stage's models at every rank, beside the rig (clip datasets).
-            let p = args
-                .rig
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join(helperbones::pipeline::dynamic::RANKS_FILE);
-            if p.is_file() {
-                Some(helperbones::pipeline::stages::read_dynamic_ranks(&p)?)
-            } else {
-                None
-            }
-        },
+        dynamic_ranks: args
+            .dynamic_ranks
+            .as_deref()
+            .map(helperbones::pipeline::stages::read_dynamic_ranks)
+            .transpose()?,
     };
     let (ev, record) = helperbones::threads::in_pool(args.threads, || {
         eval_to_dir(&rig, &dataset, staged.path(), &opts)
