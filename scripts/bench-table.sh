@@ -5,7 +5,9 @@
 # measure (generate and fit seconds, peak memory of the run, poses with inverted elements).
 # Run on an otherwise idle machine: the three runs take about 3 min, 5 min and 30 min.
 #   scripts/bench-table.sh [MANIFEST...]     # default: the three assets
-# Writes docs/results/paper-table.md; README=1 splices it into README.md.
+# Writes docs/results/paper-table.md; README=1 splices it into README.md. KEEP=DIR keeps each
+# run's output folder as DIR/NAME (a folder of your naming, created; by default they are
+# removed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --locked --quiet -p helperbones
@@ -24,6 +26,7 @@ table=$tmp/table.md
 for m in "${manifests[@]}"; do
   name=$(basename "$m" .toml)
   out=$tmp/$name
+  if [ -n "${KEEP:-}" ]; then mkdir -p "$KEEP"; out=$KEEP/$name; fi
   echo "bench-table: $m ..." >&2
   /usr/bin/time -v "$hb" run "$m" --out "$out" > "$tmp/$name.log" 2> "$tmp/$name.time"
   rss_kb=$(awk -F: '/Maximum resident set size/ {gsub(/ /,"",$2); print $2}' "$tmp/$name.time")

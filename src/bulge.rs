@@ -22,6 +22,45 @@ pub struct BulgeOptions {
     pub height: u32,
     /// The signed distance (mm) shown fully red / blue; `None`: the 98th percentile.
     pub scale_mm: Option<f64>,
+    /// The side the camera looks from.
+    pub from: View,
+}
+
+/// The side an orthographic camera looks from (Y up): `+X` (the DragonLeg's side), `-X` (a
+/// humanoid's right side when it faces +Z), `+Z` (its front) or `-Z`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum View {
+    #[default]
+    #[value(name = "x")]
+    PosX,
+    #[value(name = "-x")]
+    NegX,
+    #[value(name = "z")]
+    PosZ,
+    #[value(name = "-z")]
+    NegZ,
+}
+
+impl View {
+    /// The direction from the target to the eye.
+    fn towards_eye(self) -> Vector3<f64> {
+        match self {
+            View::PosX => Vector3::x(),
+            View::NegX => -Vector3::x(),
+            View::PosZ => Vector3::z(),
+            View::NegZ => -Vector3::z(),
+        }
+    }
+
+    /// The name the picture's caption gives it.
+    pub fn name(self) -> &'static str {
+        match self {
+            View::PosX => "side view, from +X",
+            View::NegX => "side view, from -X",
+            View::PosZ => "front view, from +Z",
+            View::NegZ => "back view, from -Z",
+        }
+    }
 }
 
 /// The most posed panels.
@@ -152,8 +191,8 @@ pub fn render_bulge(ds: &rig::Dataset, name: &str, opts: &BulgeOptions) -> anyho
         }
     };
 
-    // Orthographic side cameras (+X, Y up), one scale and height for every panel, each panel
-    // as wide as its shapes.
+    // Orthographic cameras from `opts.from` (Y up), one scale and height for every panel, each
+    // panel as wide as its shapes.
     let bounds = |(_, f, p): &(String, Vec<Vector3<f64>>, Vec<Vector3<f64>>)| {
         rig::mesh::bounds_of(f.iter().chain(p.iter()).copied())
     };
@@ -168,12 +207,16 @@ pub fn render_bulge(ds: &rig::Dataset, name: &str, opts: &BulgeOptions) -> anyho
     for (((_, fem, plain), s), (lo, hi)) in panels.iter().zip(&signed).zip(&boxes) {
         let centre = Vector3::new(0.5 * (lo.x + hi.x), 0.5 * (lo_y + hi_y), 0.5 * (lo.z + hi.z));
         let camera = Camera {
-            eye: centre + Vector3::x() * 10.0 * half,
+            eye: centre + opts.from.towards_eye() * 10.0 * half,
             target: centre,
             up: Vector3::y(),
             projection: Projection::Orthographic { half_height: half },
         };
-        let width = (((hi.z - lo.z) * px) + 0.12 * height as f64).ceil() as u32;
+        let across = match opts.from {
+            View::PosX | View::NegX => hi.z - lo.z,
+            View::PosZ | View::NegZ => hi.x - lo.x,
+        };
+        let width = ((across * px) + 0.12 * height as f64).ceil() as u32;
         let width = width.clamp(height / 3, 2 * height);
         let cfg = RenderConfig { width, height, background: BACKGROUND, ..Default::default() };
         let flat = RenderConfig { shading: rig::render::Shading::Flat, ..cfg.clone() };

@@ -424,6 +424,29 @@ fn export_default_dragonleg_rig_checked_by_validator_and_three() {
     );
     assert_eq!(out.lines().filter(|l| l.trim_start().starts_with("example ")).count(), 4, "{out}");
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    assert!(out.contains("side view, from +X"), "{out}");
+    // From the other side (`--from -x`, a humanoid's right arm): the mirror view, not the same
+    // picture; an unknown side is refused, naming the flag.
+    let back = dir.path().join("bulge-x.png");
+    let out = ok(
+        common::bin()
+            .arg("render")
+            .arg(run.join("dataset"))
+            .args(["--height", "160", "--from", "-x", "--out"])
+            .arg(&back),
+        "helperbones render --from -x",
+    );
+    assert!(out.contains("side view, from -X"), "{out}");
+    assert_ne!(std::fs::read(&back).unwrap(), std::fs::read(&png).unwrap());
+    let o = common::bin()
+        .arg("render")
+        .arg(run.join("dataset"))
+        .args(["--from", "y", "--out"])
+        .arg(dir.path().join("no.png"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--from"));
     let o = common::bin()
         .arg("render")
         .arg(run.join("dataset"))

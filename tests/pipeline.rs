@@ -275,18 +275,29 @@ fn controller_reads_the_pipelines_fit_folder() {
 }
 
 /// Every manifest in `pipelines/` loads (its `asset` file included) and validates: `run
-/// --print-config` exits 0 and shows the asset's values.
+/// --print-config` exits 0 and shows the asset's values, and the volume guard each one runs
+/// with: the default (`J0 = 0.7`), or the old one that a manifest of older figures pins.
 #[test]
 fn pipelines_manifests_load_with_their_assets() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // The old volume guard, which the manifests of figures measured before 2026-12-24 pin.
+    let old_guard = "volume_guard_below = 0.5\nnear_bone_guard = 0.0\n";
     for (m, expect) in [
         ("pipelines/stylized-dragonleg.toml", "ring_vertices = 64"),
+        ("pipelines/stylized-dragonleg.toml", "volume_guard_below = 0.7\n"),
         ("pipelines/miranda-arm.toml", "[generator.body]"),
+        ("pipelines/miranda-arm.toml", "volume_guard_below = 0.7\nnear_bone_guard = 5.0\n"),
         ("pipelines/dragonleg-embedded.toml", "ring_vertices = 12"),
+        ("pipeline.toml", "volume_guard_below = 0.7\n"),
+        ("pipelines/dragonleg-embedded.toml", old_guard),
+        ("pipelines/study-dragonleg.toml", old_guard),
+        ("pipelines/similarity-dragonleg.toml", old_guard),
+        ("pipelines/dragonleg-dynamic.toml", old_guard),
+        ("pipelines/study-stylized-dragonleg.toml", old_guard),
     ] {
         let out = ok(&["run", root.join(m).to_str().unwrap(), "--print-config"]);
         let text = String::from_utf8_lossy(&out.stdout);
-        assert!(text.contains(expect), "{m}: {expect} not in the printed configuration");
+        assert!(text.contains(expect), "{m}: {expect} not in the printed configuration:\n{text}");
     }
 }
 

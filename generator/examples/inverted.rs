@@ -1,8 +1,9 @@
 //! Diagnostic: which elements invert, in which poses. Solves every training pose of the
-//! config whose DOF `--dof D` is at its upper limit (or all with `--all`), each from the bind
-//! pose in 15-degree continuation steps, and prints per inverted element its region, its nodes
-//! pinned to which bones, its rest quality and how many of its nodes are on the surface.
-//!   cargo run --release -p generator --example inverted -- [CONFIG.toml] [DOF] [STRIDE]
+//! config whose DOF `D` is at its upper limit (`Dl`: its lower limit; `all`: every pose), each
+//! from the bind pose in 15-degree continuation steps, and prints per inverted element its
+//! region, its nodes pinned to which bones, its rest quality and how many of its nodes are on
+//! the surface. Every STRIDE-th such pose (default 7):
+//!   cargo run --release -p generator@0.1.0 --example inverted -- [CONFIG.toml] [D|Dl|all] [STRIDE]
 use generator::fem::element::deformation_gradient;
 use generator::fem::solve::{solve_pose, SolveSettings, Workspace};
 use generator::muscles::rest_shape_inverses;
@@ -29,14 +30,18 @@ fn main() {
         Some(p) if p != "-" => toml::from_str(&std::fs::read_to_string(p).unwrap()).unwrap(),
         _ => GeneratorConfig::default(),
     };
-    let dof: usize = args.get(2).map(|s| s.parse().unwrap()).unwrap_or(3);
+    // DOF index (its upper limit), `INDEXl` (its lower limit) or `all`.
+    let dof_arg = args.get(2).cloned().unwrap_or_else(|| "3".into());
+    let all = dof_arg == "all";
+    let lower = dof_arg.ends_with('l');
+    let dof: usize = if all { 0 } else { dof_arg.trim_end_matches('l').parse().unwrap() };
     let stride: usize = args.get(3).map(|s| s.parse().unwrap()).unwrap_or(7);
     let prep = generator::generate::prepare(&cfg).unwrap();
     let model = &prep.model;
     let sk = &prep.asset.skeleton;
     let plan = generator::generate::plan(&cfg, sk, None).unwrap();
     let d = sk.dof_count();
-    let upper = sk.dofs[dof].upper;
+    let limit = if lower { sk.dofs[dof].lower } else { sk.dofs[dof].upper };
     let rest_inv: Vec<Isometry3<f64>> =
         sk.rest_world_transforms().iter().map(|t| t.inverse()).collect();
     let mut bones = vec![Isometry3::identity(); sk.joint_count()];
@@ -53,7 +58,7 @@ fn main() {
     let mut per_elem: BTreeMap<usize, usize> = BTreeMap::new();
     let (mut solved, mut bad) = (0, 0);
     let poses: Vec<usize> = (0..plan.roles.len())
-        .filter(|&k| (plan.poses[k * d + dof] - upper).abs() < 1e-9)
+        .filter(|&k| all || (plan.poses[k * d + dof] - limit).abs() < 1e-9)
         .step_by(stride)
         .collect();
     for &k in &poses {

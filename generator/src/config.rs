@@ -405,27 +405,42 @@ pub struct Materials {
     /// from folding through itself. Default: 20.
     #[serde(default = "default_volume_guard")]
     pub volume_guard: f64,
-    /// Volume ratio `J0` (of `J = det F`) below which the guard acts, in (0, 1]. Default: 0.5.
+    /// Volume ratio `J0` (of `J = det F`) below which the guard acts, in (0, 1]. Flesh is nearly
+    /// incompressible, so few elements of a solve come near it, mostly where tissue is crushed
+    /// (a bent knee's crease). Measured on the DragonLeg's knee at its 70-degree limit (270 grid
+    /// poses, `generator/examples/inverted.rs`): at 0.5 the guard starts too late and a surface
+    /// fat element of the crease still folds (half of the poses, with or without the near-bone
+    /// guard); 0.6 leaves 1-3 poses; from 0.7 none. Higher is stiffer than it needs: the shank of
+    /// a stiff limb bent 60 degrees follows its bone to 4.0 % of its displacement at 0.7 and
+    /// 5.2 % at 0.75 (4.2 % at 0.5, where the crease folds). Default: 0.7 (0.5 before
+    /// 2026-12-24).
     #[serde(default = "default_volume_guard_below")]
     pub volume_guard_below: f64,
     /// The same guard on the near-bone elements, as a multiple of their bulk modulus (0: off;
-    /// same `J0`). Without it, on the DragonLeg's grid, the element that inverts in every pose
-    /// with the knee at its 70-degree limit is an interior near-bone element 13 mm from the
-    /// shank's capsule below the knee (one node on the bone, three free, rest quality 0.50, no
-    /// surface node; `J` about -0.35), now and then with a second one by the thigh (two nodes
-    /// on the bone): nothing pins them inverted (an element with two or more free nodes can
-    /// always keep its volume), the guard was only missing there. At 20 it keeps them upright,
-    /// but a fat element in the crease's surface layer (three surface nodes, none pinned) then
-    /// folds instead (`J` about -0.03; 111 of 1,070 poses of a 4x3x3x9x3 grid), and the full
-    /// grid cost well over twice the CPU time (more than 400 s against 207 s, under load), so
-    /// it is off until a true barrier or self-contact holds the crease. Not written when 0, so
-    /// a config without it keeps its hash (and its cached runs). Default: 0.
-    #[serde(default, skip_serializing_if = "is_zero")]
+    /// same `J0`). Without it, on the DragonLeg's grid, an interior near-bone element 13 mm from
+    /// the shank's capsule below the knee (one node on the bone, three free, rest quality 0.50,
+    /// no surface node) inverts in every pose with the knee at its 70-degree limit (`J` about
+    /// -0.35), now and then with a second one by the thigh: nothing pins them inverted, the guard
+    /// was only missing there. Stiffer costs iterations, because that tissue, next to the
+    /// Dirichlet nodes, is strongly deformed for a moment whenever the bones step: on the full
+    /// DragonLeg grid, 1 gives 6.06 iterations per pose and no inverted element (with `J0` at
+    /// 0.75: 5.96 at 1, 6.99 at 5; the old guard, 0 and 0.5, took 5.67 and left 772 of the
+    /// 7,426 poses inverted). The Miranda-like body needs 5 (`data/miranda.toml`: a sliver at
+    /// the shoulder, three nodes on the upper arm's bone). Not written when at its default.
+    /// Default: 1 (0 before 2026-12-24).
+    #[serde(
+        default = "default_near_bone_guard",
+        skip_serializing_if = "is_default_near_bone_guard"
+    )]
     pub near_bone_guard: f64,
 }
 
-fn is_zero(x: &f64) -> bool {
-    *x == 0.0
+fn default_near_bone_guard() -> f64 {
+    1.0
+}
+
+fn is_default_near_bone_guard(x: &f64) -> bool {
+    *x == default_near_bone_guard()
 }
 
 fn default_volume_guard() -> f64 {
@@ -433,7 +448,7 @@ fn default_volume_guard() -> f64 {
 }
 
 fn default_volume_guard_below() -> f64 {
-    0.5
+    0.7
 }
 
 /// How poses are chosen.

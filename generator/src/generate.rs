@@ -570,15 +570,11 @@ pub fn assemble(
     plan: Plan,
     results: Vec<Vec<SolvedPose>>,
 ) -> Result<Dataset, GenerateError> {
-    Ok(assemble_parts(
-        prep.asset.surface.clone(),
-        prep.asset.skeleton.clone(),
-        provenance(cfg),
-        plan.poses,
-        plan.roles,
-        plan.sequence,
-        results.into_iter().flatten(),
-    ))
+    let mut all = Assembly::new(plan.roles.len(), prep.asset.surface.vertex_count());
+    for chunk in results {
+        all.add(chunk);
+    }
+    Ok(all.finish(prep, cfg, plan))
 }
 
 /// [`assemble`] from the parts (as a work folder stores them): bind mesh, skeleton, provenance,
@@ -594,13 +590,61 @@ pub fn assemble_parts(
     sequence: Option<rig::Sequence>,
     results: impl IntoIterator<Item = SolvedPose>,
 ) -> Dataset {
-    let k = roles.len();
-    let n = 3 * bind.vertex_count();
-    let mut offsets = vec![0.0f32; k * n];
-    let mut status = vec![ExampleStatus::default(); k];
+    let mut all = Assembly::new(roles.len(), bind.vertex_count());
     for r in results {
-        offsets[r.pose * n..(r.pose + 1) * n].copy_from_slice(&r.offsets);
-        status[r.pose] = r.status;
+        all.add_one(r);
     }
+    let Assembly { offsets, status, .. } = all;
     Dataset { bind, skeleton, poses, offsets, roles, status, provenance, sequence }
+}
+
+/// The examples of a plan gathered as their chunks finish, in any order, straight into the
+/// dataset's buffer: a run holds each pose's offsets once, `(K, 3 I)` f32, instead of once in
+/// the chunks' results and again in the dataset (on the Miranda-like arm, 22,000 poses of
+/// 14,468 vertices, each copy is 3.8 GB). A pose never added keeps zero offsets and a default
+/// status (callers check completeness first).
+#[derive(Debug)]
+pub struct Assembly {
+    floats: usize,
+    offsets: Vec<f32>,
+    status: Vec<ExampleStatus>,
+}
+
+impl Assembly {
+    /// Room for `examples` poses of `vertices` vertices (zero offsets, default statuses).
+    pub fn new(examples: usize, vertices: usize) -> Assembly {
+        let floats = 3 * vertices;
+        Assembly {
+            floats,
+            offsets: vec![0.0; examples * floats],
+            status: vec![ExampleStatus::default(); examples],
+        }
+    }
+
+    /// Copies one chunk's poses into place (and frees them).
+    pub fn add(&mut self, poses: Vec<SolvedPose>) {
+        for r in poses {
+            self.add_one(r);
+        }
+    }
+
+    fn add_one(&mut self, r: SolvedPose) {
+        let n = self.floats;
+        self.offsets[r.pose * n..(r.pose + 1) * n].copy_from_slice(&r.offsets);
+        self.status[r.pose] = r.status;
+    }
+
+    /// The dataset of `plan` (its poses, roles and clips) on `prep`'s bind mesh and skeleton.
+    pub fn finish(self, prep: &Prepared, cfg: &GeneratorConfig, plan: Plan) -> Dataset {
+        Dataset {
+            bind: prep.asset.surface.clone(),
+            skeleton: prep.asset.skeleton.clone(),
+            poses: plan.poses,
+            offsets: self.offsets,
+            roles: plan.roles,
+            status: self.status,
+            provenance: provenance(cfg),
+            sequence: plan.sequence,
+        }
+    }
 }

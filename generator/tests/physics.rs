@@ -64,9 +64,22 @@ fn bind_pose_reproduces_the_bind_shape_exactly() {
     assert_eq!(&prep.model.rest[..prep.model.surface_count], &prep.asset.surface.positions[..]);
 }
 
+/// The elastic model alone (volume guard off) on the coarse mesh, and the default mesh with its
+/// default guard: the guard's pressure in the bent knee's crease reaches the middle of the shank
+/// on the coarse mesh, whose elements are 11 cm long (6.9 % of the displacement there with the
+/// default guard, 4.3 % with the guard of 2026-12-20, which let the crease fold), but not on the
+/// default mesh (4.0 %).
 #[test]
 fn stiff_limb_with_muscles_off_follows_its_bones() {
-    let mut cfg = coarse();
+    let mut elastic = coarse();
+    elastic.materials.volume_guard = 0.0;
+    elastic.materials.near_bone_guard = 0.0;
+    for cfg in [elastic, GeneratorConfig::default()] {
+        follows_its_bones(cfg);
+    }
+}
+
+fn follows_its_bones(mut cfg: GeneratorConfig) {
     cfg.materials.muscles_enabled = false;
     let prep = prepare(&cfg).unwrap();
     let knee = 3;
@@ -136,26 +149,44 @@ fn inverted_by_region(prep: &Prepared, x: &[Vector3<f64>]) -> (usize, usize) {
     (near, other)
 }
 
-/// The default DragonLeg mesh at the knee's 70-degree limit: without `near_bone_guard` (its
-/// default) an interior near-bone element below the knee inverts (in every such grid pose);
-/// with it at 20 no near-bone element does.
+/// The default DragonLeg mesh at the knee's 70-degree limit (issue #14: at most 1 % of the
+/// default poses may keep an inverted element). With the default guard (`J0 = 0.7`, near-bone
+/// elements at 1) no element inverts. Each half of it is needed: without the near-bone guard an
+/// interior near-bone element below the knee inverts; with the old `J0 = 0.5`, even with the
+/// near-bone elements guarded at 20, a fat element of the crease's surface layer folds (the
+/// second pose, with the hip turned, is one where it did on the grid).
 #[test]
-fn near_bone_guard_keeps_the_knee_head_from_inverting() {
-    let mut pose = vec![0.0; 5];
-    pose[3] = 70f64.to_radians();
-    let mut cfg = GeneratorConfig::default();
-    cfg.materials.near_bone_guard = 20.0;
+fn the_default_guard_keeps_every_element_of_the_bent_knee_upright() {
+    let deg = |v: [f64; 5]| v.map(f64::to_radians).to_vec();
+    let poses = [deg([0.0, 0.0, 0.0, 70.0, 0.0]), deg([19.0, 30.0, -25.0, 70.0, -35.0])];
+    let cfg = GeneratorConfig::default();
+    assert_eq!(cfg.materials.volume_guard_below, 0.7);
+    assert_eq!(cfg.materials.near_bone_guard, 1.0);
     let prep = prepare(&cfg).unwrap();
-    let (x, guarded) = solve(&prep, &cfg, &pose);
-    let mut off = cfg.clone();
-    off.materials.near_bone_guard = 0.0;
-    let prep_off = prepare(&off).unwrap();
-    let (x_off, unguarded) = solve(&prep_off, &off, &pose);
-    assert!(guarded.converged && unguarded.converged, "{guarded:?} {unguarded:?}");
-    let (near_off, _) = inverted_by_region(&prep_off, &x_off);
-    let (near, _) = inverted_by_region(&prep, &x);
-    assert!(near_off > 0, "without the near-bone guard a near-bone element inverts");
-    assert_eq!(near, 0, "with it none does ({guarded:?})");
+    let mut near_unguarded = cfg.clone();
+    near_unguarded.materials.near_bone_guard = 0.0;
+    let prep_near = prepare(&near_unguarded).unwrap();
+    let mut late = cfg.clone();
+    late.materials.volume_guard_below = 0.5;
+    late.materials.near_bone_guard = 20.0;
+    let prep_late = prepare(&late).unwrap();
+    let mut late_other = 0;
+    for pose in &poses {
+        let (x, st) = solve(&prep, &cfg, pose);
+        assert!(st.converged, "{st:?}");
+        assert_eq!(st.inverted, 0, "the default guard keeps every element upright: {st:?}");
+        let (x_near, st_near) = solve(&prep_near, &near_unguarded, pose);
+        assert!(st_near.converged, "{st_near:?}");
+        let (near, _) = inverted_by_region(&prep_near, &x_near);
+        assert!(near > 0, "without the near-bone guard a near-bone element inverts ({st_near:?})");
+        let (x_late, st_late) = solve(&prep_late, &late, pose);
+        assert!(st_late.converged, "{st_late:?}");
+        let (near, other) = inverted_by_region(&prep_late, &x_late);
+        assert_eq!(near, 0, "guarded at 20, no near-bone element inverts ({st_late:?})");
+        late_other += other;
+        assert_eq!(inverted_by_region(&prep, &x), (0, 0));
+    }
+    assert!(late_other > 0, "with J0 = 0.5 a fat element of the crease folds in some pose");
 }
 
 #[test]

@@ -1,11 +1,11 @@
 //! `helperbones render DATASET --out FILE.png`: a picture of what helper bones are for. The bind
 //! pose and a few poses along one DOF (default `knee.rotateX`, the other DOFs as near their bind
 //! value as the dataset has), side by side, seen from the side (+X, orthographic, one scale for
-//! every panel). Each panel is the example's FEM shape coloured by its signed distance from the
+//! every panel; `--from -x`, `z` or `-z` for another side). Each panel is the example's FEM shape coloured by its signed distance from the
 //! plain-LBS shape along the LBS normal (red outward: the muscle bulge; blue inward), with the
 //! LBS silhouette drawn as a black outline. The LBS weights are fitted to the dataset's training
 //! examples over the primary joints alone, as `helperbones eval`'s baseline (no helpers).
-use helperbones::bulge::{render_bulge, BulgeOptions};
+use helperbones::bulge::{render_bulge, BulgeOptions, View};
 use std::path::PathBuf;
 
 /// Arguments of `helperbones render`.
@@ -33,6 +33,10 @@ pub struct Args {
     /// Default: the 98th percentile of |distance| over the posed panels, rounded up to 1 mm.
     #[arg(long)]
     pub scale_mm: Option<f64>,
+    /// The side the camera looks from: `x` (+X, the DragonLeg's side), `-x` (a humanoid's right
+    /// side, when it faces +Z), `z` (its front) or `-z`.
+    #[arg(long, value_enum, default_value = "x", allow_hyphen_values = true)]
+    pub from: View,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -42,6 +46,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         examples: args.examples.clone(),
         height: args.height,
         scale_mm: args.scale_mm,
+        from: args.from,
     };
     opts.validate()?;
     let ds = rig::io::dataset_dir::read_dataset(&args.dataset)?;
@@ -49,11 +54,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     rig::io::atomic::remove_stale_temps(rig::io::atomic::parent_of(&args.out));
     rig::io::png::write_rgb8(&args.out, b.picture.width, b.picture.height, &b.picture.rgb)?;
     println!(
-        "{}: bind pose + {} poses of {} (side view); colour = signed distance of the FEM shape \
+        "{}: bind pose + {} poses of {} ({}); colour = signed distance of the FEM shape \
          from plain LBS along the normal, +-{:.1} mm (largest {:.1} mm); black = LBS silhouette",
         args.out.display(),
         b.picks.len(),
         args.dataset.display(),
+        args.from.name(),
         b.scale_mm,
         b.largest_mm
     );

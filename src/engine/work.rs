@@ -3,7 +3,7 @@
 use super::GenerateRequest;
 use anyhow::{bail, Context};
 use generator::config::GeneratorConfig;
-use generator::generate::{assemble, estimated_pose_count, solve_chunks, Plan, Prepared};
+use generator::generate::{estimated_pose_count, solve_chunks, Assembly, Plan, Prepared};
 use rig::io::chunks::{self, RunInputs, ShardSpec, WorkHeader, WorkPlan};
 use rig::io::lock::DirLock;
 use rig::SolvedPose;
@@ -191,9 +191,15 @@ impl WorkDir {
         progress: &(dyn Fn(u64) + Sync),
     ) -> anyhow::Result<(rig::Dataset, ChunkCounts)> {
         let header = open_work(&self.path, prep, req.config, &plan, &req.mesh_source, None)?;
-        let (results, counts) =
-            solve_in_work_dir(&self.path, &header, prep, req.config, &plan, progress)?;
-        let ds = assemble(prep, req.config, plan, vec![results])?;
+        // Each chunk goes into the dataset's buffer as it is loaded or solved, so the offsets
+        // are held once.
+        let all = Mutex::new(Assembly::new(plan.roles.len(), prep.asset.surface.vertex_count()));
+        let sink =
+            |poses: Vec<SolvedPose>| all.lock().unwrap_or_else(|e| e.into_inner()).add(poses);
+        let (_, counts) =
+            solve_in_work_dir(&self.path, &header, prep, req.config, &plan, progress, &sink)?;
+        let all = all.into_inner().unwrap_or_else(|e| e.into_inner());
+        let ds = all.finish(prep, req.config, plan);
         rig::io::dataset_dir::write_dataset_with(req.out, &ds, req.force)
             .with_context(|| format!("writing {}", req.out.display()))?;
         self.remove();
@@ -229,8 +235,8 @@ impl WorkDir {
             );
         }
         let header = open_work(&work, prep, req.config, &plan, &req.mesh_source, Some(shard))?;
-        let (results, counts) =
-            solve_in_work_dir(&work, &header, prep, req.config, &plan, progress)?;
+        let (solved, counts) =
+            solve_in_work_dir(&work, &header, prep, req.config, &plan, progress, &|p| drop(p))?;
         chunks::sync_dir(&work);
         if out.exists() {
             // --force: the other run's shard folder is retired (only its own files).
@@ -250,7 +256,7 @@ impl WorkDir {
         self.path = out.to_path_buf();
         chunks::sync_dir(rig::io::atomic::parent_of(out));
         self.lock = None;
-        Ok((results.len(), counts))
+        Ok((solved, counts))
     }
 }
 
@@ -464,7 +470,8 @@ fn solve_in_work_dir(
     cfg: &GeneratorConfig,
     plan: &Plan,
     progress: &(dyn Fn(u64) + Sync),
-) -> anyhow::Result<(Vec<SolvedPose>, ChunkCounts)> {
+    sink: &(dyn Fn(Vec<SolvedPose>) + Sync),
+) -> anyhow::Result<(usize, ChunkCounts)> {
     let key = header.key_bytes().map_err(|e| anyhow::anyhow!("{}: key: {e}", work.display()))?;
     let fpp = header.floats_per_pose;
     let owns = |c: usize| header.shard.is_none_or(|s| s.owns(c));
@@ -472,7 +479,7 @@ fn solve_in_work_dir(
         eprintln!("warning: removed {} (left by an interrupted write)", p.display());
     }
     let mut have = vec![false; plan.chunks.len()];
-    let mut results: Vec<SolvedPose> = Vec::new();
+    let mut poses_done = 0usize;
     let mut counts = ChunkCounts {
         total: (0..plan.chunks.len()).filter(|&c| owns(c)).count(),
         ..Default::default()
@@ -488,7 +495,8 @@ fn solve_in_work_dir(
                 have[c] = true;
                 counts.loaded += 1;
                 progress(poses.len() as u64);
-                results.extend(poses);
+                poses_done += poses.len();
+                sink(poses);
             }
             Err(e) => {
                 eprintln!("warning: {e}; recomputing chunk {c}");
@@ -502,7 +510,8 @@ fn solve_in_work_dir(
     let done = Mutex::new(Vec::new());
     let solved = solve_chunks(prep, cfg, plan, &todo, progress, &|c, poses: Vec<SolvedPose>| {
         chunks::write_chunk(work, &key, c, fpp, &poses)?;
-        done.lock().unwrap_or_else(|e| e.into_inner()).push((c, poses));
+        done.lock().unwrap_or_else(|e| e.into_inner()).push((c, poses.len()));
+        sink(poses);
         Ok::<(), rig::FormatError>(())
     });
     let done = done.into_inner().unwrap_or_else(|e| e.into_inner());
@@ -516,8 +525,6 @@ fn solve_in_work_dir(
     }
     counts.solved = done.len();
     counts.recomputed = done.iter().filter(|(c, _)| bad[*c]).count();
-    for (_, poses) in done {
-        results.extend(poses);
-    }
-    Ok((results, counts))
+    poses_done += done.iter().map(|(_, n)| n).sum::<usize>();
+    Ok((poses_done, counts))
 }
