@@ -438,26 +438,24 @@ fn export_default_dragonleg_rig_checked_by_validator_and_three() {
     );
     assert!(out.contains("side view, from -X"), "{out}");
     assert_ne!(std::fs::read(&back).unwrap(), std::fs::read(&png).unwrap());
-    let o = common::bin()
-        .arg("render")
-        .arg(run.join("dataset"))
-        .args(["--from", "y", "--out"])
-        .arg(dir.path().join("no.png"))
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--from"));
-    let o = common::bin()
-        .arg("render")
-        .arg(run.join("dataset"))
-        .args(["--dof", "elbow.rotateX", "--out"])
-        .arg(dir.path().join("no.png"))
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    let e = String::from_utf8_lossy(&o.stderr);
+    // Refused with exit 2 and nothing written; returns the error text.
+    let refused = |args: &[&str]| {
+        let o = common::bin()
+            .arg("render")
+            .arg(run.join("dataset"))
+            .args(args)
+            .arg("--out")
+            .arg(dir.path().join("no.png"))
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "render {args:?}");
+        assert!(!dir.path().join("no.png").exists());
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let e = refused(&["--from", "y"]);
+    assert!(e.contains("--from"), "{e}");
+    let e = refused(&["--dof", "elbow.rotateX"]);
     assert!(e.contains("elbow.rotateX") && e.contains("knee.rotateX"), "{e}");
-    assert!(!dir.path().join("no.png").exists());
 }
 
 /// A rig fitted from examples on a user's glTF: `generate --mesh data/gltf/RiggedSimple.glb`
