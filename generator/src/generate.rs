@@ -577,27 +577,6 @@ pub fn assemble(
     Ok(all.finish(prep, cfg, plan))
 }
 
-/// [`assemble`] from the parts (as a work folder stores them): bind mesh, skeleton, provenance,
-/// poses `(K, D)`, roles `(K,)`, the clips and frames of a plan of clips, and every pose's
-/// result; a pose without a result keeps zero
-/// offsets and a default status (callers check completeness first).
-pub fn assemble_parts(
-    bind: rig::Mesh,
-    skeleton: rig::Skeleton,
-    provenance: Provenance,
-    poses: Vec<f64>,
-    roles: Vec<Role>,
-    sequence: Option<rig::Sequence>,
-    results: impl IntoIterator<Item = SolvedPose>,
-) -> Dataset {
-    let mut all = Assembly::new(roles.len(), bind.vertex_count());
-    for r in results {
-        all.add_one(r);
-    }
-    let Assembly { offsets, status, .. } = all;
-    Dataset { bind, skeleton, poses, offsets, roles, status, provenance, sequence }
-}
-
 /// The examples of a plan gathered as their chunks finish, in any order, straight into the
 /// dataset's buffer: a run holds each pose's offsets once, `(K, 3 I)` f32, instead of once in
 /// the chunks' results and again in the dataset (on the Miranda-like arm, 22,000 poses of
@@ -636,15 +615,22 @@ impl Assembly {
 
     /// The dataset of `plan` (its poses, roles and clips) on `prep`'s bind mesh and skeleton.
     pub fn finish(self, prep: &Prepared, cfg: &GeneratorConfig, plan: Plan) -> Dataset {
-        Dataset {
-            bind: prep.asset.surface.clone(),
-            skeleton: prep.asset.skeleton.clone(),
-            poses: plan.poses,
-            offsets: self.offsets,
-            roles: plan.roles,
-            status: self.status,
-            provenance: provenance(cfg),
-            sequence: plan.sequence,
-        }
+        let (bind, skeleton) = (prep.asset.surface.clone(), prep.asset.skeleton.clone());
+        self.into_dataset(bind, skeleton, provenance(cfg), plan.poses, plan.roles, plan.sequence)
+    }
+
+    /// The dataset from the parts (as a work folder stores them): bind mesh, skeleton,
+    /// provenance, poses `(K, D)`, roles `(K,)` and the clips and frames of a plan of clips.
+    pub fn into_dataset(
+        self,
+        bind: rig::Mesh,
+        skeleton: rig::Skeleton,
+        provenance: Provenance,
+        poses: Vec<f64>,
+        roles: Vec<Role>,
+        sequence: Option<rig::Sequence>,
+    ) -> Dataset {
+        let Assembly { offsets, status, .. } = self;
+        Dataset { bind, skeleton, poses, offsets, roles, status, provenance, sequence }
     }
 }

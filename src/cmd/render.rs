@@ -1,8 +1,8 @@
 //! `helperbones render DATASET --out FILE.png`: a picture of what helper bones are for. The bind
 //! pose and a few poses along one DOF (default `knee.rotateX`, the other DOFs as near their bind
 //! value as the dataset has), side by side, seen from the side (+X, orthographic, one scale for
-//! every panel; `--from -x`, `z` or `-z` for another side). Each panel is the example's FEM shape coloured by its signed distance from the
-//! plain-LBS shape along the LBS normal (red outward: the muscle bulge; blue inward), with the
+//! every panel; `--from -x`, `z` or `-z` for another side). Each panel is the example's FEM
+//! shape coloured by its signed distance from the plain-LBS shape along the LBS normal (red outward: the muscle bulge; blue inward), with the
 //! LBS silhouette drawn as a black outline. The LBS weights are fitted to the dataset's training
 //! examples over the primary joints alone, as `helperbones eval`'s baseline (no helpers).
 use helperbones::bulge::{render_bulge, BulgeOptions, View};

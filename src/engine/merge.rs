@@ -8,10 +8,9 @@
 //! [`crate::build_info`]). Chunk `c` belongs to shard `c % n`. An existing dataset at `out` is
 //! replaced only with `force`; a foreign folder never.
 use anyhow::{bail, Context};
-use generator::generate::assemble_parts;
+use generator::generate::Assembly;
 use rig::io::chunks::{self, ShardSpec, WorkHeader};
 use rig::io::staged::{check_output_dir, OutputKind};
-use rig::SolvedPose;
 use std::path::{Path, PathBuf};
 
 /// What [`merge`] wrote: shards, chunks, poses.
@@ -113,7 +112,8 @@ pub fn merge(shards: &[PathBuf], out: &Path, force: bool) -> anyhow::Result<Merg
     }
     let key =
         first.key_bytes().map_err(|e| anyhow::anyhow!("{}: key: {e}", first_dir.display()))?;
-    let mut results: Vec<SolvedPose> = Vec::with_capacity(plan.roles.len());
+    // Each chunk goes into the dataset's buffer as it is read, so the offsets are held once.
+    let mut all = Assembly::new(plan.roles.len(), plan.bind.vertex_count());
     for (dir, h) in &headers {
         let sp = spec(h);
         if h.plan_file_sha256 != first.plan_file_sha256 {
@@ -139,7 +139,7 @@ pub fn merge(shards: &[PathBuf], out: &Path, force: bool) -> anyhow::Result<Merg
                     format!("shard {sp}: rerun `helperbones generate --shard {sp}` for it")
                 })?;
             have[c] = true;
-            results.extend(poses);
+            all.add(poses);
         }
         if let Some(c) = (0..plan.chunks.len()).find(|&c| sp.owns(c) && !have[c]) {
             bail!(
@@ -150,14 +150,13 @@ pub fn merge(shards: &[PathBuf], out: &Path, force: bool) -> anyhow::Result<Merg
         }
     }
     let k = plan.roles.len();
-    let ds = assemble_parts(
+    let ds = all.into_dataset(
         plan.bind,
         plan.skeleton,
         plan.provenance,
         plan.poses,
         plan.roles,
         plan.sequence,
-        results,
     );
     rig::io::dataset_dir::write_dataset_with(out, &ds, force)
         .with_context(|| format!("writing {}", out.display()))?;
