@@ -18,7 +18,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 manifest=${MANIFEST:-pipeline.toml}
 out=${OUT:-out/demo}
-hb=${HB:-target/release/helperbones}
+hb=${HB:-${CARGO_TARGET_DIR:-target}/release/helperbones}
 if [ "$manifest" = pipeline.toml ]; then
   echo "demo: expected duration on an idle 2-core machine: set-up + build about 250 s (once), run about 110 s (README, Results: 249 s and 111 s)"
 else

@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${OUT:-out/dragonleg}
-hb=${HB:-target/release/helperbones}
+hb=${HB:-${CARGO_TARGET_DIR:-target}/release/helperbones}
 echo "reproduce: expected duration on an idle 2-core machine: set-up + build about 250 s (once), run about 110 s, then verify redoes the run (about as long again)"
 if [ "${SKIP_BUILD:-0}" != 1 ]; then
   bash scripts/setup.sh

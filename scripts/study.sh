@@ -14,7 +14,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 manifest=${MANIFEST:-pipelines/study-dragonleg.toml}
 out=${OUT:-out/dragonleg}
-hb=${HB:-target/release/helperbones}
+hb=${HB:-${CARGO_TARGET_DIR:-target}/release/helperbones}
 echo "study: expected duration on an idle 2-core machine: set-up + build about 250 s (once), then the dataset (about 110 s unless cached) and the study (324 cells, release: 8 insertion candidates chosen on validation 49:43 wall and 36 min of CPU while CI shared the machine; 3 candidates 748 s; one 190 s)"
 if [ "${SKIP_BUILD:-0}" != 1 ]; then
   bash scripts/setup.sh
