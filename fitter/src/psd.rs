@@ -36,6 +36,11 @@
 //! `sigma` and `lambda` are chosen from the candidate grids of [`PsdConfig`] by the RMSE of the
 //! posed vertices on the validation examples (ties to the first candidate, sigmas outer).
 //!
+//! Memory: `Delta` (`N x 3I`, 6.5 GiB at Miranda's 20,000 examples of 14,468 vertices) is never
+//! held whole. `Phi^T Delta` is built 32 vertices at a time (their offsets for all `N` examples,
+//! then one product per sigma), and the validation score poses 16 examples at a time, so the fit
+//! holds `M x 3I` values per sigma beside the dataset.
+//!
 //! ## Runtime ([`PsdModel::deform`]; Lewis et al. 2000, equation 4, then LBS)
 //! For a pose: `x` normalised, `phi_m = phi(|x - x_m|)`, `delta_i = sum_m phi_m c_mi`, then
 //! `v_i = sum_j w_ij S_j (u_i + delta_i)`. Allocation-free with a [`PsdWorkspace`]. Its data is
@@ -374,6 +379,15 @@ fn kernel_matrix(x: &[f64], y: &[f64], d: usize, sigma: f64) -> Vec<f64> {
     out
 }
 
+/// One block of vertices' share of `B = Phi^T Delta` in [`fit_psd`]: its columns of each
+/// sigma's `B` (shape `(M, 3 * block)`), its singular count and its first non-finite offset
+/// (train row, vertex).
+struct OffsetBlock {
+    products: Vec<Vec<f64>>,
+    singular: usize,
+    bad: Option<(usize, usize)>,
+}
+
 /// What one sigma's solve returns: its candidates, its best lambda's coefficients.
 struct SigmaFit {
     candidates: Vec<PsdCandidate>,
@@ -445,61 +459,110 @@ pub fn fit_psd(
         ds.skeleton.rest_world_transforms().iter().map(|t| t.inverse()).collect();
     let p = 3 * iv;
 
-    // Offsets Delta, shape (N, 3I), and the singular count, per chunk of examples in order.
-    let mut delta = vec![0.0; train.len() * p];
-    let singular: usize = delta
-        .par_chunks_mut(16 * p.max(1))
-        .zip(train.par_chunks(16))
-        .map(|(rows, ks)| {
-            let mut scratch = vec![Isometry3::identity(); jn];
-            let mut bones = vec![[0.0; 12]; jn];
-            let mut singular = 0usize;
-            for (row, &k) in rows.chunks_mut(p.max(1)).zip(ks) {
-                primary34(&ds.skeleton, &rest_inv, ds.pose(k), k, &mut scratch, &mut bones)?;
-                for i in 0..iv {
-                    let a = blend(weights, i, &bones);
-                    let (dl, s) = correction(&a, &ds.bind.positions[i], &ds.position(k, i));
-                    singular += s as usize;
-                    row[3 * i..3 * i + 3].copy_from_slice(dl.as_slice());
-                }
-            }
-            Ok::<usize, FitError>(singular)
-        })
-        .collect::<Result<Vec<_>, _>>()?
-        .into_iter()
-        .sum();
-    if let Some(q) = delta.iter().position(|x| !x.is_finite()) {
-        return Err(FitError::NonFinite { example: train[q / p], vertex: (q % p) / 3 });
-    }
-
-    // Validation: the blended transforms A_ik, shape (Nv, I), and the targets v_ik.
-    let mut val_a = vec![[0.0; 12]; validation.len() * iv];
-    {
-        let mut scratch = vec![Isometry3::identity(); jn];
-        let mut bones = vec![[0.0; 12]; jn];
-        for (rows, &k) in val_a.chunks_mut(iv.max(1)).zip(validation) {
-            primary34(&ds.skeleton, &rest_inv, ds.pose(k), k, &mut scratch, &mut bones)?;
-            for (i, a) in rows.iter_mut().enumerate() {
-                *a = blend(weights, i, &bones);
-            }
-        }
-    }
-
     let picked = farthest_points(&xt, d, cfg.centres);
     let m = picked.len();
     let centres: Vec<f64> = picked.iter().flat_map(|&r| xt[r * d..(r + 1) * d].to_vec()).collect();
     let n = train.len();
     let nv = validation.len();
+
+    // The primaries' [R | t] of every train and validation example, shape (N, J) and (Nv, J).
+    let bones_of = |ks: &[usize]| -> Result<Vec<T34>, FitError> {
+        let mut out = vec![[0.0; 12]; ks.len() * jn];
+        out.par_chunks_mut(16 * jn.max(1)).zip(ks.par_chunks(16)).try_for_each(|(rows, ks)| {
+            let mut scratch = vec![Isometry3::identity(); jn];
+            for (row, &k) in rows.chunks_mut(jn.max(1)).zip(ks) {
+                primary34(&ds.skeleton, &rest_inv, ds.pose(k), k, &mut scratch, row)?;
+            }
+            Ok::<(), FitError>(())
+        })?;
+        Ok(out)
+    };
+    let train_bones = bones_of(train)?;
+    let val_bones = bones_of(validation)?;
+
+    // Per sigma: Phi (N, M) and G = Phi^T Phi (M, M); then B = Phi^T Delta (M, 3I) for every
+    // sigma in one pass over the offsets Delta (N, 3I), which are never held whole: they are
+    // made a block of vertices at a time (all N examples), and each block's columns of every
+    // B are one product. Blocks run in parallel; each writes only its own columns, and the
+    // product sums over the N examples in the same order as one product over all columns
+    // would, so B does not depend on the thread count.
+    let phis: Vec<Vec<f64>> =
+        cfg.sigmas.par_iter().map(|&sigma| kernel_matrix(&xt, &centres, d, sigma)).collect();
+    let grams: Vec<Vec<f64>> = phis
+        .par_iter()
+        .map(|phi| {
+            let mut g = vec![0.0; m * m];
+            gemm(m, n, m, phi, true, phi, &mut g);
+            g
+        })
+        .collect();
+    const BLOCK: usize = 32;
+    let blocks: Vec<OffsetBlock> = (0..iv.div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|blk| {
+            let (i0, i1) = (blk * BLOCK, ((blk + 1) * BLOCK).min(iv));
+            let w = 3 * (i1 - i0);
+            let mut delta = vec![0.0; n * w];
+            let mut singular = 0usize;
+            let mut bad = None;
+            for (r, &k) in train.iter().enumerate() {
+                let bones = &train_bones[r * jn..(r + 1) * jn];
+                for i in i0..i1 {
+                    let a = blend(weights, i, bones);
+                    let (dl, s) = correction(&a, &ds.bind.positions[i], &ds.position(k, i));
+                    singular += s as usize;
+                    if bad.is_none() && !(dl.x.is_finite() && dl.y.is_finite() && dl.z.is_finite())
+                    {
+                        bad = Some((r, i));
+                    }
+                    let o = r * w + 3 * (i - i0);
+                    delta[o..o + 3].copy_from_slice(dl.as_slice());
+                }
+            }
+            let products = phis
+                .iter()
+                .map(|phi| {
+                    let mut b = vec![0.0; m * w];
+                    gemm(m, n, w, phi, true, &delta, &mut b);
+                    b
+                })
+                .collect();
+            OffsetBlock { products, singular, bad }
+        })
+        .collect();
+    drop(phis);
+    if let Some((r, i)) = blocks.iter().filter_map(|b| b.bad).min() {
+        return Err(FitError::NonFinite { example: train[r], vertex: i });
+    }
+    let singular: usize = blocks.iter().map(|b| b.singular).sum();
+    let mut bs = vec![vec![0.0; m * p]; cfg.sigmas.len()];
+    for (blk, OffsetBlock { products, .. }) in blocks.into_iter().enumerate() {
+        let c0 = 3 * blk * BLOCK;
+        for (b, prod) in bs.iter_mut().zip(products) {
+            let w = prod.len() / m.max(1);
+            for r in 0..m {
+                b[r * p + c0..r * p + c0 + w].copy_from_slice(&prod[r * w..(r + 1) * w]);
+            }
+        }
+    }
+
+    // Validation RMSE of the posed vertices for coefficients `c`, 16 validation examples at a
+    // time (the blended transforms A_ik made as needed, not stored).
     let score = |c: &[f64], sigma: f64| -> f64 {
         let phi_v = kernel_matrix(&xv, &centres, d, sigma);
-        let mut dv = vec![0.0; nv * p];
-        gemm(nv, m, p, &phi_v, false, c, &mut dv);
+        let mut dv = vec![0.0; 16 * p];
         let mut e2 = 0.0;
-        for (kk, &k) in validation.iter().enumerate() {
-            for i in 0..iv {
-                let o = &dv[kk * p + 3 * i..kk * p + 3 * i + 3];
-                let u = ds.bind.positions[i] + Vector3::new(o[0], o[1], o[2]);
-                e2 += (apply(&val_a[kk * iv + i], &u) - ds.position(k, i)).norm_squared();
+        for (q, ks) in validation.chunks(16).enumerate() {
+            let rows = ks.len();
+            gemm(rows, m, p, &phi_v[16 * q * m..], false, c, &mut dv);
+            for (kk, &k) in ks.iter().enumerate() {
+                let v = 16 * q + kk;
+                let bones = &val_bones[v * jn..(v + 1) * jn];
+                for i in 0..iv {
+                    let o = &dv[kk * p + 3 * i..kk * p + 3 * i + 3];
+                    let u = ds.bind.positions[i] + Vector3::new(o[0], o[1], o[2]);
+                    e2 += (apply(&blend(weights, i, bones), &u) - ds.position(k, i)).norm_squared();
+                }
             }
         }
         (e2 / (nv * iv).max(1) as f64).sqrt()
@@ -507,17 +570,13 @@ pub fn fit_psd(
     let fits: Vec<SigmaFit> = cfg
         .sigmas
         .par_iter()
-        .map(|&sigma| {
-            let phi = kernel_matrix(&xt, &centres, d, sigma);
-            let mut g = vec![0.0; m * m];
-            gemm(m, n, m, &phi, true, &phi, &mut g);
-            let mut b = vec![0.0; m * p];
-            gemm(m, n, p, &phi, true, &delta, &mut b);
-            let eig = SymmetricEigen::new(DMatrix::from_row_slice(m, m, &g));
+        .zip(grams.par_iter().zip(bs.par_iter()))
+        .map(|(&sigma, (g, b))| {
+            let eig = SymmetricEigen::new(DMatrix::from_row_slice(m, m, g));
             // V row-major (m x m): v[r * m + c] = V(r, c).
             let v: Vec<f64> = (0..m * m).map(|q| eig.eigenvectors[(q / m, q % m)]).collect();
             let mut e = vec![0.0; m * p];
-            gemm(m, m, p, &v, true, &b, &mut e);
+            gemm(m, m, p, &v, true, b, &mut e);
             let dmax = eig.eigenvalues.iter().copied().fold(0.0, f64::max);
             let s = eig.eigenvalues.iter().map(|x| x.max(0.0)).sum::<f64>() / m as f64;
             let mut out = SigmaFit { candidates: Vec::new(), best: 0, coefficients: Vec::new() };

@@ -46,7 +46,7 @@ use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::sparse::linalg::cholesky::LltRef;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::{Conj, MatMut, Par, Side};
+use faer::{Conj, MatMut, Par};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Vector3};
 use rig::ExampleStatus;
 
@@ -103,15 +103,7 @@ impl DynamicModel {
                 mass[v as usize] += m;
             }
         }
-        // Every free node is in an element with itself, so its diagonal entry is in the pattern:
-        // the last (largest row) of its column in the upper triangle.
-        let diag = (0..3 * model.free_count)
-            .map(|c| {
-                let p = model.col_ptr[c + 1] - 1;
-                debug_assert_eq!(model.row_idx[p], c);
-                p
-            })
-            .collect();
+        let diag = model.diag_pos.iter().map(|&p| p as usize).collect();
         Ok(DynamicModel { mass, diag })
     }
 
@@ -287,9 +279,9 @@ pub fn step(
                 let dx = ws.x[n] - ws.x0[n];
                 let r = ws.force[n] - ((dx - ws.v[n] * h) / (h * h) + dx * (s.alpha / h)) * m;
                 let o = 3 * *fi as usize;
-                ws.rhs[o] = r.x;
-                ws.rhs[o + 1] = r.y;
-                ws.rhs[o + 2] = r.z;
+                ws.rhs[model.dof_pos[o] as usize] = r.x;
+                ws.rhs[model.dof_pos[o + 1] as usize] = r.y;
+                ws.rhs[model.dof_pos[o + 2] as usize] = r.z;
                 norm2 += r.norm_squared();
             }
         }
@@ -325,7 +317,7 @@ pub fn step(
         let factored = model.symbolic.factorize_numeric_llt(
             &mut ws.lvals,
             a,
-            Side::Upper,
+            model.side,
             LltRegularization::default(),
             Par::Seq,
             stack,
@@ -345,7 +337,8 @@ pub fn step(
         for (n, fi) in model.free_index.iter().enumerate() {
             if *fi != NONE {
                 let o = 3 * *fi as usize;
-                ws.x[n] += Vector3::new(ws.rhs[o], ws.rhs[o + 1], ws.rhs[o + 2]);
+                let at = |i: usize| ws.rhs[model.dof_pos[o + i] as usize];
+                ws.x[n] += Vector3::new(at(0), at(1), at(2));
             }
         }
         iterations += 1;

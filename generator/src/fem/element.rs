@@ -95,12 +95,10 @@ pub const ROT_EPS: f64 = 1e-11;
 
 /// Rotation of the polar decomposition of `F`.
 ///
-/// For `det F > 0`: Higham's Newton iteration `X <- (g X + (g X)^-T) / 2` with the Frobenius
-/// scaling `g = (|X^-1|_F / |X|_F)^(1/2)` (Higham 1986, "Computing the polar decomposition with
-/// applications"; quadratic convergence, exact polar), run on `Q^T F` with `Q = guess`: since
-/// `polar(Q^T F) = Q^T polar(F)` for a rotation `Q`, the result is the same rotation, and with
-/// `guess` the previous iterate's rotation, `Q^T F` is nearly symmetric and two or three
-/// steps converge instead of six to eight from `F`.
+/// For `det F > 0`: first [`refine_rotation`], Newton's method on the rotation itself from
+/// `guess` (in the solver, the element's rotation at the previous iterate, a few milliradians
+/// away, so one or two steps converge); if that does not converge to the polar rotation, the
+/// scaled Newton iteration of [`higham_rotation`] from `guess`, which converges from any guess.
 ///
 /// Collapsed (`det F <= 1e-3 |F|^3`) or inverted: the rotation maximising `tr(R^T F)`,
 /// `R = U diag(1, 1, det(U V^T)) V^T` from the SVD `F = U S V^T` (the polar rotation where
@@ -111,24 +109,138 @@ pub fn rotation(f: &Matrix3<f64>, guess: Rotation3<f64>) -> Rotation3<f64> {
     let det = f.determinant();
     let scale = f.norm();
     if det > 1e-3 * scale * scale * scale {
-        let q = guess.matrix();
-        let mut x = q.transpose() * f;
-        for _ in 0..30 {
-            let Some(inv) = x.try_inverse() else { break };
-            let g = (inv.norm() / x.norm()).sqrt();
-            let next = (x * g + inv.transpose() / g) * 0.5;
-            let delta = (next - x).norm();
-            x = next;
-            if delta < 1e-5 {
-                // Quadratic convergence: the error is now about delta^2 <= 1e-10, and one more
-                // step takes it to round-off.
-                let Some(inv) = x.try_inverse() else { break };
-                x = (x + inv.transpose()) * 0.5;
-                return Rotation3::from_matrix_unchecked(q * x);
-            }
+        if let Some(r) = refine_rotation(f, &guess) {
+            return r;
+        }
+        if let Some(r) = higham_rotation(f, &guess) {
+            return r;
         }
     }
     max_trace_rotation(f).unwrap_or_else(|| Rotation3::from_matrix_eps(f, ROT_EPS, 100, guess))
+}
+
+/// Newton steps this many at most in [`refine_rotation`].
+pub const REFINE_STEPS: usize = 6;
+
+/// The polar rotation of `F` by Newton's method on the rotation, from `guess`; `None` if it
+/// does not reach it in [`REFINE_STEPS`] steps (`rotation` then falls back to
+/// [`higham_rotation`]).
+///
+/// With `Q` the current rotation and `X = Q^T F`, write the polar rotation as `Q R'` with
+/// `R' = exp([w]x)`. Then `X = R' S` with `S` symmetric, and to first order in `w`,
+/// `X - X^T = [w]x S + S [w]x = [(tr(S) I - S) w]x` (the identity of the polar calculus in the
+/// module doc). So each step solves
+///
+/// `(tr(S) I - S) w = axial(X - X^T)`, `S = sym(X)`,
+///
+/// and sets `Q <- Q R(w)`, with `R(w)` the rotation of the unit quaternion along `(1, w/2)`
+/// (angle `2 atan(|w|/2) = |w| + O(|w|^3)`: still Newton's step to second order, with no
+/// trigonometry). The error after a step is `O(|w|^2)`, so the iteration stops once
+/// `|w| < 1e-6`; the result then matches the SVD's polar rotation to about `1e-12`.
+///
+/// The fixed points of the step are all `Q` with `Q^T F` symmetric: the polar rotation (`S`
+/// positive definite) but also rotations by pi about an eigenvector of the stretch, where `S`
+/// has two negative eigenvalues `s_j`, `s_k` and `tr(S) I - S` (eigenvalues `s_j + s_k`, ...)
+/// is not positive definite. Each step therefore requires `tr(S) I - S` positive definite
+/// (its `LDL^T` pivots, relative to `tr(S)`, above `1e-6`): with `det F = det S > 0` that rules
+/// out every fixed point but the polar one.
+#[inline]
+pub fn refine_rotation(f: &Matrix3<f64>, guess: &Rotation3<f64>) -> Option<Rotation3<f64>> {
+    let mut q = *guess.matrix();
+    for _ in 0..REFINE_STEPS {
+        let x = q.transpose() * f;
+        let a = Vector3::new(x[(2, 1)] - x[(1, 2)], x[(0, 2)] - x[(2, 0)], x[(1, 0)] - x[(0, 1)]);
+        let tr = x[(0, 0)] + x[(1, 1)] + x[(2, 2)];
+        // M = tr(S) I - S, symmetric; LDL^T by hand.
+        let m00 = tr - x[(0, 0)];
+        let m11 = tr - x[(1, 1)];
+        let m22 = tr - x[(2, 2)];
+        let m10 = -0.5 * (x[(1, 0)] + x[(0, 1)]);
+        let m20 = -0.5 * (x[(2, 0)] + x[(0, 2)]);
+        let m21 = -0.5 * (x[(2, 1)] + x[(1, 2)]);
+        let tiny = 1e-6 * tr;
+        if m00 <= tiny {
+            return None;
+        }
+        let l10 = m10 / m00;
+        let l20 = m20 / m00;
+        let d1 = m11 - l10 * m10;
+        if d1 <= tiny {
+            return None;
+        }
+        let l21 = (m21 - l20 * m10) / d1;
+        let d2 = m22 - l20 * m20 - l21 * l21 * d1;
+        if d2 <= tiny {
+            return None;
+        }
+        // Solve L D L^T w = a.
+        let y0 = a.x;
+        let y1 = a.y - l10 * y0;
+        let y2 = a.z - l20 * y0 - l21 * y1;
+        let w2 = y2 / d2;
+        let w1 = y1 / d1 - l21 * w2;
+        let w0 = y0 / m00 - l10 * w1 - l20 * w2;
+        let w = Vector3::new(w0, w1, w2);
+        if !(w.x.is_finite() && w.y.is_finite() && w.z.is_finite()) {
+            return None;
+        }
+        q *= quaternion_rotation(0.5 * w);
+        if w.norm_squared() < 1e-12 {
+            // One orthonormalising step `Q <- Q (3 I - Q^T Q) / 2` (Björck & Bowie 1971): the
+            // solver feeds each result back as the next guess, so without it the round-off of
+            // the products would build up over the thousands of calls of a run.
+            let qtq = q.transpose() * q;
+            q *= (Matrix3::identity() * 3.0 - qtq) * 0.5;
+            return Some(Rotation3::from_matrix_unchecked(q));
+        }
+    }
+    None
+}
+
+/// The rotation matrix of the unit quaternion along `(1, h)`.
+#[inline]
+fn quaternion_rotation(h: Vector3<f64>) -> Matrix3<f64> {
+    let s = 1.0 / (1.0 + h.norm_squared());
+    let (x, y, z) = (h.x, h.y, h.z);
+    let (xx, yy, zz) = (x * x, y * y, z * z);
+    let (xy, xz, yz) = (x * y, x * z, y * z);
+    Matrix3::new(
+        1.0 + (xx - yy - zz),
+        2.0 * (xy - z),
+        2.0 * (xz + y),
+        2.0 * (xy + z),
+        1.0 + (yy - xx - zz),
+        2.0 * (yz - x),
+        2.0 * (xz - y),
+        2.0 * (yz + x),
+        1.0 + (zz - xx - yy),
+    ) * s
+}
+
+/// The polar rotation of `F` (`det F > 0`) by Higham's Newton iteration
+/// `X <- (g X + (g X)^-T) / 2` with the Frobenius scaling `g = (|X^-1|_F / |X|_F)^(1/2)`
+/// (Higham 1986, "Computing the polar decomposition with applications"; quadratic convergence,
+/// exact polar), run on `Q^T F` with `Q = guess`: since `polar(Q^T F) = Q^T polar(F)` for a
+/// rotation `Q`, the result is the same rotation, and `Q^T F` near symmetric takes fewer steps.
+/// `None` if an iterate is singular or 30 steps do not converge.
+pub fn higham_rotation(f: &Matrix3<f64>, guess: &Rotation3<f64>) -> Option<Rotation3<f64>> {
+    let q = guess.matrix();
+    let mut x = q.transpose() * f;
+    for _ in 0..30 {
+        let inv = x.try_inverse()?;
+        let g = (inv.norm() / x.norm()).sqrt();
+        let next = (x * g + inv.transpose() / g) * 0.5;
+        let delta = (next - x).norm();
+        x = next;
+        if delta < 1e-5 {
+            // Quadratic convergence: the error is now about delta^2 <= 1e-10, and one more
+            // step takes it to round-off.
+            let inv = x.try_inverse()?;
+            x = (x + inv.transpose()) * 0.5;
+            return Some(Rotation3::from_matrix_unchecked(q * x));
+        }
+    }
+    None
 }
 
 /// The rotation maximising `tr(R^T F)` by SVD: `R = U diag(1, 1, det(U V^T)) V^T`, the sign
@@ -399,6 +511,58 @@ mod tests {
                     let q = Rotation3::from_scaled_axis(w) * r;
                     assert!((q.matrix().transpose() * f).trace() <= score + 1e-12, "case {case}");
                 }
+            }
+        }
+    }
+
+    /// `refine_rotation` (the solver's fast path) reaches the polar rotation from a guess up to
+    /// 0.3 rad away, and refuses the other fixed point of its step: the polar rotation turned
+    /// by pi about an eigenvector of the stretch, where `Q^T F` is symmetric too.
+    #[test]
+    fn refine_rotation_finds_the_polar_rotation_and_refuses_the_flipped_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut v = |s: f64| Vector3::from_fn(|_, _| (rng.random::<f64>() - 0.5) * s);
+        for case in 0..200 {
+            let r = Rotation3::from_scaled_axis(v(6.0));
+            let q = Rotation3::from_scaled_axis(v(6.0));
+            let stretch = Matrix3::identity() + Matrix3::from_diagonal(&v(0.6));
+            let s = q.matrix() * stretch * q.matrix().transpose();
+            let f = r.matrix() * s;
+            let guess = r * Rotation3::from_scaled_axis(v(0.6 / 3f64.sqrt()));
+            let got = refine_rotation(&f, &guess).unwrap_or_else(|| panic!("case {case}"));
+            assert!((got.matrix() - r.matrix()).norm() < 1e-11, "case {case}");
+            let m = got.matrix();
+            assert!((m.transpose() * m - Matrix3::identity()).norm() < 1e-13, "case {case}");
+            // Turned by pi about the stretch's first eigenvector: Q^T F = diag(1, -1, -1) S'
+            // is symmetric, so the step is 0 there, but it is not the polar rotation.
+            let axis = nalgebra::Unit::new_normalize(q.matrix().column(0).into_owned());
+            let flipped = r * Rotation3::from_axis_angle(&axis, std::f64::consts::PI);
+            assert!(refine_rotation(&f, &flipped).is_none(), "case {case}");
+            let fallback = rotation(&f, flipped);
+            assert!((fallback.matrix() - r.matrix()).norm() < 1e-10, "case {case}");
+        }
+    }
+
+    /// Warm-started along a path of 100,000 slowly turning and stretching `F` (as the solver
+    /// chains each element's rotation through every iterate and pose), the rotation stays
+    /// orthonormal and polar: round-off in `Q R(w)` does not build up.
+    #[test]
+    fn chained_rotations_stay_orthonormal() {
+        let mut r = Rotation3::identity();
+        for k in 0..100_000 {
+            let t = k as f64 * 1e-3;
+            let turn = Rotation3::from_scaled_axis(Vector3::new(t.sin(), 0.5 * t, t.cos()));
+            let s = Matrix3::new(1.1, 0.05, 0.0, 0.05, 0.95, 0.02, 0.0, 0.02, 1.0 + 0.1 * t.sin());
+            let f = turn.matrix() * s;
+            r = rotation(&f, r);
+            if k % 10_000 == 9_999 {
+                let m = r.matrix();
+                assert!(
+                    (m.transpose() * m - Matrix3::identity()).norm() < 1e-13,
+                    "step {k}: {:e}",
+                    (m.transpose() * m - Matrix3::identity()).norm()
+                );
+                assert!((m - turn.matrix()).norm() < 1e-11, "step {k}");
             }
         }
     }

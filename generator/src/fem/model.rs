@@ -1,13 +1,17 @@
 //! The FEM model of one tet mesh, set up once: element rest data and materials, Dirichlet
 //! nodes (inside bone capsules or in the fixed top slab), muscle membership, the sparsity
-//! pattern of the free-free stiffness (upper triangle, CSC), each element's scatter positions
-//! and the symbolic Cholesky factorisation (AMD ordering).
+//! pattern of the free-free stiffness (one triangle, CSC, its unknowns in the fill-reducing AMD
+//! order, so each factorisation reads the assembled values as they are), each element's scatter
+//! positions and the symbolic Cholesky factorisation.
 use crate::asset::Asset;
 use crate::config::Materials;
 use crate::fem::element::ElementRest;
 use crate::tetgen::TetMesh;
 use faer::sparse::linalg::cholesky::SymmetricOrdering;
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky};
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymbolicCholeskyRaw,
+};
+use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::SymbolicSparseColMatRef;
 use faer::Side;
 use nalgebra::Vector3;
@@ -61,9 +65,17 @@ pub struct FemModel {
     /// Vertices of the meshed surface (the first nodes): the render surface's `I`, or the
     /// simulation surface's when the render vertices are embedded.
     pub surface_count: usize,
-    /// CSC pattern of the upper triangle of `K_FF` (`3F x 3F`).
+    /// CSC pattern of `K_FF` (`3F x 3F`) in the solver's order: unknown `d` (`3 f + i` of free
+    /// node `f`) is row and column `dof_pos[d]`, and only the triangle `side` is stored.
     pub col_ptr: Vec<usize>,
     pub row_idx: Vec<usize>,
+    /// The triangle of the pattern: the one the numeric factorisation reads.
+    pub side: Side,
+    /// Row (and column) of unknown `d` in the solver's matrix: the fill-reducing (AMD) order;
+    /// shape `(3F,)`. Right-hand sides and solutions are laid out in it too.
+    pub dof_pos: Vec<u32>,
+    /// Position of the diagonal entry of unknown `d` in the value array; shape `(3F,)`.
+    pub diag_pos: Vec<u32>,
     /// Per element, per block `(a, b)` and entry `(i, j)`: position in the value array or
     /// [`NONE`]; shape `(T, 16 * 9)`, index `(a * 4 + b) * 9 + i * 3 + j`.
     pub scatter: Vec<[u32; 144]>,
@@ -213,19 +225,83 @@ impl FemModel {
                 }
             }
         }
-        let mut col_ptr = Vec::with_capacity(dof + 1);
-        let mut row_idx = Vec::new();
-        col_ptr.push(0);
-        for c in cols.iter_mut() {
-            c.sort_unstable();
-            c.dedup();
-            row_idx.extend_from_slice(c);
-            col_ptr.push(row_idx.len());
-        }
+        let csc = |cols: &mut [Vec<usize>]| {
+            let mut col_ptr = Vec::with_capacity(cols.len() + 1);
+            let mut row_idx = Vec::new();
+            col_ptr.push(0);
+            for c in cols.iter_mut() {
+                c.sort_unstable();
+                c.dedup();
+                row_idx.extend_from_slice(c);
+                col_ptr.push(row_idx.len());
+            }
+            (col_ptr, row_idx)
+        };
+        let (col_ptr, row_idx) = csc(&mut cols);
+        // The fill-reducing order (AMD) of the pattern and the kind of factorisation it suits;
+        // the matrix is then assembled in that order, in the triangle that kind's numeric
+        // factorisation reads, so that each factorisation takes the assembled values as they
+        // are (no permuted copy per factorisation).
+        let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &col_ptr, None, &row_idx);
+        let amd = factorize_symbolic_cholesky(
+            sym,
+            Side::Upper,
+            SymmetricOrdering::Amd,
+            Default::default(),
+        )
+        .map_err(|e| ModelSetupError::Symbolic(format!("{e:?}")))?;
+        let dof_pos: Vec<u32> = match amd.perm() {
+            Some(p) => p.arrays().1.iter().map(|&n| n as u32).collect(),
+            None => (0..dof as u32).collect(),
+        };
+        let side = match amd.raw() {
+            SymbolicCholeskyRaw::Simplicial(_) => Side::Upper,
+            SymbolicCholeskyRaw::Supernodal(_) => Side::Lower,
+        };
+        drop(amd);
+        drop((col_ptr, row_idx));
+        // Original upper entry (r, c) -> (row, column) in the reordered matrix's triangle `tri`.
+        let place = |r: usize, c: usize, tri: Side| -> (usize, usize) {
+            let (a, b) = (dof_pos[r] as usize, dof_pos[c] as usize);
+            match tri {
+                Side::Upper => (a.min(b), a.max(b)),
+                Side::Lower => (a.max(b), a.min(b)),
+            }
+        };
+        let reordered = |tri: Side| {
+            let mut pcols: Vec<Vec<usize>> = vec![Vec::new(); dof];
+            for (c, rows) in cols.iter().enumerate() {
+                for &r in rows {
+                    let (pr, pc) = place(r, c, tri);
+                    pcols[pc].push(pr);
+                }
+            }
+            csc(&mut pcols)
+        };
+        // The symbolic analysis of a given order reads the upper triangle, whatever the side;
+        // it is forced to the kind AMD's analysis chose (the flop heuristic can choose otherwise
+        // without AMD's flop count).
+        let symbolic = {
+            let (up_ptr, up_idx) = reordered(Side::Upper);
+            let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &up_ptr, None, &up_idx);
+            let params = CholeskySymbolicParams {
+                supernodal_flop_ratio_threshold: match side {
+                    Side::Upper => SupernodalThreshold::FORCE_SIMPLICIAL,
+                    Side::Lower => SupernodalThreshold::FORCE_SUPERNODAL,
+                },
+                ..Default::default()
+            };
+            factorize_symbolic_cholesky(sym, Side::Upper, SymmetricOrdering::Identity, params)
+                .map_err(|e| ModelSetupError::Symbolic(format!("{e:?}")))?
+        };
+        let (col_ptr, row_idx) = reordered(side);
+        drop(cols);
         let pos = |r: usize, c: usize| -> u32 {
+            let (r, c) = place(r, c, side);
             let s = &row_idx[col_ptr[c]..col_ptr[c + 1]];
             (col_ptr[c] + s.binary_search(&r).expect("entry is in the pattern")) as u32
         };
+        let diag_pos: Vec<u32> = (0..dof).map(|d| pos(d, d)).collect();
         let mut scatter = Vec::with_capacity(tets.len());
         for t in &tets {
             let mut s = [NONE; 144];
@@ -247,14 +323,6 @@ impl FemModel {
             }
             scatter.push(s);
         }
-        let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &col_ptr, None, &row_idx);
-        let symbolic = factorize_symbolic_cholesky(
-            sym,
-            Side::Upper,
-            SymmetricOrdering::Amd,
-            Default::default(),
-        )
-        .map_err(|e| ModelSetupError::Symbolic(format!("{e:?}")))?;
         let force_scale = elements
             .iter()
             .map(|e| {
@@ -277,6 +345,9 @@ impl FemModel {
             surface_count,
             col_ptr,
             row_idx,
+            side,
+            dof_pos,
+            diag_pos,
             scatter,
             symbolic,
         })

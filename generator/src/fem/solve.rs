@@ -27,7 +27,7 @@ use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::sparse::linalg::cholesky::LltRef;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::{Conj, MatMut, Par, Side};
+use faer::{Conj, MatMut, Par};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Vector3};
 use rig::ExampleStatus;
 
@@ -206,7 +206,7 @@ pub fn solve_pose(
         let factored = model.symbolic.factorize_numeric_llt(
             &mut ws.lvals,
             a,
-            Side::Upper,
+            model.side,
             LltRegularization::default(),
             Par::Seq,
             stack,
@@ -219,9 +219,9 @@ pub fn solve_pose(
             let fi = model.free_index[n];
             if fi != NONE {
                 let o = 3 * fi as usize;
-                ws.rhs[o] = f.x;
-                ws.rhs[o + 1] = f.y;
-                ws.rhs[o + 2] = f.z;
+                ws.rhs[model.dof_pos[o] as usize] = f.x;
+                ws.rhs[model.dof_pos[o + 1] as usize] = f.y;
+                ws.rhs[model.dof_pos[o + 2] as usize] = f.z;
             }
         }
         let llt = LltRef::new(&model.symbolic, &ws.lvals);
@@ -235,7 +235,8 @@ pub fn solve_pose(
         for (n, fi) in model.free_index.iter().enumerate() {
             if *fi != NONE {
                 let o = 3 * *fi as usize;
-                ws.x[n] += Vector3::new(ws.rhs[o], ws.rhs[o + 1], ws.rhs[o + 2]);
+                let at = |i: usize| ws.rhs[model.dof_pos[o + i] as usize];
+                ws.x[n] += Vector3::new(at(0), at(1), at(2));
             }
         }
         iterations += 1;
@@ -333,4 +334,147 @@ pub fn count_inverted(model: &FemModel, x: &[Vector3<f64>]) -> u32 {
             deformation_gradient(&model.elements[*e].g, &tet_x(x, t)).determinant() <= 0.0
         })
         .count() as u32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::GeneratorConfig;
+    use faer::Side;
+    use nalgebra::{DMatrix, DVector};
+
+    /// The stored values as a dense `K_FF` in the solver's order (both triangles).
+    fn stored_dense(model: &FemModel, values: &[f64]) -> DMatrix<f64> {
+        let dof = 3 * model.free_count;
+        let mut m = DMatrix::<f64>::zeros(dof, dof);
+        for c in 0..dof {
+            for p in model.col_ptr[c]..model.col_ptr[c + 1] {
+                let r = model.row_idx[p];
+                match model.side {
+                    Side::Upper => assert!(r <= c, "({r}, {c}) is not in the upper triangle"),
+                    Side::Lower => assert!(r >= c, "({r}, {c}) is not in the lower triangle"),
+                }
+                m[(r, c)] = values[p];
+                m[(c, r)] = values[p];
+            }
+        }
+        m
+    }
+
+    /// `x = K_FF^-1 b` by the model's factorisation, `b` and `x` in the solver's order.
+    fn sparse_solve(model: &FemModel, values: &[f64], b: &[f64]) -> Vec<f64> {
+        let dof = 3 * model.free_count;
+        let mut ws = Workspace::new(model);
+        let sym =
+            SymbolicSparseColMatRef::new_checked(dof, dof, &model.col_ptr, None, &model.row_idx);
+        let llt = model
+            .symbolic
+            .factorize_numeric_llt(
+                &mut ws.lvals,
+                SparseColMatRef::new(sym, values),
+                model.side,
+                LltRegularization::default(),
+                Par::Seq,
+                MemStack::new(&mut ws.mem),
+                Default::default(),
+            )
+            .expect("positive definite");
+        let mut x = b.to_vec();
+        llt.solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(&mut x, dof, 1),
+            Par::Seq,
+            MemStack::new(&mut ws.mem),
+        );
+        x
+    }
+
+    /// The values `assemble_matrix` writes are `K_FF` with unknown `d` at `dof_pos[d]`, in the
+    /// triangle `side`, which the factorisation reads as they are (its symbolic has no
+    /// permutation of its own): on the coarse DragonLeg (a simplicial factorisation) the solve
+    /// laid out through `dof_pos` is the dense solve of `K_FF` built from the element blocks; on
+    /// the default one (supernodal) the solve's residual is at round-off.
+    #[test]
+    fn the_factored_matrix_is_the_assembled_stiffness_in_the_models_order() {
+        let mut coarse = GeneratorConfig::default();
+        coarse.surface.rings = 19;
+        coarse.surface.ring_vertices = 12;
+        coarse.meshing.bone_point_spacing = 0.08;
+        let mut sides = Vec::new();
+        for (cfg, dense) in [(coarse, true), (GeneratorConfig::default(), false)] {
+            let prep = crate::generate::prepare(&cfg).unwrap();
+            let model = &prep.model;
+            assert!(model.symbolic.perm().is_none(), "the factorisation would permute a copy");
+            sides.push(model.side);
+            let dof = 3 * model.free_count;
+            let gm: Vec<_> = model.elements.iter().map(|e| e.g).collect();
+            // Rotated elements, so the blocks are not symmetric on their own.
+            let rot: Vec<_> = (0..model.tets.len())
+                .map(|e| Rotation3::from_scaled_axis(Vector3::new(0.3, -0.2, 0.1 * (e % 7) as f64)))
+                .collect();
+            let mut values = vec![0.0; model.nnz()];
+            assemble_matrix(model, &model.rest, &gm, &rot, false, &mut values);
+            let b: Vec<f64> = (0..dof).map(|d| ((d * 37 % 101) as f64 - 50.0) * 1e-3).collect();
+            if dense {
+                let mut want = DMatrix::<f64>::zeros(dof, dof);
+                let mut k = [[Matrix3::zeros(); 4]; 4];
+                for (e, t) in model.tets.iter().enumerate() {
+                    crate::fem::element::stiffness(&model.elements[e], &gm[e], &rot[e], &mut k);
+                    for a in 0..4 {
+                        for c in 0..4 {
+                            let fa = model.free_index[t[a] as usize];
+                            let fc = model.free_index[t[c] as usize];
+                            if fa == NONE || fc == NONE {
+                                continue;
+                            }
+                            for i in 0..3 {
+                                for j in 0..3 {
+                                    want[(3 * fa as usize + i, 3 * fc as usize + j)] +=
+                                        k[a][c][(i, j)];
+                                }
+                            }
+                        }
+                    }
+                }
+                let got = stored_dense(model, &values);
+                let at = |d: usize| model.dof_pos[d] as usize;
+                let scale = want.amax();
+                for r in 0..dof {
+                    for c in 0..dof {
+                        let e = (got[(at(r), at(c))] - want[(r, c)]).abs();
+                        assert!(e <= 1e-12 * scale, "K[{r}, {c}]: {e}");
+                    }
+                    assert_eq!(values[model.diag_pos[r] as usize], want[(r, r)]);
+                }
+                let placed: Vec<f64> = {
+                    let mut v = vec![0.0; dof];
+                    for d in 0..dof {
+                        v[at(d)] = b[d];
+                    }
+                    v
+                };
+                let x = sparse_solve(model, &values, &placed);
+                let xd = want.cholesky().unwrap().solve(&DVector::from_vec(b.clone()));
+                let err = (0..dof).map(|d| (x[at(d)] - xd[d]).abs()).fold(0.0, f64::max);
+                assert!(err <= 1e-9 * xd.amax(), "{err}");
+            } else {
+                let x = sparse_solve(model, &values, &b);
+                // K x by the stored triangle.
+                let mut kx = vec![0.0; dof];
+                for c in 0..dof {
+                    for p in model.col_ptr[c]..model.col_ptr[c + 1] {
+                        let r = model.row_idx[p];
+                        kx[r] += values[p] * x[c];
+                        if r != c {
+                            kx[c] += values[p] * x[r];
+                        }
+                    }
+                }
+                let res = kx.iter().zip(&b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+                let bmax = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                assert!(res <= 1e-8 * bmax, "residual {res}");
+            }
+        }
+        assert_eq!(sides, [Side::Upper, Side::Lower], "both kinds of factorisation are checked");
+    }
 }

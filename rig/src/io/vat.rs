@@ -16,8 +16,8 @@ use crate::error::FormatError;
 use crate::io::atomic::write_atomic_with;
 use exr::meta::attribute::{AttributeValue, Text};
 use exr::prelude::{
-    read, AnyChannel, AnyChannels, Blocks, Compression, Encoding, FlatSamples, Image, Layer,
-    LayerAttributes, LineOrder, ReadChannels, ReadLayers, SmallVec, WritableImage,
+    read, Blocks, Compression, Encoding, FlatSamples, Image, Layer, LayerAttributes, LineOrder,
+    ReadChannels, ReadLayers, SpecificChannels, Vec2, WritableImage,
 };
 use std::path::Path;
 
@@ -82,31 +82,69 @@ pub fn write_vat_channels(
     channels: VatChannels,
     extra_attrs: &[(&str, VatAttr)],
 ) -> Result<(), FormatError> {
-    let image = vat_image(path, vertex_count, frames, values, channels, extra_attrs)?;
+    let (w, h, rows, attrs) =
+        vat_header(path, vertex_count, frames, values, channels, extra_attrs)?;
+    let comps = if channels == VatChannels::Rgb { 3 } else { 1 };
+    // The pixels are read from `values` as the encoder asks for them (one scanline block at a
+    // time): the texture is never laid out in memory beside the values.
+    let at = |x: usize, y: usize, c: usize| -> f32 {
+        let (k, i) = (y / rows, (y % rows) * w + x);
+        if i < vertex_count {
+            values[(k * vertex_count + i) * comps + c]
+        } else {
+            0.0
+        }
+    };
     // Encoded straight into the temporary file (no copy of the file in memory); then its
     // header is rewritten in place with the attributes sorted: the exr crate keeps custom
     // attributes in a HashMap whose order changes per process, and the same content must
     // always give the same bytes.
-    write_atomic_with(path, |out| {
-        image
-            .write()
-            .to_buffered(&mut *out)
-            .map_err(|e| std::io::Error::other(format!("image: {e}")))?;
-        std::io::Write::flush(out)?;
-        sort_header_in_place(out.get_mut())
-    })
+    macro_rules! write_with {
+        ($channels:expr) => {{
+            let image = Image::from_layer(Layer::new((w, h), attrs, ENCODING, $channels));
+            write_atomic_with(path, |out| {
+                image
+                    .write()
+                    .to_buffered(&mut *out)
+                    .map_err(|e| std::io::Error::other(format!("image: {e}")))?;
+                std::io::Write::flush(out)?;
+                sort_header_in_place(out.get_mut())
+            })
+        }};
+    }
+    match channels {
+        VatChannels::Rgb => write_with!(SpecificChannels::rgb(|p: Vec2<usize>| (
+            at(p.0, p.1, 0),
+            at(p.0, p.1, 1),
+            at(p.0, p.1, 2)
+        ))),
+        VatChannels::Grey => write_with!(SpecificChannels::rgb(|p: Vec2<usize>| {
+            let v = at(p.0, p.1, 0);
+            (v, v, v)
+        })),
+        VatChannels::R => write_with!(SpecificChannels::build()
+            .with_channel("R")
+            .with_pixel_fn(|p: Vec2<usize>| (at(p.0, p.1, 0),))),
+    }
 }
 
-/// The image [`write_vat_channels`] writes (checked as it says).
-type VatImage = Image<Layer<AnyChannels<FlatSamples>>>;
-fn vat_image(
+/// Scanline blocks of 16 lines, ZIP, increasing line order.
+const ENCODING: Encoding = Encoding {
+    compression: Compression::ZIP16,
+    blocks: Blocks::ScanLines,
+    line_order: LineOrder::Increasing,
+};
+
+/// The checks of [`write_vat_channels`] and the texture's width, height, rows per frame and
+/// header attributes.
+fn vat_header(
     path: &Path,
     vertex_count: usize,
     frames: usize,
     values: &[f32],
     channels: VatChannels,
     extra_attrs: &[(&str, VatAttr)],
-) -> Result<VatImage, FormatError> {
+) -> Result<(usize, usize, usize, LayerAttributes), FormatError> {
     let err = |field: &str, msg: String| FormatError::field(path, field, msg);
     let comps = if channels == VatChannels::Rgb { 3 } else { 1 };
     if vertex_count == 0 || frames == 0 {
@@ -136,37 +174,16 @@ fn vat_image(
     else {
         return Err(err("size", "counts exceed the EXR limits".into()));
     };
-    let mut planes = vec![vec![0.0f32; w * h]; comps];
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
-    for k in 0..frames {
-        for i in 0..vertex_count {
-            let px = (k * rows + i / w) * w + i % w;
-            for c in 0..comps {
-                let v = values[(k * vertex_count + i) * comps + c];
-                planes[c][px] = v;
-                lo[c] = lo[c].min(v);
-                hi[c] = hi[c].max(v);
-            }
+    for v in values.chunks_exact(comps) {
+        for c in 0..comps {
+            lo[c] = lo[c].min(v[c]);
+            hi[c] = hi[c].max(v[c]);
         }
     }
     if comps == 1 {
         (lo[1], lo[2], hi[1], hi[2]) = (lo[0], lo[0], hi[0], hi[0]);
-    }
-    let names: &[&str] = match channels {
-        VatChannels::Rgb | VatChannels::Grey => &["R", "G", "B"],
-        VatChannels::R => &["R"],
-    };
-    // The planes move into the image (a grey texture repeats its one plane): no second copy.
-    let mut planes = planes.into_iter();
-    let mut list: SmallVec<[AnyChannel<FlatSamples>; 4]> = SmallVec::new();
-    for (c, n) in names.iter().enumerate() {
-        let plane = if comps == 1 && c + 1 < names.len() {
-            planes.as_slice()[0].clone()
-        } else {
-            planes.next().unwrap_or_default()
-        };
-        list.push(AnyChannel::new(*n, FlatSamples::F32(plane)));
     }
     let mut attrs = LayerAttributes::default();
     let mut put = |name: &str, v: AttributeValue| {
@@ -182,13 +199,7 @@ fn vat_image(
         put(name, to_exr_attr(a));
     }
     attrs.software_name = Some(Text::from(format!("helperbones {}", crate::TOOL_VERSION).as_str()));
-    let encoding = Encoding {
-        compression: Compression::ZIP16,
-        blocks: Blocks::ScanLines,
-        line_order: LineOrder::Increasing,
-    };
-    let layer = Layer::new((w, h), attrs, encoding, AnyChannels::sort(list));
-    Ok(Image::from_layer(layer))
+    Ok((w, h, rows, attrs))
 }
 
 /// Rewrites the header of the single-part EXR in `file` with its attributes sorted by name
@@ -717,6 +728,7 @@ pub fn read_vat(path: &Path) -> Result<(usize, usize, Vec<f32>), FormatError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use exr::prelude::{AnyChannel, AnyChannels, SmallVec};
 
     #[test]
     fn wraps_and_round_trips() {
@@ -803,11 +815,47 @@ mod tests {
         assert!(e.contains("frame 7 vertex 5") && e.contains("channel B is not finite"), "{e}");
     }
 
+    /// The writer's earlier way, the reference the streamed writer must match byte for byte:
+    /// the texture laid out as planes in memory (vertex `i` of frame `k` at pixel
+    /// `(k * R + i / W) * W + i % W`, the rest 0), then encoded.
+    fn vat_image(
+        path: &Path,
+        vertex_count: usize,
+        frames: usize,
+        values: &[f32],
+        channels: VatChannels,
+        extra_attrs: &[(&str, VatAttr)],
+    ) -> Result<Image<Layer<AnyChannels<FlatSamples>>>, FormatError> {
+        let (w, h, rows, attrs) =
+            vat_header(path, vertex_count, frames, values, channels, extra_attrs)?;
+        let comps = if channels == VatChannels::Rgb { 3 } else { 1 };
+        let mut planes = vec![vec![0.0f32; w * h]; comps];
+        for k in 0..frames {
+            for i in 0..vertex_count {
+                let px = (k * rows + i / w) * w + i % w;
+                for (c, plane) in planes.iter_mut().enumerate() {
+                    plane[px] = values[(k * vertex_count + i) * comps + c];
+                }
+            }
+        }
+        let names: &[&str] = match channels {
+            VatChannels::Rgb | VatChannels::Grey => &["R", "G", "B"],
+            VatChannels::R => &["R"],
+        };
+        let mut list: SmallVec<[AnyChannel<FlatSamples>; 4]> = SmallVec::new();
+        for (c, n) in names.iter().enumerate() {
+            let plane = planes[if comps == 1 { 0 } else { c }].clone();
+            list.push(AnyChannel::new(*n, FlatSamples::F32(plane)));
+        }
+        let layer = Layer::new((w, h), attrs, ENCODING, AnyChannels::sort(list));
+        Ok(Image::from_layer(layer))
+    }
+
     #[test]
     fn the_file_is_the_in_memory_encoding_with_its_header_sorted() {
-        // The writer streams into the file and sorts the header there: the bytes must be those
-        // of encoding the image in memory and sorting the header of the copy (the writer's
-        // earlier way).
+        // The writer streams into the file, reads each pixel from the values as the encoder
+        // asks for it and sorts the header in the file: the bytes must be those of encoding the
+        // texture laid out in memory and sorting the header of the copy (the earlier way).
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("w.exr");
         let (i, f) = (MAX_WIDTH + 3, 7);
