@@ -563,18 +563,18 @@ pub fn provenance(cfg: &GeneratorConfig) -> Provenance {
     }
 }
 
-/// The dataset from the plan and every chunk's results (in any order).
+/// The dataset from the plan and every chunk's results (in any order; see [`Assembly`]).
 pub fn assemble(
     prep: &Prepared,
     cfg: &GeneratorConfig,
     plan: Plan,
     results: Vec<Vec<SolvedPose>>,
-) -> Result<Dataset, GenerateError> {
+) -> Dataset {
     let mut all = Assembly::new(plan.roles.len(), prep.asset.surface.vertex_count());
     for chunk in results {
         all.add(chunk);
     }
-    Ok(all.finish(prep, cfg, plan))
+    all.finish(prep, cfg, plan)
 }
 
 /// The examples of a plan gathered as their chunks finish, in any order, straight into the

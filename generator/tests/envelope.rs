@@ -123,7 +123,7 @@ fn open_multi_shell_split_mesh_generates_and_its_seams_stay_together() {
         Ok::<(), ()>(())
     })
     .unwrap();
-    let ds = assemble(&prep, &cfg, p, results.into_inner().unwrap()).unwrap();
+    let ds = assemble(&prep, &cfg, p, results.into_inner().unwrap());
     assert_eq!(ds.example_count(), 6);
     assert!(ds.status.iter().all(|s| s.converged), "{:?}", ds.status);
     assert!(ds.offsets.iter().all(|v| v.is_finite()));
