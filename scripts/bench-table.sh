@@ -8,19 +8,24 @@
 # helper for a pose, less the skeleton's forward kinematics, per helper (best of 7).
 # Run on an otherwise idle machine: the three runs take about 3 min, 5 min and 30 min.
 #   scripts/bench-table.sh [MANIFEST...]     # default: the three assets
-# Writes docs/results/paper-table.md; README=1 splices it into README.md. KEEP=DIR keeps each
-# run's output folder as DIR/NAME (a folder of your naming, created; by default they are
-# removed).
+# On the three assets it writes docs/results/paper-table.md, and README=1 splices that into
+# README.md; on manifests of your naming it only prints the table. KEEP=DIR keeps each run's
+# output folder as DIR/NAME (a folder of your naming, created; by default they are removed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+manifests=("$@")
+paper=0
+if [ ${#manifests[@]} -eq 0 ]; then
+  manifests=(pipeline.toml pipelines/stylized-dragonleg.toml pipelines/miranda-arm.toml)
+  paper=1
+elif [ "${README:-0}" = 1 ]; then
+  echo "bench-table: README=1 is for the paper's three assets (run without MANIFEST arguments)" >&2
+  exit 2
+fi
 cargo build --release --locked --quiet -p helperbones
 cargo build --release --locked --quiet -p rig --example control_time
 hb="${CARGO_TARGET_DIR:-target}/release/helperbones"
 control_time="${CARGO_TARGET_DIR:-target}/release/examples/control_time"
-manifests=("$@")
-if [ ${#manifests[@]} -eq 0 ]; then
-  manifests=(pipeline.toml pipelines/stylized-dragonleg.toml pipelines/miranda-arm.toml)
-fi
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 table=$tmp/table.md
@@ -33,7 +38,11 @@ for m in "${manifests[@]}"; do
   out=$tmp/$name
   if [ -n "${KEEP:-}" ]; then mkdir -p "$KEEP"; out=$KEEP/$name; fi
   echo "bench-table: $m ..." >&2
-  /usr/bin/time -v "$hb" run "$m" --out "$out" > "$tmp/$name.log" 2> "$tmp/$name.time"
+  if ! /usr/bin/time -v "$hb" run "$m" --out "$out" > "$tmp/$name.log" 2> "$tmp/$name.time"; then
+    grep -v -e '^\s' -e '^Command exited' "$tmp/$name.time" >&2 || true
+    echo "bench-table: $m: the run failed (above)" >&2
+    exit 2
+  fi
   rss_kb=$(awk -F: '/Maximum resident set size/ {gsub(/ /,"",$2); print $2}' "$tmp/$name.time")
   "$control_time" "$out/rig/rig.json" > "$tmp/$name.control"
   python3 - "$m" "$out" "$rss_kb" "$tmp/$name.control" >> "$table" <<'EOF'
@@ -56,11 +65,17 @@ print(f"| `{manifest}` | {g['vertices']:,} | {g['examples']:,} ({g['train']:,} /
       f"| {inv:,} ({100 * inv / len(ex):.1f} %) |")
 EOF
 done
-mkdir -p docs/results
 {
   echo "Measured by \`scripts/bench-table.sh\` on $(nproc) cores, $(date -u +%Y-%m-%d); height: the bind mesh's."
   echo
   cat "$table"
-} > docs/results/paper-table.md
-cat docs/results/paper-table.md
-if [ "${README:-0}" = 1 ]; then bash scripts/results-to-readme.sh paper-table docs/results/paper-table.md; fi
+} > "$tmp/paper-table.md"
+cat "$tmp/paper-table.md"
+if [ "$paper" = 1 ]; then
+  mkdir -p docs/results
+  part=$(mktemp docs/results/.paper-table.md.XXXXXX)
+  cat "$tmp/paper-table.md" > "$part"
+  chmod 644 "$part"
+  mv "$part" docs/results/paper-table.md
+  if [ "${README:-0}" = 1 ]; then bash scripts/results-to-readme.sh paper-table docs/results/paper-table.md; fi
+fi

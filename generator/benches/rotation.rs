@@ -17,7 +17,7 @@ fn cases(away: f64) -> Vec<(Matrix3<f64>, Rotation3<f64>)> {
     (0..1024)
         .map(|_| {
             let r = Rotation3::from_scaled_axis(v(6.0));
-            let e = Matrix3::from_fn(|_, _| 0.0) + Matrix3::from_diagonal(&v(0.4));
+            let e = Matrix3::from_diagonal(&v(0.4));
             let q = Rotation3::from_scaled_axis(v(1.0));
             let s = q.matrix() * (Matrix3::identity() + e) * q.matrix().transpose();
             let guess = r * Rotation3::from_scaled_axis(v(2.0 * away));

@@ -9,7 +9,8 @@
 //! (default 1,000) spread over the DOF limits by a golden-ratio sequence, each the best of 7
 //! repeats of at least 0.2 s. Prints one JSON line: `helpers`, `poses`, `evaluate_ns` and
 //! `fk_ns` per pose, and `control_ns_per_helper = (evaluate_ns - fk_ns) / helpers`. Reads only
-//! the file it is given; writes nothing.
+//! the file it is given; writes nothing. A file that is not a rig, a rig without controllers or
+//! a bad `POSES` is an error naming it, with exit status 2.
 use std::hint::black_box;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -60,7 +61,7 @@ fn main() {
         Ok(r) => r,
         Err(e) => {
             eprintln!("control_time: {}", rig::error_chain(&e));
-            std::process::exit(1);
+            std::process::exit(2);
         }
     };
     let helpers = rig.helpers.len();
@@ -70,7 +71,7 @@ fn main() {
             path.display(),
             rig.controllers.len()
         );
-        std::process::exit(1);
+        std::process::exit(2);
     }
     // Golden-ratio (Kronecker) sequence over the DOF boxes: deterministic and spread out.
     let dofs = &rig.skeleton.dofs;
@@ -104,7 +105,7 @@ fn main() {
     });
     if let Some(e) = failed {
         eprintln!("control_time: {}: {}", path.display(), rig::error_chain(&e));
-        std::process::exit(1);
+        std::process::exit(2);
     }
     let per_helper = ((evaluate_ns - fk_ns) / helpers as f64).max(0.0);
     println!(

@@ -42,11 +42,7 @@ use crate::config::Materials;
 use crate::fem::element::deformation_gradient;
 use crate::fem::model::{FemModel, Region, NONE};
 use crate::fem::solve::{assemble_matrix, count_inverted, force_pass, pose_boundary};
-use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
-use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::sparse::linalg::cholesky::LltRef;
-use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::{Conj, MatMut, Par};
+use faer::dyn_stack::MemBuffer;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Vector3};
 use rig::ExampleStatus;
 
@@ -168,11 +164,6 @@ impl std::fmt::Debug for DynamicWorkspace {
 impl DynamicWorkspace {
     /// A workspace at rest in the bind shape.
     pub fn new(model: &FemModel) -> DynamicWorkspace {
-        let par = Par::Seq;
-        let req = StackReq::any_of(&[
-            model.symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
-            model.symbolic.solve_in_place_scratch::<f64>(1, par),
-        ]);
         DynamicWorkspace {
             x: model.rest.clone(),
             v: vec![Vector3::zeros(); model.rest.len()],
@@ -183,7 +174,7 @@ impl DynamicWorkspace {
             values: vec![0.0; model.nnz()],
             lvals: vec![0.0; model.symbolic.len_val()],
             rhs: vec![0.0; 3 * model.free_count],
-            mem: MemBuffer::new(req),
+            mem: MemBuffer::new(model.solve_scratch()),
         }
     }
 
@@ -261,8 +252,6 @@ pub fn step(
             ws.x[n] = ws.x0[n] + ws.v[n] * h;
         }
     }
-    let dof = 3 * model.free_count;
-    let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &model.col_ptr, None, &model.row_idx);
     let floor = 1e-12 * model.force_scale;
     let mut r0 = 0.0;
     let mut iterations = 0u32;
@@ -278,10 +267,7 @@ pub fn step(
                 let m = dynm.mass[n];
                 let dx = ws.x[n] - ws.x0[n];
                 let r = ws.force[n] - ((dx - ws.v[n] * h) / (h * h) + dx * (s.alpha / h)) * m;
-                let o = 3 * *fi as usize;
-                ws.rhs[model.dof_pos[o] as usize] = r.x;
-                ws.rhs[model.dof_pos[o + 1] as usize] = r.y;
-                ws.rhs[model.dof_pos[o + 2] as usize] = r.z;
+                model.set_free_vector(&mut ws.rhs, *fi, &r);
                 norm2 += r.norm_squared();
             }
         }
@@ -312,33 +298,12 @@ pub fn step(
                 }
             }
         }
-        let a = SparseColMatRef::new(sym, &ws.values);
-        let stack = MemStack::new(&mut ws.mem);
-        let factored = model.symbolic.factorize_numeric_llt(
-            &mut ws.lvals,
-            a,
-            model.side,
-            LltRegularization::default(),
-            Par::Seq,
-            stack,
-            Default::default(),
-        );
-        if factored.is_err() {
+        if !model.factor_solve(&ws.values, &mut ws.lvals, &mut ws.mem, &mut ws.rhs) {
             break (rel, false);
         }
-        let llt = LltRef::new(&model.symbolic, &ws.lvals);
-        let stack = MemStack::new(&mut ws.mem);
-        llt.solve_in_place_with_conj(
-            Conj::No,
-            MatMut::from_column_major_slice_mut(&mut ws.rhs, dof, 1),
-            Par::Seq,
-            stack,
-        );
-        for (n, fi) in model.free_index.iter().enumerate() {
-            if *fi != NONE {
-                let o = 3 * *fi as usize;
-                let at = |i: usize| ws.rhs[model.dof_pos[o + i] as usize];
-                ws.x[n] += Vector3::new(at(0), at(1), at(2));
+        for (n, &fi) in model.free_index.iter().enumerate() {
+            if fi != NONE {
+                ws.x[n] += model.free_vector(&ws.rhs, fi);
             }
         }
         iterations += 1;

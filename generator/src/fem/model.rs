@@ -7,13 +7,15 @@ use crate::asset::Asset;
 use crate::config::Materials;
 use crate::fem::element::ElementRest;
 use crate::tetgen::TetMesh;
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::sparse::linalg::cholesky::SymmetricOrdering;
 use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymbolicCholeskyRaw,
 };
 use faer::sparse::linalg::SupernodalThreshold;
-use faer::sparse::SymbolicSparseColMatRef;
-use faer::Side;
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Conj, MatMut, Par, Side};
 use nalgebra::Vector3;
 
 /// Sentinel for "no entry" / "not free".
@@ -281,9 +283,10 @@ impl FemModel {
         // The symbolic analysis of a given order reads the upper triangle, whatever the side;
         // it is forced to the kind AMD's analysis chose (the flop heuristic can choose otherwise
         // without AMD's flop count).
+        let upper = reordered(Side::Upper);
         let symbolic = {
-            let (up_ptr, up_idx) = reordered(Side::Upper);
-            let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &up_ptr, None, &up_idx);
+            let (up_ptr, up_idx) = &upper;
+            let sym = SymbolicSparseColMatRef::new_checked(dof, dof, up_ptr, None, up_idx);
             let params = CholeskySymbolicParams {
                 supernodal_flop_ratio_threshold: match side {
                     Side::Upper => SupernodalThreshold::FORCE_SIMPLICIAL,
@@ -294,7 +297,13 @@ impl FemModel {
             factorize_symbolic_cholesky(sym, Side::Upper, SymmetricOrdering::Identity, params)
                 .map_err(|e| ModelSetupError::Symbolic(format!("{e:?}")))?
         };
-        let (col_ptr, row_idx) = reordered(side);
+        let (col_ptr, row_idx) = match side {
+            Side::Upper => upper,
+            Side::Lower => {
+                drop(upper);
+                reordered(Side::Lower)
+            }
+        };
         drop(cols);
         let pos = |r: usize, c: usize| -> u32 {
             let (r, c) = place(r, c, side);
@@ -357,8 +366,69 @@ impl FemModel {
     pub fn node_count(&self) -> usize {
         self.rest.len()
     }
-    /// Non-zeros of the upper triangle of `K_FF`.
+    /// Non-zeros of the stored triangle (`side`) of `K_FF`.
     pub fn nnz(&self) -> usize {
         self.row_idx.len()
+    }
+
+    /// Free node `f`'s three unknowns in `v`, a right-hand side or solution of shape `(3F,)` in
+    /// the solver's order ([`FemModel::dof_pos`]).
+    #[inline]
+    pub fn free_vector(&self, v: &[f64], f: u32) -> Vector3<f64> {
+        let o = 3 * f as usize;
+        let at = |i: usize| v[self.dof_pos[o + i] as usize];
+        Vector3::new(at(0), at(1), at(2))
+    }
+
+    /// Writes free node `f`'s three unknowns into `v` (shape `(3F,)`, the solver's order).
+    #[inline]
+    pub fn set_free_vector(&self, v: &mut [f64], f: u32, x: &Vector3<f64>) {
+        let o = 3 * f as usize;
+        for i in 0..3 {
+            v[self.dof_pos[o + i] as usize] = x[i];
+        }
+    }
+
+    /// The scratch [`FemModel::factor_solve`] needs (for a [`MemBuffer`]).
+    pub fn solve_scratch(&self) -> StackReq {
+        let par = Par::Seq;
+        StackReq::any_of(&[
+            self.symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+            self.symbolic.solve_in_place_scratch::<f64>(1, par),
+        ])
+    }
+
+    /// Factors the assembled `K_FF` (`values`, in the pattern's triangle `side` and the solver's
+    /// order) into `lvals` (shape `symbolic.len_val()`) with the model's symbolic factorisation,
+    /// then solves `K_FF x = rhs` in place (`rhs`: shape `(3F,)`, the solver's order). `false`
+    /// if the matrix is not positive definite (`rhs` is then unchanged). Allocates nothing:
+    /// `mem` is the solver workspace's scratch (at least [`FemModel::solve_scratch`]).
+    pub fn factor_solve(
+        &self,
+        values: &[f64],
+        lvals: &mut [f64],
+        mem: &mut MemBuffer,
+        rhs: &mut [f64],
+    ) -> bool {
+        let dof = 3 * self.free_count;
+        let sym =
+            SymbolicSparseColMatRef::new_checked(dof, dof, &self.col_ptr, None, &self.row_idx);
+        let factored = self.symbolic.factorize_numeric_llt(
+            lvals,
+            SparseColMatRef::new(sym, values),
+            self.side,
+            LltRegularization::default(),
+            Par::Seq,
+            MemStack::new(mem),
+            Default::default(),
+        );
+        let Ok(llt) = factored else { return false };
+        llt.solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(rhs, dof, 1),
+            Par::Seq,
+            MemStack::new(mem),
+        );
+        true
     }
 }

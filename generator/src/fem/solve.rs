@@ -23,11 +23,7 @@ use crate::fem::element::{
     deformation_gradient, forces, guard_forces, guard_stiffness, rotation, stiffness, tangent,
 };
 use crate::fem::model::{FemModel, Region, NONE};
-use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
-use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::sparse::linalg::cholesky::LltRef;
-use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
-use faer::{Conj, MatMut, Par};
+use faer::dyn_stack::MemBuffer;
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Vector3};
 use rig::ExampleStatus;
 
@@ -55,11 +51,6 @@ impl std::fmt::Debug for Workspace {
 impl Workspace {
     /// A workspace at the bind shape.
     pub fn new(model: &FemModel) -> Workspace {
-        let par = Par::Seq;
-        let req = StackReq::any_of(&[
-            model.symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
-            model.symbolic.solve_in_place_scratch::<f64>(1, par),
-        ]);
         Workspace {
             x: model.rest.clone(),
             rot: vec![Rotation3::identity(); model.tets.len()],
@@ -68,7 +59,7 @@ impl Workspace {
             values: vec![0.0; model.nnz()],
             lvals: vec![0.0; model.symbolic.len_val()],
             rhs: vec![0.0; 3 * model.free_count],
-            mem: MemBuffer::new(req),
+            mem: MemBuffer::new(model.solve_scratch()),
         }
     }
 
@@ -186,8 +177,6 @@ pub fn solve_pose(
             inverted: count_inverted(model, &ws.x),
         };
     }
-    let dof = 3 * model.free_count;
-    let sym = SymbolicSparseColMatRef::new_checked(dof, dof, &model.col_ptr, None, &model.row_idx);
     let mut iterations = 0u32;
     let (residual, converged) = loop {
         let res = force_pass(model, &ws.x, &ws.gm, &mut ws.rot, &mut ws.force) / f_ref;
@@ -201,42 +190,18 @@ pub fn solve_pose(
             break (res, false);
         }
         assemble(model, ws, settings.newton);
-        let a = SparseColMatRef::new(sym, &ws.values);
-        let stack = MemStack::new(&mut ws.mem);
-        let factored = model.symbolic.factorize_numeric_llt(
-            &mut ws.lvals,
-            a,
-            model.side,
-            LltRegularization::default(),
-            Par::Seq,
-            stack,
-            Default::default(),
-        );
-        if factored.is_err() {
-            break (res, false);
-        }
         for (n, f) in ws.force.iter().enumerate() {
             let fi = model.free_index[n];
             if fi != NONE {
-                let o = 3 * fi as usize;
-                ws.rhs[model.dof_pos[o] as usize] = f.x;
-                ws.rhs[model.dof_pos[o + 1] as usize] = f.y;
-                ws.rhs[model.dof_pos[o + 2] as usize] = f.z;
+                model.set_free_vector(&mut ws.rhs, fi, f);
             }
         }
-        let llt = LltRef::new(&model.symbolic, &ws.lvals);
-        let stack = MemStack::new(&mut ws.mem);
-        llt.solve_in_place_with_conj(
-            Conj::No,
-            MatMut::from_column_major_slice_mut(&mut ws.rhs, dof, 1),
-            Par::Seq,
-            stack,
-        );
-        for (n, fi) in model.free_index.iter().enumerate() {
-            if *fi != NONE {
-                let o = 3 * *fi as usize;
-                let at = |i: usize| ws.rhs[model.dof_pos[o + i] as usize];
-                ws.x[n] += Vector3::new(at(0), at(1), at(2));
+        if !model.factor_solve(&ws.values, &mut ws.lvals, &mut ws.mem, &mut ws.rhs) {
+            break (res, false);
+        }
+        for (n, &fi) in model.free_index.iter().enumerate() {
+            if fi != NONE {
+                ws.x[n] += model.free_vector(&ws.rhs, fi);
             }
         }
         iterations += 1;
@@ -363,28 +328,11 @@ mod tests {
 
     /// `x = K_FF^-1 b` by the model's factorisation, `b` and `x` in the solver's order.
     fn sparse_solve(model: &FemModel, values: &[f64], b: &[f64]) -> Vec<f64> {
-        let dof = 3 * model.free_count;
         let mut ws = Workspace::new(model);
-        let sym =
-            SymbolicSparseColMatRef::new_checked(dof, dof, &model.col_ptr, None, &model.row_idx);
-        let llt = model
-            .symbolic
-            .factorize_numeric_llt(
-                &mut ws.lvals,
-                SparseColMatRef::new(sym, values),
-                model.side,
-                LltRegularization::default(),
-                Par::Seq,
-                MemStack::new(&mut ws.mem),
-                Default::default(),
-            )
-            .expect("positive definite");
         let mut x = b.to_vec();
-        llt.solve_in_place_with_conj(
-            Conj::No,
-            MatMut::from_column_major_slice_mut(&mut x, dof, 1),
-            Par::Seq,
-            MemStack::new(&mut ws.mem),
+        assert!(
+            model.factor_solve(values, &mut ws.lvals, &mut ws.mem, &mut x),
+            "positive definite"
         );
         x
     }
