@@ -39,7 +39,8 @@
 //! Memory: `Delta` (`N x 3I`, 6.5 GiB at Miranda's 20,000 examples of 14,468 vertices) is never
 //! held whole. `Phi^T Delta` is built 32 vertices at a time (their offsets for all `N` examples,
 //! then one product per sigma), and the validation score poses 16 examples at a time, so the fit
-//! holds `M x 3I` values per sigma beside the dataset.
+//! holds `M x 3I` values per sigma beside the dataset (the blocks are made 64 at a time, their
+//! products copied into those and freed).
 //!
 //! ## Runtime ([`PsdModel::deform`]; Lewis et al. 2000, equation 4, then LBS)
 //! For a pose: `x` normalised, `phi_m = phi(|x - x_m|)`, `delta_i = sum_m phi_m c_mi`, then
@@ -496,54 +497,64 @@ pub fn fit_psd(
             g
         })
         .collect();
+    // Blocks of BLOCK vertices, GROUP blocks in parallel at a time: each group's products are
+    // copied into B and freed before the next, so B is not held twice.
     const BLOCK: usize = 32;
-    let blocks: Vec<OffsetBlock> = (0..iv.div_ceil(BLOCK))
-        .into_par_iter()
-        .map(|blk| {
-            let (i0, i1) = (blk * BLOCK, ((blk + 1) * BLOCK).min(iv));
-            let w = 3 * (i1 - i0);
-            let mut delta = vec![0.0; n * w];
-            let mut singular = 0usize;
-            let mut bad = None;
-            for (r, &k) in train.iter().enumerate() {
-                let bones = &train_bones[r * jn..(r + 1) * jn];
-                for i in i0..i1 {
-                    let a = blend(weights, i, bones);
-                    let (dl, s) = correction(&a, &ds.bind.positions[i], &ds.position(k, i));
-                    singular += s as usize;
-                    if bad.is_none() && !(dl.x.is_finite() && dl.y.is_finite() && dl.z.is_finite())
-                    {
-                        bad = Some((r, i));
+    const GROUP: usize = 64;
+    let nblocks = iv.div_ceil(BLOCK);
+    let mut bs = vec![vec![0.0; m * p]; cfg.sigmas.len()];
+    let mut singular = 0usize;
+    let mut bad: Option<(usize, usize)> = None;
+    for g0 in (0..nblocks).step_by(GROUP) {
+        let group: Vec<OffsetBlock> = (g0..(g0 + GROUP).min(nblocks))
+            .into_par_iter()
+            .map(|blk| {
+                let (i0, i1) = (blk * BLOCK, ((blk + 1) * BLOCK).min(iv));
+                let w = 3 * (i1 - i0);
+                let mut delta = vec![0.0; n * w];
+                let mut singular = 0usize;
+                let mut bad = None;
+                for (r, &k) in train.iter().enumerate() {
+                    let bones = &train_bones[r * jn..(r + 1) * jn];
+                    for i in i0..i1 {
+                        let a = blend(weights, i, bones);
+                        let (dl, s) = correction(&a, &ds.bind.positions[i], &ds.position(k, i));
+                        singular += s as usize;
+                        if bad.is_none()
+                            && !(dl.x.is_finite() && dl.y.is_finite() && dl.z.is_finite())
+                        {
+                            bad = Some((r, i));
+                        }
+                        let o = r * w + 3 * (i - i0);
+                        delta[o..o + 3].copy_from_slice(dl.as_slice());
                     }
-                    let o = r * w + 3 * (i - i0);
-                    delta[o..o + 3].copy_from_slice(dl.as_slice());
+                }
+                let products = phis
+                    .iter()
+                    .map(|phi| {
+                        let mut b = vec![0.0; m * w];
+                        gemm(m, n, w, phi, true, &delta, &mut b);
+                        b
+                    })
+                    .collect();
+                OffsetBlock { products, singular, bad }
+            })
+            .collect();
+        for (j, block) in group.into_iter().enumerate() {
+            singular += block.singular;
+            bad = bad.into_iter().chain(block.bad).min();
+            let c0 = 3 * (g0 + j) * BLOCK;
+            for (b, prod) in bs.iter_mut().zip(block.products) {
+                let w = prod.len() / m.max(1);
+                for r in 0..m {
+                    b[r * p + c0..r * p + c0 + w].copy_from_slice(&prod[r * w..(r + 1) * w]);
                 }
             }
-            let products = phis
-                .iter()
-                .map(|phi| {
-                    let mut b = vec![0.0; m * w];
-                    gemm(m, n, w, phi, true, &delta, &mut b);
-                    b
-                })
-                .collect();
-            OffsetBlock { products, singular, bad }
-        })
-        .collect();
-    drop(phis);
-    if let Some((r, i)) = blocks.iter().filter_map(|b| b.bad).min() {
-        return Err(FitError::NonFinite { example: train[r], vertex: i });
-    }
-    let singular: usize = blocks.iter().map(|b| b.singular).sum();
-    let mut bs = vec![vec![0.0; m * p]; cfg.sigmas.len()];
-    for (blk, OffsetBlock { products, .. }) in blocks.into_iter().enumerate() {
-        let c0 = 3 * blk * BLOCK;
-        for (b, prod) in bs.iter_mut().zip(products) {
-            let w = prod.len() / m.max(1);
-            for r in 0..m {
-                b[r * p + c0..r * p + c0 + w].copy_from_slice(&prod[r * w..(r + 1) * w]);
-            }
         }
+    }
+    drop(phis);
+    if let Some((r, i)) = bad {
+        return Err(FitError::NonFinite { example: train[r], vertex: i });
     }
 
     // Validation RMSE of the posed vertices for coefficients `c`, 16 validation examples at a
